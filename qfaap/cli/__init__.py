@@ -1,0 +1,80 @@
+"""The ``qfaap`` command line: one module per subcommand under ``qfaap.cli``.
+
+Each command module exposes ``register(subparsers)`` which adds its parser and
+sets ``func`` to the function that runs it. Heavy imports (torch, pybullet)
+happen inside those functions so ``qfaap --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+from ..errors import QfaapError
+
+# (command, module under qfaap.cli, one-line help). Modules that do not exist
+# yet are registered as "not implemented" so --help still lists every command.
+COMMANDS: list[tuple[str, str, str]] = [
+    ("train-model", "train_model", "train a grasp network of the zoo on a dataset"),
+    ("optimize-aqp", "optimize_aqp", "optimise an Adversarial Quality Patch against a frozen model"),
+    ("eval", "evaluate", "evaluate O-ACC / Q-ACC of a model with an AQP and PQGD"),
+    ("sim-trials", "sim_trials", "run the ND-ACC and CH-Rate protocols on the simulated cobot"),
+    ("run-frames", "run_frames", "run the QFAAP policy on recorded frames (video or image folder)"),
+    ("make-dataset", "make_dataset", "render a synthetic grasp dataset in the simulator"),
+    ("prepare-cornell", "prepare_cornell", "write Cornell depth TIFFs from the point clouds"),
+    ("quickstart", "quickstart", "the main job: shipped model + AQP, evaluation and simulated trials"),
+]
+
+
+def _register_pending(subparsers, name: str, help_text: str) -> None:
+    parser = subparsers.add_parser(name, help=f"{help_text} [not implemented yet]",
+                                   description=f"{help_text}. Not implemented yet in this version.")
+
+    def run(args: argparse.Namespace) -> int:
+        print(f"error: qfaap {name} is not implemented yet in this version", file=sys.stderr)
+        return 3
+
+    parser.set_defaults(func=run)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="qfaap",
+        description="QFAAP: make learned planar grasping safe around human hands.",
+    )
+    parser.add_argument("--version", action="version", version=f"qfaap {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module, help_text in COMMANDS:
+        try:
+            mod = importlib.import_module(f"{__name__}.{module}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__name__}.{module}":
+                raise
+            _register_pending(subparsers, name, help_text)
+            continue
+        mod.register(subparsers, name, help_text)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except QfaapError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

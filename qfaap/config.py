@@ -1,0 +1,178 @@
+"""YAML configs mapped onto flat dataclasses, with every field overridable by a flag.
+
+A command declares one dataclass. :func:`add_config_args` turns its fields into
+``--field-name`` flags (defaults suppressed, so only flags the user typed
+override the file); :func:`config_from_args` reads ``--config FILE`` with
+``yaml.safe_load``, rejects unknown keys (listing the valid ones), applies the
+flags and type-checks every value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal, Mapping, TypeVar, get_args, get_origin
+
+import yaml
+
+from .errors import ConfigError
+
+T = TypeVar("T")
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
+    origin = get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if len(args) == 1 and len(get_args(tp)) == 2:
+            return args[0], True
+    return tp, False
+
+
+def _coerce(name: str, value: Any, tp: Any) -> Any:
+    """Check/convert ``value`` for field ``name`` of type ``tp``; raise ConfigError naming both."""
+    inner, optional = _unwrap_optional(tp)
+    if value is None:
+        if optional:
+            return None
+        raise ConfigError(f"config key {name!r} must not be empty")
+    origin = get_origin(inner)
+    if origin is Literal:
+        choices = get_args(inner)
+        if value not in choices:
+            raise ConfigError(f"config key {name!r} = {value!r} is not one of {', '.join(map(str, choices))}")
+        return value
+    if origin in (list, tuple):
+        (elem,) = get_args(inner)[:1] or (str,)
+        if isinstance(value, (str, int, float)):
+            value = [value]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"config key {name!r} must be a list, got {value!r}")
+        return [_coerce(name, v, elem) for v in value]
+    if inner is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "yes", "1", "false", "no", "0"):
+            return value.lower() in ("true", "yes", "1")
+        raise ConfigError(f"config key {name!r} must be true or false, got {value!r}")
+    if inner is int:
+        if isinstance(value, bool) or not isinstance(value, (int, str)) or (
+            isinstance(value, str) and not value.lstrip("-").isdigit()
+        ):
+            raise ConfigError(f"config key {name!r} must be an integer, got {value!r}")
+        return int(value)
+    if inner is float:
+        try:
+            if isinstance(value, bool):
+                raise ValueError
+            return float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"config key {name!r} must be a number, got {value!r}") from None
+    if inner is str:
+        if not isinstance(value, (str, int, float)) or isinstance(value, bool):
+            raise ConfigError(f"config key {name!r} must be a string, got {value!r}")
+        return str(value)
+    return value
+
+
+def _flag_type(tp: Any):
+    inner, _ = _unwrap_optional(tp)
+    origin = get_origin(inner)
+    if origin is Literal:
+        return str, list(map(str, get_args(inner))), None
+    if origin in (list, tuple):
+        (elem,) = get_args(inner)[:1] or (str,)
+        return (_flag_type(elem)[0]), None, "+"
+    if inner in (int, float, str):
+        return inner, None, None
+    return str, None, None
+
+
+def add_config_args(parser: argparse.ArgumentParser, cls: type, *, help_prefix: str = "") -> None:
+    """Add ``--config`` and one ``--field-name`` flag per dataclass field to ``parser``."""
+    parser.add_argument("--config", type=Path, default=None, help="YAML config file (flags override it)")
+    hints = _field_types(cls)
+    for f in dataclasses.fields(cls):
+        if f.metadata.get("cli", True) is False:
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)  # type: ignore[misc]
+        help_text = f.metadata.get("help", "")
+        help_text = f"{help_prefix}{help_text} (default: {default})".strip()
+        inner, _ = _unwrap_optional(hints[f.name])
+        if inner is bool:
+            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
+                                default=argparse.SUPPRESS, help=help_text)
+            continue
+        ftype, choices, nargs = _flag_type(hints[f.name])
+        kwargs: dict[str, Any] = dict(dest=f.name, type=ftype, default=argparse.SUPPRESS, help=help_text)
+        if choices:
+            kwargs["choices"] = choices
+        if nargs:
+            kwargs["nargs"] = nargs
+        parser.add_argument(flag, **kwargs)
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML mapping with ``safe_load``; errors name the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping of keys to values")
+    return data
+
+
+def build_config(cls: type[T], values: Mapping[str, Any], *, source: str = "config") -> T:
+    """Construct ``cls`` from ``values``; unknown keys are an error that lists the valid ones."""
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) {', '.join(unknown)}; valid keys: {', '.join(names)}")
+    hints = _field_types(cls)
+    coerced = {k: _coerce(k, v, hints[k]) for k, v in values.items()}
+    try:
+        return cls(**coerced)
+    except TypeError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def load_config(cls: type[T], path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> T:
+    """Defaults of ``cls`` ← YAML file ← ``overrides`` (later wins)."""
+    values: dict[str, Any] = {}
+    source = "config"
+    if path is not None:
+        values.update(read_yaml(path))
+        source = str(path)
+    cfg = build_config(cls, values, source=source)
+    if overrides:
+        merged = dataclasses.asdict(cfg)  # type: ignore[call-overload]
+        merged.update(overrides)
+        cfg = build_config(cls, merged, source="command line")
+    return cfg
+
+
+def config_from_args(cls: type[T], args: argparse.Namespace) -> T:
+    """Resolve the config of a command from its parsed ``args``."""
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    overrides = {k: v for k, v in vars(args).items() if k in names}
+    return load_config(cls, getattr(args, "config", None), overrides)
+
+
+def config_to_yaml(cfg: Any) -> str:
+    """The resolved config as YAML (what a run folder records)."""
+    return yaml.safe_dump(dataclasses.asdict(cfg), sort_keys=False)

@@ -1,0 +1,21 @@
+"""Exceptions that carry a one-line, user-facing message.
+
+The CLI prints ``error: <message>`` for these and exits with status 2, so every
+message names the offending file or value.
+"""
+
+
+class QfaapError(Exception):
+    """Base class for errors caused by user input (files, values, configs)."""
+
+
+class ConfigError(QfaapError, ValueError):
+    """A config file or flag is invalid."""
+
+
+class DatasetError(QfaapError, ValueError):
+    """A dataset root, image or label file is missing or malformed."""
+
+
+class CheckpointError(QfaapError, ValueError):
+    """A checkpoint file is missing, truncated or of the wrong format."""
