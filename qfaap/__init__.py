@@ -1,4 +1,6 @@
-"""qfaap: Quality-focused Active Adversarial Policy for safe grasping near people.
+"""qfaap (engineers: read CONTRIBUTING.md at the repo root first: shared interfaces, rules).
+
+qfaap: Quality-focused Active Adversarial Policy for safe grasping near people.
 
 Modules, one concept each:
     grasp     grasp rectangles, label maps, decoding
