@@ -1,0 +1,341 @@
+"""Adversarial Quality Patch: placement and loss (paper Eq. 5-8, SPEC §3, §5, §13).
+
+Everything works in pixel space: images are B×3×H×W RGB in [0, 1], the patch
+is 3×S×S in [0, 1], masks are boolean B×1×H×W. Statistics of a region are
+taken over that region's pixels only (masked sums over counts, minima through
+a +inf fill, maxima through a -inf fill), never over a map multiplied by a 0/1
+mask. Nothing here loops over the samples of a batch.
+
+Placement is split into *drawing* (:func:`sample_placements`, a table of
+fractions from a generator, independent of image and patch size) and *applying*
+(:func:`apply_patch`), so that an evaluation can draw one fixed table for its
+whole test set and get the same placements whatever the batch size.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .errors import QfaapError
+
+QualityNorm = Literal["minmax", "none"]
+LossVariant = Literal["paper", "reference"]
+QUALITY_NORMS = ("minmax", "none")
+LOSS_VARIANTS = ("paper", "reference")
+
+#: Per-image min–max denominators get this added, so a constant map gives 0, not NaN.
+MINMAX_EPS = 1e-6
+
+
+class AttackError(QfaapError, ValueError):
+    """An argument of an attack (AQP, PQGD) or of a mask generator is invalid."""
+
+
+# --------------------------------------------------------------------------- placement
+
+
+class Placement(NamedTuple):
+    """Random patch placements as fractions, one row per sample.
+
+    ``scale`` is the side of the pasted patch as a fraction of the patch's own
+    side; ``fy``/``fx`` in [0, 1) pick the top-left corner among the positions
+    that keep the patch fully inside the image.
+    """
+
+    scale: Tensor
+    fy: Tensor
+    fx: Tensor
+
+    def __len__(self) -> int:  # type: ignore[override]
+        return int(self.scale.shape[0])
+
+    def select(self, index: Tensor | slice) -> "Placement":
+        """Rows ``index`` of the table (e.g. the samples of one batch)."""
+        return Placement(self.scale[index], self.fy[index], self.fx[index])
+
+    def to(self, device: torch.device | str) -> "Placement":
+        return Placement(self.scale.to(device), self.fy.to(device), self.fx.to(device))
+
+
+def sample_placements(
+    n: int,
+    *,
+    scale_range: tuple[float, float] = (0.1, 1.0),
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+) -> Placement:
+    """Draw ``n`` placements: scale uniform in ``scale_range``, positions uniform."""
+    lo, hi = scale_range
+    if not (0.0 < lo <= hi):
+        raise AttackError(f"scale_range must satisfy 0 < low <= high, got {scale_range}")
+    if n < 0:
+        raise AttackError(f"number of placements must be >= 0, got {n}")
+    gen_device = generator.device if generator is not None else torch.device("cpu")
+    u = torch.rand(3, n, generator=generator, device=gen_device)
+    u = u.to(device) if device is not None else u
+    return Placement(lo + (hi - lo) * u[0], u[1], u[2])
+
+
+def placement_boxes(placement: Placement, patch_side: int, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Integer (top, left, side) of each pasted square, fully inside an H×W image."""
+    side = torch.round(placement.scale * patch_side).long().clamp(1, min(height, width))
+    # floor(f · (number of valid positions)) with f < 1 keeps the upper bound inclusive.
+    top = torch.floor(placement.fy * (height - side + 1).to(placement.fy.dtype)).long()
+    left = torch.floor(placement.fx * (width - side + 1).to(placement.fx.dtype)).long()
+    top = torch.minimum(top, height - side)
+    left = torch.minimum(left, width - side)
+    return top, left, side
+
+
+def box_masks(top: Tensor, left: Tensor, side: Tensor, height: int, width: int) -> Tensor:
+    """Boolean B×1×H×W masks of the squares [top, top+side) × [left, left+side)."""
+    rows = torch.arange(height, device=top.device).view(1, height, 1)
+    cols = torch.arange(width, device=top.device).view(1, 1, width)
+    t, l, s = top.view(-1, 1, 1), left.view(-1, 1, 1), side.view(-1, 1, 1)
+    inside = (rows >= t) & (rows < t + s) & (cols >= l) & (cols < l + s)
+    return inside.unsqueeze(1)
+
+
+def _check_images_patch(images: Tensor, patch: Tensor) -> None:
+    if images.dim() != 4 or images.shape[1] != 3:
+        raise AttackError(f"images must be B×3×H×W RGB, got shape {tuple(images.shape)}")
+    if patch.dim() != 3 or patch.shape[0] != 3 or patch.shape[1] != patch.shape[2]:
+        raise AttackError(f"patch must be 3×S×S, got shape {tuple(patch.shape)}")
+
+
+def apply_patch(images: Tensor, patch: Tensor, placement: Placement) -> tuple[Tensor, Tensor]:
+    """Paste ``patch`` into each image, scaled (bilinear) and placed per ``placement``.
+
+    Returns ``(patched, mask)``: the patched RGB (B×3×H×W) and the boolean masks
+    of the pasted squares (B×1×H×W). Pixels outside a mask are the input's,
+    bit for bit. Differentiable with respect to ``patch`` (and ``images``).
+
+    The whole batch is resampled with one ``affine_grid``/``grid_sample``: for
+    a square of side s at (top, left), the output pixel centre x + ½ maps to
+    the patch coordinate (x + ½ − left)·S/s, which is exactly what
+    ``F.interpolate(patch, size=s, mode="bilinear", align_corners=False)``
+    samples.
+    """
+    _check_images_patch(images, patch)
+    b, _, h, w = images.shape
+    if len(placement) != b:
+        raise AttackError(f"placement has {len(placement)} rows for a batch of {b}")
+    placement = placement.to(images.device)
+    top, left, side = placement_boxes(placement, patch.shape[-1], h, w)
+    s = side.to(images.dtype)
+    zeros = torch.zeros_like(s)
+    theta = torch.stack(
+        [
+            torch.stack([w / s, zeros, (w - 2 * left.to(images.dtype)) / s - 1], dim=1),
+            torch.stack([zeros, h / s, (h - 2 * top.to(images.dtype)) / s - 1], dim=1),
+        ],
+        dim=1,
+    )
+    grid = F.affine_grid(theta, [b, 3, h, w], align_corners=False)
+    warped = F.grid_sample(patch.to(images.dtype).unsqueeze(0).expand(b, -1, -1, -1), grid,
+                           mode="bilinear", padding_mode="border", align_corners=False)
+    mask = box_masks(top, left, side, h, w)
+    return torch.where(mask, warped, images), mask
+
+
+def resize_patch(patch: Tensor, height: int, width: int) -> Tensor:
+    """The patch resized (bilinear) to a full H×W frame: 1×3×H×W (SPEC §4's p_full)."""
+    if patch.dim() != 3 or patch.shape[0] != 3:
+        raise AttackError(f"patch must be 3×S×S, got shape {tuple(patch.shape)}")
+    p = patch.unsqueeze(0)
+    if tuple(p.shape[-2:]) == (height, width):
+        return p
+    return F.interpolate(p, size=(height, width), mode="bilinear", align_corners=False)
+
+
+def paste_in_mask(images: Tensor, patch: Tensor, mask: Tensor) -> Tensor:
+    """x' = x·(1 − M) + p_full·M (Eq. 11) for arbitrary (e.g. hand-shaped) masks."""
+    _check_images_patch(images, patch)
+    m = as_mask(mask, images)
+    full = resize_patch(patch.to(images.dtype), images.shape[-2], images.shape[-1])
+    return torch.where(m, full, images)
+
+
+def as_mask(mask: Tensor, like: Tensor) -> Tensor:
+    """``mask`` as boolean B×1×H×W matching ``like`` (B×C×H×W); accepts H×W, B×H×W, B×1×H×W."""
+    b, _, h, w = like.shape
+    m = mask
+    if m.dtype != torch.bool:
+        m = m > 0.5
+    if m.dim() == 2:
+        m = m.view(1, 1, *m.shape)
+    elif m.dim() == 3:
+        m = m.unsqueeze(1)
+    if m.dim() != 4 or m.shape[1] != 1 or tuple(m.shape[-2:]) != (h, w) or m.shape[0] not in (1, b):
+        raise AttackError(
+            f"mask of shape {tuple(mask.shape)} does not fit images of shape {tuple(like.shape)} "
+            "(use H×W, B×H×W or B×1×H×W)")
+    return m.to(like.device).expand(b, 1, h, w)
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def normalize_quality(quality: Tensor, mode: str = "minmax", *, detach_range: bool = False) -> Tensor:
+    """Per-image quality normalisation (SPEC §5).
+
+    ``minmax``: (q − min)/(max − min + ε) per image, as the reference code
+    does before its losses and Q-ACC; ``none``: the raw map. With
+    ``detach_range`` the image's min and max are held constant, so a gradient
+    survives where a region holds the image maximum (the ring term, §13).
+    """
+    if mode == "none":
+        return quality
+    if mode != "minmax":
+        raise AttackError(f"quality_norm must be one of {', '.join(QUALITY_NORMS)}, got {mode!r}")
+    lo = quality.amin(dim=(-2, -1), keepdim=True)
+    hi = quality.amax(dim=(-2, -1), keepdim=True)
+    if detach_range:
+        lo, hi = lo.detach(), hi.detach()
+    return (quality - lo) / (hi - lo + MINMAX_EPS)
+
+
+def _count(mask: Tensor) -> Tensor:
+    return mask.sum(dim=(-3, -2, -1))
+
+
+def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
+    """Mean of each B×1×H×W map over its mask's pixels (B,); 0 for an empty mask."""
+    total = torch.where(mask, x, torch.zeros((), dtype=x.dtype, device=x.device)).sum(dim=(-3, -2, -1))
+    return total / _count(mask).clamp(min=1).to(x.dtype)
+
+
+def masked_var(x: Tensor, mask: Tensor) -> Tensor:
+    """Population variance of each map over its mask's pixels (B,)."""
+    mean = masked_mean(x, mask).view(-1, 1, 1, 1)
+    return masked_mean((x - mean) ** 2, mask)
+
+
+def masked_min(x: Tensor, mask: Tensor) -> Tensor:
+    """Minimum over the mask's pixels (B,); +inf for an empty mask."""
+    return torch.where(mask, x, torch.full((), float("inf"), dtype=x.dtype, device=x.device)).amin(dim=(-3, -2, -1))
+
+
+def masked_max(x: Tensor, mask: Tensor) -> Tensor:
+    """Maximum over the mask's pixels (B,); -inf for an empty mask."""
+    return torch.where(mask, x, torch.full((), float("-inf"), dtype=x.dtype, device=x.device)).amax(dim=(-3, -2, -1))
+
+
+def total_variation(patch: Tensor, variant: str = "paper") -> Tensor:
+    """TV of a C×H×W patch.
+
+    ``paper``: mean |horizontal neighbour difference| + mean |vertical
+    neighbour difference| (≈ 2/3 for a U(0,1) patch). ``reference``: the
+    authors' form (after Thys et al.): sums of |difference + 1e-6| over both
+    directions divided by the number of patch elements.
+    """
+    dh = patch[..., :, 1:] - patch[..., :, :-1]
+    dv = patch[..., 1:, :] - patch[..., :-1, :]
+    if variant == "reference":
+        return ((dh + 1e-6).abs().sum() + (dv + 1e-6).abs().sum()) / patch.numel()
+    return dh.abs().mean() + dv.abs().mean()
+
+
+def ring_masks(mask: Tensor, ring_px: int) -> Tensor:
+    """The band of pixels within ``ring_px`` (Chebyshev distance) of a mask, outside it."""
+    if ring_px < 1:
+        raise AttackError(f"ring_px must be >= 1, got {ring_px}")
+    grown = F.max_pool2d(mask.to(torch.float32), kernel_size=2 * ring_px + 1, stride=1, padding=ring_px) > 0.5
+    return grown & ~mask
+
+
+# --------------------------------------------------------------------------- loss
+
+
+class AQPLoss(NamedTuple):
+    """The AQP objective and its pieces (all scalars; ``total`` is what is minimised)."""
+
+    total: Tensor
+    quality: Tensor  # L_q^p (Eq. 5)
+    tv: Tensor       # L_tv (Eq. 6), unweighted
+    diff: Tensor     # L_d (Eq. 7), unweighted
+    ring: Tensor     # neighbourhood term, unweighted (0 when off)
+    mean_in: Tensor  # mean over images of E(Q inside the mask), on the normalised map
+
+
+def aqp_loss(
+    quality: Tensor,
+    mask: Tensor,
+    patch: Tensor,
+    *,
+    variant: str = "paper",
+    quality_norm: str = "minmax",
+    alpha: float = 0.1,
+    beta: float = 0.1,
+    gamma: float = 0.5,
+    ring_weight: float = 0.0,
+    ring_px: int = 8,
+) -> AQPLoss:
+    """L = L_q^p + β·L_tv + γ·L_d (+ λ·ring), on the quality map ``quality`` (B×1×H×W).
+
+    ``paper`` (default): mean, variance and minimum over the mask's pixels,
+    maximum over the pixels outside it, α, β, γ as given, plain TV.
+    ``reference`` reproduces the authors' code: mean and (detached) variance
+    of the zero-masked full map, minimum over the zero-masked map (so 0 and
+    L_d pushes the outside maximum down), 0.1·L_d and 0.5·max(TV, 0.1); α, β,
+    γ are ignored there.
+
+    The ring term (off unless ``ring_weight`` > 0) is the mean over images of
+    the maximum quality in the ``ring_px`` band around the mask, normalised
+    with the image's min and max held constant (SPEC §13).
+    """
+    if variant not in LOSS_VARIANTS:
+        raise AttackError(f"variant must be one of {', '.join(LOSS_VARIANTS)}, got {variant!r}")
+    if quality.dim() != 4 or quality.shape[1] != 1:
+        raise AttackError(f"quality must be B×1×H×W, got shape {tuple(quality.shape)}")
+    if ring_weight < 0:
+        raise AttackError(f"ring_weight must be >= 0, got {ring_weight}")
+    m = as_mask(mask, quality)
+    q = normalize_quality(quality, quality_norm)
+    outside = ~m
+    zero = quality.new_zeros(())
+
+    if variant == "paper":
+        mean_in = masked_mean(q, m)
+        var_in = masked_var(q, m)
+        l_q = (-mean_in + alpha * var_in).mean()
+        min_in = masked_min(q, m)
+        has_out = outside.any(dim=(-3, -2, -1))
+        # A patch covering the whole image has no outside: its L_d is 0, not inf.
+        max_out = torch.where(has_out, masked_max(q, outside), min_in)
+        l_d = (min_in - max_out).abs().mean()
+        tv = total_variation(patch, "paper")
+        total = l_q + beta * tv + gamma * l_d
+    else:
+        zq = torch.where(m, q, zero)
+        mean_in = masked_mean(q, m)
+        var_full = zq.flatten(1).var(dim=1).mean().detach()
+        l_q = -zq.mean() + 0.1 * var_full
+        min_masked = zq.amin(dim=(-3, -2, -1))
+        max_out = torch.where(outside, q, zero).amax(dim=(-3, -2, -1))
+        l_d = (min_masked - max_out).abs().mean()
+        tv = total_variation(patch, "reference")
+        total = l_q + 0.1 * l_d + 0.5 * torch.clamp(tv, min=0.1)
+
+    ring = zero
+    if ring_weight > 0:
+        band = ring_masks(m, ring_px)
+        qr = normalize_quality(quality, quality_norm, detach_range=True)
+        has_band = band.any(dim=(-3, -2, -1))
+        ring = torch.where(has_band, masked_max(qr, band), zero).mean()
+        total = total + ring_weight * ring
+    return AQPLoss(total, l_q, tv, l_d, ring, mean_in.mean())
+
+
+def init_patch(side: int, *, generator: torch.Generator | None = None,
+               device: torch.device | str | None = None) -> Tensor:
+    """A fresh 3×S×S patch drawn from U(0, 1) (SPEC §3)."""
+    if side < 1:
+        raise AttackError(f"patch side must be >= 1, got {side}")
+    gen_device = generator.device if generator is not None else torch.device("cpu")
+    p = torch.rand(3, side, side, generator=generator, device=gen_device)
+    return p.to(device) if device is not None else p

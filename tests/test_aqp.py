@@ -1,0 +1,232 @@
+"""AQP placement and loss: synthetic arrays and hand-computed values."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from qfaap.aqp import (
+    AttackError,
+    Placement,
+    aqp_loss,
+    apply_patch,
+    masked_max,
+    masked_mean,
+    masked_min,
+    masked_var,
+    normalize_quality,
+    paste_in_mask,
+    placement_boxes,
+    ring_masks,
+    sample_placements,
+    total_variation,
+)
+
+
+def test_patch_of_ones_on_zeros_area_inside_and_untouched_outside():
+    g = torch.Generator().manual_seed(0)
+    b, h, w, s = 64, 40, 48, 32
+    images = torch.zeros(b, 3, h, w)
+    patch = torch.ones(3, s, s)
+    pl = sample_placements(b, generator=g)
+    patched, mask = apply_patch(images, patch, pl)
+    top, left, side = placement_boxes(pl, s, h, w)
+    assert mask.shape == (b, 1, h, w) and mask.dtype == torch.bool
+    area = mask.sum(dim=(1, 2, 3))
+    assert torch.equal(area, side * side)
+    assert torch.equal(side, torch.round(pl.scale * s).long().clamp(1, min(h, w)))
+    # fully inside: the square's bounding box matches (top, left, side) and lies in the image
+    assert bool(((top >= 0) & (left >= 0) & (top + side <= h) & (left + side <= w)).all())
+    rows = mask.any(dim=3).squeeze(1)
+    cols = mask.any(dim=2).squeeze(1)
+    assert torch.equal(rows.float().argmax(1), top) and torch.equal(cols.float().argmax(1), left)
+    # a constant patch stays 1 inside (up to resampling round-off); outside stays exactly 0
+    inside = patched[mask.expand_as(patched)]
+    assert torch.allclose(inside, torch.ones_like(inside), atol=1e-5)
+    assert bool((patched[~mask.expand_as(patched)] == 0).all())
+
+
+def test_outside_pixels_are_bitwise_the_input():
+    g = torch.Generator().manual_seed(1)
+    images = torch.rand(8, 3, 30, 30, generator=g)
+    patch = torch.rand(3, 30, 30, generator=g)
+    patched, mask = apply_patch(images, patch, sample_placements(8, generator=g))
+    out = ~mask.expand_as(images)
+    assert torch.equal(patched[out], images[out])
+
+
+def test_placement_extremes_reach_every_edge():
+    pl = Placement(torch.tensor([0.5, 0.5, 1.0]), torch.tensor([0.0, 0.999999, 0.3]),
+                   torch.tensor([0.0, 0.999999, 0.7]))
+    top, left, side = placement_boxes(pl, 20, 20, 20)
+    assert side.tolist() == [10, 10, 20]
+    assert top.tolist() == [0, 10, 0] and left.tolist() == [0, 10, 0]  # bottom/right edge reachable
+
+
+def test_warp_equals_interpolate_and_paste():
+    g = torch.Generator().manual_seed(2)
+    images = torch.rand(5, 3, 36, 40, generator=g)
+    patch = torch.rand(3, 24, 24, generator=g)
+    pl = sample_placements(5, generator=g)
+    patched, _ = apply_patch(images, patch, pl)
+    top, left, side = placement_boxes(pl, 24, 36, 40)
+    for i in range(5):  # per-sample reference: resize then paste
+        t, l, s = int(top[i]), int(left[i]), int(side[i])
+        ref = images[i].clone()
+        ref[:, t:t + s, l:l + s] = F.interpolate(patch[None], size=(s, s), mode="bilinear",
+                                                 align_corners=False)[0]
+        assert torch.allclose(patched[i], ref, atol=1e-5)
+
+
+def test_apply_patch_is_differentiable_wrt_patch():
+    patch = torch.rand(3, 16, 16, requires_grad=True)
+    pl = Placement(torch.tensor([0.5]), torch.tensor([0.2]), torch.tensor([0.2]))
+    patched, mask = apply_patch(torch.zeros(1, 3, 20, 20), patch, pl)
+    patched.sum().backward()
+    assert patch.grad is not None and patch.grad.abs().sum() > 0
+
+
+def test_sample_placements_reproducible_and_in_range():
+    a = sample_placements(100, generator=torch.Generator().manual_seed(5))
+    b = sample_placements(100, generator=torch.Generator().manual_seed(5))
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+    assert float(a.scale.min()) >= 0.1 and float(a.scale.max()) <= 1.0
+    assert float(a.fy.min()) >= 0 and float(a.fy.max()) < 1
+    with pytest.raises(AttackError):
+        sample_placements(3, scale_range=(0.0, 1.0))
+
+
+def test_paste_in_mask_uses_frame_sized_patch():
+    images = torch.zeros(2, 3, 8, 8)
+    patch = torch.ones(3, 4, 4)
+    mask = torch.zeros(2, 8, 8, dtype=torch.bool)
+    mask[0, 2:5, 3] = True
+    out = paste_in_mask(images, patch, mask)
+    assert float(out[0].sum()) == 3 * 3 and float(out[1].sum()) == 0
+    with pytest.raises(AttackError):
+        paste_in_mask(images, patch, torch.zeros(3, 8, 8))
+
+
+# ---------------------------------------------------------------------------- statistics
+
+
+def _tiny():
+    q = torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]]).view(1, 1, 3, 3)
+    m = torch.zeros(1, 1, 3, 3, dtype=torch.bool)
+    m[0, 0, 0, 0] = m[0, 0, 0, 1] = m[0, 0, 1, 1] = True  # values 1, 2, 5
+    return q, m
+
+
+def test_masked_statistics_hand_computed():
+    q, m = _tiny()
+    assert masked_mean(q, m).item() == pytest.approx(8 / 3)
+    assert masked_var(q, m).item() == pytest.approx(((1 - 8 / 3) ** 2 + (2 - 8 / 3) ** 2 + (5 - 8 / 3) ** 2) / 3)
+    assert masked_min(q, m).item() == 1.0
+    assert masked_max(q, ~m).item() == 9.0
+    empty = torch.zeros_like(m)
+    assert masked_mean(q, empty).item() == 0.0 and masked_min(q, empty).item() == float("inf")
+
+
+def test_normalize_quality():
+    q, _ = _tiny()
+    n = normalize_quality(q)
+    assert n.min().item() == 0.0 and n.max().item() == pytest.approx(1.0, abs=1e-6)
+    assert torch.equal(normalize_quality(q, "none"), q)
+    const = torch.full((1, 1, 2, 2), 3.0)
+    assert torch.isfinite(normalize_quality(const)).all() and normalize_quality(const).abs().max() == 0
+    with pytest.raises(AttackError):
+        normalize_quality(q, "sigmoid")
+
+
+def test_total_variation_hand_computed():
+    p = torch.tensor([[[0.0, 1.0], [1.0, 3.0]]])  # 1×2×2
+    # horizontal |1-0|, |3-1| -> mean 1.5; vertical |1-0|, |3-1| -> mean 1.5
+    assert total_variation(p).item() == pytest.approx(3.0)
+    assert total_variation(p, "reference").item() == pytest.approx((3.0 + 2e-6 + 3.0 + 2e-6) / 4)
+
+
+def test_paper_loss_hand_computed():
+    q, m = _tiny()
+    patch = torch.tensor([[[0.0, 1.0], [1.0, 3.0]]]).expand(3, 2, 2)
+    out = aqp_loss(q, m, patch, quality_norm="none")
+    mean, var = 8 / 3, ((1 - 8 / 3) ** 2 + (2 - 8 / 3) ** 2 + (5 - 8 / 3) ** 2) / 3
+    assert out.quality.item() == pytest.approx(-mean + 0.1 * var)
+    assert out.diff.item() == pytest.approx(abs(1 - 9))
+    assert out.tv.item() == pytest.approx(3.0)
+    assert out.total.item() == pytest.approx(-mean + 0.1 * var + 0.1 * 3.0 + 0.5 * 8)
+    # minmax: q -> (q-1)/8: region {0, 1/8, 4/8}, outside max 1
+    outn = aqp_loss(q, m, patch)
+    mn, vn = 5 / 24, ((0 - 5 / 24) ** 2 + (1 / 8 - 5 / 24) ** 2 + (4 / 8 - 5 / 24) ** 2) / 3
+    assert outn.quality.item() == pytest.approx(-mn + 0.1 * vn, abs=1e-5)
+    assert outn.diff.item() == pytest.approx(1.0, abs=1e-5)
+
+
+def test_reference_loss_hand_computed():
+    q, m = _tiny()
+    patch = torch.tensor([[[0.0, 1.0], [1.0, 3.0]]]).expand(3, 2, 2)
+    out = aqp_loss(q, m, patch, quality_norm="none", variant="reference")
+    zq = torch.tensor([1.0, 2.0, 0, 0, 5.0, 0, 0, 0, 0])
+    full_mean = 8 / 9
+    var = zq.var().item()  # unbiased, over the whole zero-filled map
+    tv = 3 * 2 * (3.0 + 2e-6) / 12  # both TV sums over the 3 channels / numel (12)
+    assert out.quality.item() == pytest.approx(-full_mean + 0.1 * var)
+    assert out.diff.item() == pytest.approx(abs(0 - 9))  # the zero-filled min is 0
+    assert out.total.item() == pytest.approx(-full_mean + 0.1 * var + 0.1 * 9 + 0.5 * max(tv, 0.1))
+
+
+def test_reference_variance_is_detached_paper_variance_is_not():
+    q = torch.rand(2, 1, 6, 6, requires_grad=True)
+    m = torch.zeros(2, 1, 6, 6, dtype=torch.bool)
+    m[:, :, 1:4, 1:4] = True
+    patch = torch.rand(3, 4, 4)
+    # α only changes the paper loss's gradient
+    g = [torch.autograd.grad(aqp_loss(q, m, patch, alpha=a, quality_norm="none").total, q)[0] for a in (0.0, 1.0)]
+    assert not torch.allclose(g[0], g[1])
+    ref = aqp_loss(q, m, patch, variant="reference", quality_norm="none")
+    (gr,) = torch.autograd.grad(ref.total, q)
+    # reference gradient: -1/numel inside the mask from the mean, plus L_d's push on the outside max only
+    inside = gr[m.expand_as(gr)]
+    assert torch.allclose(inside, torch.full_like(inside, -1 / (2 * 36)))
+
+
+def test_loss_whole_image_patch_has_zero_diff_not_inf():
+    q = torch.rand(1, 1, 4, 4)
+    m = torch.ones(1, 1, 4, 4, dtype=torch.bool)
+    out = aqp_loss(q, m, torch.rand(3, 4, 4))
+    assert torch.isfinite(out.total) and out.diff.item() == 0.0
+
+
+def test_loss_gradient_reaches_patch_through_placement():
+    patch = torch.rand(3, 8, 8, requires_grad=True)
+    images = torch.rand(2, 3, 12, 12)
+    pl = Placement(torch.tensor([0.5, 1.0]), torch.tensor([0.1, 0.0]), torch.tensor([0.5, 0.0]))
+    patched, mask = apply_patch(images, patch, pl)
+    quality = patched.mean(1, keepdim=True)  # a stand-in "model"
+    aqp_loss(quality, mask, patch).total.backward()
+    assert patch.grad is not None and torch.isfinite(patch.grad).all() and patch.grad.abs().sum() > 0
+
+
+def test_ring_term_band_and_constant_range():
+    m = torch.zeros(1, 1, 9, 9, dtype=torch.bool)
+    m[0, 0, 4, 4] = True
+    band = ring_masks(m, 1)
+    assert band.sum().item() == 8 and not bool((band & m).any())
+    # the band holds the image maximum: the ring gradient must still be non-zero (range held constant)
+    q = torch.zeros(1, 1, 9, 9)
+    q[0, 0, 3, 3] = 2.0
+    q.requires_grad_(True)
+    out = aqp_loss(q, m, torch.rand(3, 4, 4), ring_weight=1.0, ring_px=1, alpha=0, beta=0, gamma=0)
+    assert out.ring.item() == pytest.approx(1.0, abs=1e-5)
+    (g,) = torch.autograd.grad(out.total - out.quality, q)
+    assert g[0, 0, 3, 3].item() > 0
+    with pytest.raises(AttackError):
+        ring_masks(m, 0)
+
+
+def test_loss_argument_errors():
+    q, m = _tiny()
+    with pytest.raises(AttackError, match="variant"):
+        aqp_loss(q, m, torch.rand(3, 2, 2), variant="other")
+    with pytest.raises(AttackError, match="quality"):
+        aqp_loss(q[0], m, torch.rand(3, 2, 2))
