@@ -76,8 +76,6 @@ class GraspModel(nn.Module):
 
     #: overridden by subclasses whose arithmetic needs it (GG-CNN: 12)
     size_multiple: int = 1
-    #: the loss the training script uses unless told otherwise (SPEC §9: smooth L1 for all)
-    default_loss: str = "smooth_l1"
 
     def __init__(self, in_channels: int = 3, input_size: int = 224):
         super().__init__()
