@@ -1,0 +1,482 @@
+"""Training a grasp network of the zoo: one loop for CPU, one GPU and DistributedDataParallel.
+
+The defaults are the paper's setup (Section IV-A): Adam with a fixed learning
+rate of 1e-3, batch 8, 50 epochs, random zoom and rotation except on
+Jacquard, 224×224 inputs (300 for GG-CNN/GG-CNN2), image-wise 90/10 split
+after a seeded shuffle, O-ACC on the held-out 10 % after every epoch.
+
+A run folder holds ``config.yaml`` (the resolved config), ``metrics.csv`` (one
+row per epoch), ``best.pt`` (highest held-out O-ACC) and ``last.pt``. ``last.pt``
+is rewritten every ``checkpoint_every`` optimiser steps and at each epoch end,
+with the optimiser and RNG states, the epoch, the step inside the epoch and
+the metrics history, so a killed run resumed with ``resume=True`` continues
+from the same sampler position and ends with the same number of optimiser
+steps as an uninterrupted one. Every file is written atomically.
+
+Under ``torchrun`` (``WORLD_SIZE`` > 1) the loop uses DistributedDataParallel
+(NCCL on CUDA, gloo on CPU), each rank reads its own share of every batch
+position, metrics are reduced across ranks and only rank 0 writes files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Literal
+
+import numpy as np
+import torch
+import torch.distributed as torch_dist
+from torch import Tensor, nn
+from torch.utils.data import DataLoader, Sampler, Subset
+
+from .config import config_to_yaml
+from .errors import CheckpointError, ConfigError
+from .fileio import atomic_write_text, write_csv
+
+LossKind = Literal["smooth_l1", "mse"]
+
+
+def _f(default: Any, help: str, **kw: Any) -> Any:
+    return field(default=default, metadata={"help": help, **kw})
+
+
+@dataclass
+class TrainConfig:
+    """Everything ``qfaap train-model`` needs; every field is a YAML key and a ``--flag``."""
+
+    dataset: Literal["cornell", "jacquard", "ocid"] = _f("cornell", "dataset format")
+    root: str | None = _f(None, "dataset root folder")
+    model: str = _f("grconvnet", "network of the zoo (qfaap.models.list_models())")
+    modality: Literal["rgb", "depth", "rgbd"] = _f("rgb", "network input")
+    input_size: int | None = _f(None, "crop side in pixels (default: 300 for ggcnn/ggcnn2, 224 otherwise)")
+    channel_size: int | None = _f(None, "base width of the configurable CNNs (default 32)")
+    dropout: float | None = _f(None, "per-head dropout probability (grconvnet, fcgnet, se_resunet)")
+    loss: LossKind = _f("smooth_l1", "smooth_l1 (paper, all models) or mse (the reference's TF-Grasp)")
+    epochs: int = _f(50, "number of epochs")
+    batch_size: int = _f(8, "batch size per process")
+    batches_per_epoch: int | None = _f(None, "optimiser steps per epoch (default: one pass over the training split)")
+    lr: float = _f(1e-3, "Adam learning rate (fixed)")
+    weight_decay: float = _f(0.0, "Adam weight decay")
+    augment: bool | None = _f(None, "random zoom and rotation (default: on, off for jacquard)")
+    split_mode: Literal["image", "object", "official"] = _f("image", "held-out split: image-wise, object-wise, official")
+    split_ratio: float = _f(0.9, "training fraction of the split")
+    split_seed: int = _f(123, "seed of the split shuffle (123 as the reference)")
+    seed: int = _f(0, "seed of weights, sampling order and augmentation")
+    num_workers: int = _f(2, "data-loading worker processes")
+    device: str = _f("auto", "auto, cpu, cuda or cuda:N")
+    channels_last: bool = _f(True, "channels_last memory format for the CNNs")
+    checkpoint_every: int = _f(100, "write last.pt every N optimiser steps (0: at epoch ends only)")
+    eval_batch_size: int | None = _f(None, "batch size of the O-ACC pass (default: batch_size)")
+    max_eval_samples: int | None = _f(None, "score at most N held-out images per epoch (default: all)")
+    progress: bool = _f(True, "show a progress bar")
+    out: str | None = _f(None, "run folder (default: runs/train/<model>_<dataset>-<time>)")
+
+
+def resolved_augment(cfg: TrainConfig) -> bool:
+    """The paper augments every dataset but Jacquard."""
+    return cfg.dataset != "jacquard" if cfg.augment is None else cfg.augment
+
+
+def validate_config(cfg: TrainConfig) -> None:
+    from .models import is_model, list_models
+
+    if not is_model(cfg.model):
+        raise ConfigError(f"unknown model {cfg.model!r}; known models: {', '.join(list_models())}")
+    if cfg.root is None:
+        raise ConfigError("no dataset root: set root in the config or pass --root PATH")
+    for name in ("epochs", "batch_size"):
+        if getattr(cfg, name) < 1:
+            raise ConfigError(f"{name} must be at least 1, got {getattr(cfg, name)}")
+    for name in ("batches_per_epoch", "eval_batch_size", "max_eval_samples"):
+        value = getattr(cfg, name)
+        if value is not None and value < 1:
+            raise ConfigError(f"{name} must be at least 1 when set, got {value}")
+    if cfg.num_workers < 0 or cfg.checkpoint_every < 0:
+        raise ConfigError("num_workers and checkpoint_every must not be negative")
+    if not cfg.lr > 0:
+        raise ConfigError(f"lr must be positive, got {cfg.lr}")
+
+
+# --------------------------------------------------------------------------- distributed
+
+
+@dataclass(frozen=True)
+class DistContext:
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.world_size > 1
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def setup_distributed(device_name: str | None) -> tuple[DistContext, torch.device]:
+    """Join the process group torchrun describes (if any) and pick this rank's device."""
+    from .device import resolve_device
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    device = resolve_device(device_name)
+    if world <= 1:
+        return DistContext(), device
+    rank, local = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", "0"))
+    if device.type == "cuda":
+        device = torch.device("cuda", local)
+        torch.cuda.set_device(device)
+    if not torch_dist.is_initialized():
+        torch_dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    return DistContext(rank, world, local), device
+
+
+def _all_reduce_sum(values: list[float], ctx: DistContext, device: torch.device) -> list[float]:
+    if not ctx.enabled:
+        return values
+    t = torch.tensor(values, dtype=torch.float64, device=device)
+    torch_dist.all_reduce(t)
+    return t.tolist()
+
+
+def _broadcast_object(obj: Any, ctx: DistContext) -> Any:
+    if not ctx.enabled:
+        return obj
+    box = [obj]
+    torch_dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def _barrier(ctx: DistContext) -> None:
+    if ctx.enabled:
+        torch_dist.barrier()
+
+
+# --------------------------------------------------------------------------- sampling
+
+
+class ResumableDistributedSampler(Sampler[int]):
+    """A distributed sampler with an epoch length in batches and a start position.
+
+    Epoch ``e`` draws a global order from ``seed`` and ``e`` alone (successive
+    permutations of the dataset, as many as ``steps`` batches of
+    ``batch_size × world_size`` need), so every rank and every resumed run
+    sees the same order. Global batch ``j`` gives rank ``r`` the slice
+    ``[r·B, (r+1)·B)`` of its ``B·world_size`` indices. ``set_epoch(e, start)``
+    skips the first ``start`` batches, which is how a resumed run continues
+    mid-epoch.
+    """
+
+    def __init__(self, n: int, batch_size: int, steps: int, *, seed: int = 0, rank: int = 0,
+                 world_size: int = 1):
+        if n < 1:
+            raise ValueError("cannot sample from an empty dataset")
+        self.n, self.batch_size, self.steps = n, batch_size, steps
+        self.seed, self.rank, self.world_size = seed, rank, world_size
+        self.epoch, self.start = 0, 0
+
+    def set_epoch(self, epoch: int, start_step: int = 0) -> None:
+        if not 0 <= start_step <= self.steps:
+            raise ValueError(f"start step {start_step} outside the epoch's {self.steps} steps")
+        self.epoch, self.start = epoch, start_step
+
+    def global_order(self) -> Tensor:
+        need = self.steps * self.batch_size * self.world_size
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        perms = [torch.randperm(self.n, generator=g) for _ in range(math.ceil(need / self.n))]
+        return torch.cat(perms)[:need]
+
+    def __iter__(self) -> Iterator[int]:
+        b, w = self.batch_size, self.world_size
+        order = self.global_order().view(self.steps, w, b)[self.start:, self.rank]
+        return iter(order.reshape(-1).tolist())
+
+    def __len__(self) -> int:
+        return (self.steps - self.start) * self.batch_size
+
+
+# --------------------------------------------------------------------------- RNG state
+
+
+def rng_state() -> dict[str, Any]:
+    """Torch, CUDA, NumPy and Python RNG states as plain data (loadable with weights_only)."""
+    np_state = np.random.get_state()
+    state: dict[str, Any] = {
+        "torch": torch.get_rng_state(),
+        "numpy": [np_state[0], torch.from_numpy(np_state[1].astype(np.int64)), int(np_state[2]),
+                  int(np_state[3]), float(np_state[4])],
+        "python": random.getstate(),
+    }
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    kind, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@torch.inference_mode()
+def evaluate(model: nn.Module, loader: DataLoader, device: torch.device, *, loss: str = "smooth_l1",
+             ctx: DistContext = DistContext(), channels_last: bool = False) -> dict[str, float]:
+    """Held-out loss and O-ACC (top-1 grasp, IoU > 0.25 and angle within 30°), reduced across ranks."""
+    from .grasp import decode_grasps
+    from .metrics import grasp_success
+    from .models.base import compute_loss
+
+    was_training = model.training
+    model.eval()
+    hits = count = loss_sum = 0.0
+    for batch in loader:
+        rgb, depth, target = _to_device(batch, device, channels_last)
+        maps = model(rgb, depth)
+        loss_sum += float(compute_loss(maps, target, loss)["loss"]) * rgb.shape[0]
+        width_scale = rgb.shape[-1] / 2
+        grasps = decode_grasps(*maps, width_scale=width_scale, k=1)
+        for pred, gt in zip(grasps, batch["rects"]):
+            hits += grasp_success(pred, gt.numpy())
+            count += 1
+    model.train(was_training)
+    hits, count, loss_sum = _all_reduce_sum([hits, count, loss_sum], ctx, device)
+    if count == 0:
+        raise ConfigError("the held-out split gave no images to score")
+    return {"o_acc": hits / count, "val_loss": loss_sum / count, "val_images": int(count)}
+
+
+def _to_device(batch: dict[str, Any], device: torch.device, channels_last: bool) -> tuple[Tensor, Tensor, Tensor]:
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    nb = device.type == "cuda"
+    rgb = batch["rgb"].to(device, non_blocking=nb).contiguous(memory_format=fmt)
+    depth = batch["depth"].to(device, non_blocking=nb).contiguous(memory_format=fmt)
+    target = batch["target"].to(device, non_blocking=nb)
+    return rgb, depth, target
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+@dataclass
+class TrainState:
+    """Where a run is: completed epochs, steps done in the current epoch, optimiser steps in all."""
+
+    epoch: int = 0
+    step_in_epoch: int = 0
+    global_step: int = 0
+    best_o_acc: float = -1.0
+    best_epoch: int = -1
+    history: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    #: running loss sums (total, then each term) and step count of the current epoch, so a resumed
+    #: epoch reports the loss of all its steps
+    epoch_sums: list[float] = dataclasses.field(default_factory=list)
+    epoch_steps: int = 0
+
+
+def default_run_dir(cfg: TrainConfig) -> Path:
+    return Path("runs") / "train" / f"{cfg.model}_{cfg.dataset}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _build_data(cfg: TrainConfig, input_size: int, ctx: DistContext, device: torch.device):
+    from .data import build_dataset, collate_grasp_batch
+
+    common = dict(modality=cfg.modality, input_size=input_size, split_mode=cfg.split_mode,
+                  split_ratio=cfg.split_ratio, seed=cfg.split_seed)
+    train_ds = build_dataset(cfg.dataset, cfg.root, split="train", augment=resolved_augment(cfg), **common)
+    val_ds = build_dataset(cfg.dataset, cfg.root, split="val", augment=False, **common)
+    steps = cfg.batches_per_epoch or max(1, len(train_ds) // (cfg.batch_size * ctx.world_size))
+    sampler = ResumableDistributedSampler(len(train_ds), cfg.batch_size, steps, seed=cfg.seed,
+                                          rank=ctx.rank, world_size=ctx.world_size)
+    workers = dict(num_workers=cfg.num_workers, persistent_workers=cfg.num_workers > 0,
+                   pin_memory=device.type == "cuda", collate_fn=collate_grasp_batch)
+    train_loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=sampler, drop_last=False,
+                              generator=torch.Generator().manual_seed(cfg.seed + 7919 * ctx.rank), **workers)
+    n_val = len(val_ds) if cfg.max_eval_samples is None else min(len(val_ds), cfg.max_eval_samples)
+    val_part = Subset(val_ds, list(range(ctx.rank, n_val, ctx.world_size)))  # each rank scores its share
+    val_loader = DataLoader(val_part, batch_size=cfg.eval_batch_size or cfg.batch_size, shuffle=False, **workers)
+    return train_ds, val_ds, sampler, train_loader, val_loader
+
+
+def _checkpoint_extra(cfg: TrainConfig, state: TrainState, optimizer: torch.optim.Optimizer,
+                      steps_per_epoch: int) -> dict[str, Any]:
+    return {
+        "train_config": dataclasses.asdict(cfg),
+        "optimizer": optimizer.state_dict(),
+        "trainer": {**dataclasses.asdict(state), "steps_per_epoch": steps_per_epoch},
+        "rng": rng_state(),
+    }
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Train ``cfg.model`` on ``cfg.dataset``; returns a summary (run folder, steps, metrics).
+
+    With ``resume=True`` the run continues from ``<out>/last.pt``: model,
+    optimiser, RNG, epoch and position inside the epoch. Without it, a run
+    folder that already holds a ``last.pt`` is refused (so a finished run is
+    never overwritten by accident).
+    """
+    from .models import create_model, save_checkpoint
+    from .models.checkpoint import read_checkpoint
+
+    validate_config(cfg)
+    ctx, device = setup_distributed(cfg.device)
+    say = (log or (lambda msg: None)) if ctx.is_main else (lambda msg: None)
+
+    if resume and cfg.out is None:
+        raise ConfigError("--resume needs the run folder: pass --out RUN_DIR (the folder holding last.pt)")
+    run_dir = Path(cfg.out) if cfg.out is not None else _broadcast_object(default_run_dir(cfg), ctx)
+    last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
+    if resume and not last_path.is_file():
+        raise CheckpointError(f"cannot resume: {last_path} does not exist")
+    if not resume and last_path.exists():
+        raise ConfigError(f"{run_dir} already holds a run (last.pt); pass --resume to continue it or choose "
+                          "another --out")
+
+    seed_everything(cfg.seed)  # the same initial weights on every rank
+    model = create_model(cfg.model, modality=cfg.modality, input_size=cfg.input_size,
+                         channel_size=cfg.channel_size, dropout=cfg.dropout)
+    input_size = model.input_size
+    if input_size % model.size_multiple:
+        raise ConfigError(f"{cfg.model} needs an input size that is a multiple of {model.size_multiple}, "
+                          f"got {input_size}")
+    train_ds, val_ds, sampler, train_loader, val_loader = _build_data(cfg, input_size, ctx, device)
+    steps_per_epoch = sampler.steps
+
+    model.to(device)
+    use_cl = cfg.channels_last and model.size_multiple != 32  # TF-Grasp works on tokens
+    if use_cl:
+        model.to(memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    state = TrainState()
+
+    if resume:
+        data = read_checkpoint(last_path, map_location=device)
+        trainer = data.get("trainer")
+        if not isinstance(trainer, dict) or "optimizer" not in data:
+            raise CheckpointError(f"{last_path} is not a training checkpoint (no trainer/optimizer state)")
+        if data["model_name"] != cfg.model or data["modality"] != cfg.modality:
+            raise ConfigError(f"{last_path} trained {data['model_name']} ({data['modality']}), "
+                              f"but the config asks for {cfg.model} ({cfg.modality})")
+        if trainer.get("steps_per_epoch") != steps_per_epoch:
+            raise ConfigError(f"{last_path} has {trainer.get('steps_per_epoch')} steps per epoch, this config "
+                              f"{steps_per_epoch}: resume with the same dataset, batch size and world size")
+        model.load_state_dict(data["state_dict"])
+        optimizer.load_state_dict(data["optimizer"])
+        state = TrainState(**{f.name: trainer[f.name] for f in dataclasses.fields(TrainState)})
+        if ctx.is_main:
+            set_rng_state(data["rng"])
+        else:
+            seed_everything(cfg.seed + 10_007 * ctx.rank + state.global_step)
+        if best_path.is_file():  # best.pt may be newer than last.pt if a kill fell between the two writes
+            best = read_checkpoint(best_path).get("metrics", {})
+            if best.get("o_acc", -1.0) > state.best_o_acc:
+                state.best_o_acc, state.best_epoch = float(best["o_acc"]), int(best.get("epoch", -1))
+        say(f"resuming {run_dir} at epoch {state.epoch + 1}, step {state.step_in_epoch}/{steps_per_epoch} "
+            f"({state.global_step} optimiser steps done)")
+    elif ctx.enabled:
+        torch.manual_seed(cfg.seed + 10_007 * ctx.rank)  # distinct dropout/augmentation streams per rank
+
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
+        if state.history or resume:
+            write_csv(run_dir / "metrics.csv", state.history)  # drop rows newer than last.pt
+    _barrier(ctx)
+
+    net: nn.Module = model
+    if ctx.enabled:
+        net = nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    def save_last() -> None:
+        if ctx.is_main:
+            save_checkpoint(last_path, model, metrics=state.history[-1] if state.history else {},
+                            **_checkpoint_extra(cfg, state, optimizer, steps_per_epoch))
+
+    say(f"training {cfg.model} ({cfg.modality}, {input_size}px) on {cfg.dataset}: {len(train_ds)} train / "
+        f"{len(val_ds)} held-out images, {steps_per_epoch} steps × {cfg.epochs} epochs, "
+        f"batch {cfg.batch_size}×{ctx.world_size}, {device}; run folder {run_dir}")
+    from tqdm.auto import tqdm
+
+    from .models.base import LOSS_TERMS, compute_loss
+
+    while state.epoch < cfg.epochs:
+        epoch = state.epoch
+        sampler.set_epoch(epoch, state.step_in_epoch)
+        net.train()
+        t0 = time.perf_counter()
+        sums = torch.zeros(len(LOSS_TERMS) + 1, dtype=torch.float64, device=device)
+        n_steps = 0
+        if state.epoch_steps and ctx.is_main:  # resumed mid-epoch: the steps before the kill count too
+            sums += torch.tensor(state.epoch_sums, dtype=torch.float64, device=device)
+            n_steps = state.epoch_steps
+        bar = tqdm(total=steps_per_epoch, initial=state.step_in_epoch, desc=f"epoch {epoch + 1}/{cfg.epochs}",
+                   disable=not (ctx.is_main and cfg.progress), dynamic_ncols=True, leave=False)
+        for batch in train_loader:
+            rgb, depth, target = _to_device(batch, device, use_cl)
+            losses = compute_loss(net(rgb, depth), target, cfg.loss)
+            optimizer.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            optimizer.step()
+            sums += torch.stack([losses["loss"].detach()] + [losses[k].detach() for k in LOSS_TERMS]).double()
+            n_steps += 1
+            state.step_in_epoch += 1
+            state.global_step += 1
+            bar.update(1)
+            if ctx.is_main and cfg.progress and n_steps % 10 == 0:
+                bar.set_postfix(loss=f"{float(sums[0]) / n_steps:.4f}")
+            if cfg.checkpoint_every and state.global_step % cfg.checkpoint_every == 0:
+                state.epoch_sums, state.epoch_steps = sums.tolist(), n_steps
+                save_last()
+        bar.close()
+        # epoch end: reduce the training loss, score the held-out split, then write best, last, metrics
+        totals = _all_reduce_sum(sums.tolist() + [float(n_steps)], ctx, device)
+        denom = max(totals[-1], 1.0)
+        scores = evaluate(model, val_loader, device, loss=cfg.loss, ctx=ctx, channels_last=use_cl)
+        row = {"epoch": epoch + 1, "step": state.global_step, "train_loss": totals[0] / denom,
+               **{f"train_{k}": totals[1 + i] / denom for i, k in enumerate(LOSS_TERMS)},
+               **scores, "lr": optimizer.param_groups[0]["lr"], "seconds": round(time.perf_counter() - t0, 2)}
+        state.epoch, state.step_in_epoch = epoch + 1, 0
+        state.epoch_sums, state.epoch_steps = [], 0
+        state.history.append(row)
+        if scores["o_acc"] > state.best_o_acc:
+            state.best_o_acc, state.best_epoch = scores["o_acc"], epoch + 1
+            if ctx.is_main:
+                save_checkpoint(best_path, model, metrics=row, **_checkpoint_extra(cfg, state, optimizer,
+                                                                                  steps_per_epoch))
+        save_last()
+        if ctx.is_main:
+            write_csv(run_dir / "metrics.csv", state.history)
+        say(f"epoch {epoch + 1}/{cfg.epochs}: train loss {row['train_loss']:.4f}, val loss {row['val_loss']:.4f}, "
+            f"O-ACC {row['o_acc']:.3f} ({row['val_images']} images), {row['seconds']:.1f} s")
+        _barrier(ctx)
+
+    summary = {"run_dir": str(run_dir), "global_step": state.global_step, "epochs": state.epoch,
+               "best_o_acc": state.best_o_acc, "best_epoch": state.best_epoch,
+               "last": state.history[-1] if state.history else {}}
+    return summary
+
+
+def cleanup_distributed() -> None:
+    if torch_dist.is_available() and torch_dist.is_initialized():
+        torch_dist.destroy_process_group()
