@@ -22,6 +22,7 @@ from torch.utils.data import Dataset
 from ..errors import ConfigError, DatasetError
 from ..grasp import draw_label_maps, rects_to_corners, rotate_rects
 from . import splits
+from .io import inpaint_depth, read_depth
 
 MODALITIES = ("rgb", "depth", "rgbd")
 
@@ -114,6 +115,19 @@ class GraspDataset(Dataset):
 
     def official_split(self, split: str) -> list[Any]:
         raise ConfigError(f"{self.name} has no official split files; use split_mode image or object")
+
+    def load_depth(self, path: Path | None, rgb: np.ndarray, *, need_depth: bool, scale: float = 1.0,
+                   missing_hint: str = "") -> np.ndarray | None:
+        """Depth in metres with holes inpainted; None when absent and not needed."""
+        if path is None or not path.exists():
+            if need_depth:
+                raise DatasetError(f"depth image not found: {path}{missing_hint}")
+            return None
+        depth = inpaint_depth(read_depth(path, scale=scale))
+        if depth.shape != rgb.shape[:2]:
+            raise DatasetError(f"depth {path} is {depth.shape[1]}x{depth.shape[0]} but its RGB image is "
+                               f"{rgb.shape[1]}x{rgb.shape[0]}")
+        return depth
 
     # ---- the shared pipeline ------------------------------------------------------------------
 

@@ -18,7 +18,7 @@ from ..errors import DatasetError
 from ..fileio import atomic_imwrite, atomic_write_text
 from ..grasp import rects_to_corners
 from .base import GraspDataset, RawSample
-from .io import inpaint_depth, read_corner_rects, read_depth, read_rgb
+from .io import read_corner_rects, read_rgb, write_corner_rects
 
 _ID = re.compile(r"^pcd(\d{4})(cpos\.txt|r\.png|d\.tiff)$")
 
@@ -58,14 +58,9 @@ class CornellDataset(GraspDataset):
 
     def load_raw(self, entry: CornellEntry, *, need_depth: bool) -> RawSample:
         rgb = read_rgb(entry.rgb)
-        depth = None
-        if entry.depth is not None:
-            depth = inpaint_depth(read_depth(entry.depth))
-        elif need_depth:
-            raise DatasetError(f"Cornell depth pcd{entry.id}d.tiff is missing under {self.root}; "
-                               f"run `qfaap prepare-cornell {self.root}` first")
-        if depth is not None and depth.shape != rgb.shape[:2]:
-            raise DatasetError(f"depth {entry.depth} is {depth.shape}, RGB {entry.rgb} is {rgb.shape[:2]}")
+        depth = self.load_depth(entry.depth or entry.rgb.with_name(f"pcd{entry.id}d.tiff"), rgb,
+                                need_depth=need_depth,
+                                missing_hint=f"; run `qfaap prepare-cornell {self.root}` first")
         return RawSample(rgb, depth, read_corner_rects(entry.grasps), f"pcd{entry.id}")
 
 
@@ -90,7 +85,5 @@ def write_cornell_sample(root: str | Path, sample_id: int, rgb: np.ndarray, dept
     atomic_imwrite(paths["rgb"], np.asarray(rgb, np.uint8))
     if depth is not None:
         atomic_imwrite(paths["depth"], np.asarray(depth, np.float32), rgb=False)
-    from .io import write_corner_rects
-
     atomic_write_text(paths["grasps"], write_corner_rects(rects_to_corners(rects)))
     return paths

@@ -16,14 +16,19 @@ from ..errors import DatasetError
 from ..grasp import rects_from_corners
 
 
+def _imread(path: Path, kind: str) -> np.ndarray:
+    if not path.is_file():
+        raise DatasetError(f"{kind} not found: {path}")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DatasetError(f"cannot read {kind} (corrupt or unsupported format): {path}")
+    return img
+
+
 def read_rgb(path: str | Path) -> np.ndarray:
     """An 8-bit image as ``H x W x 3`` RGB uint8."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"image not found: {path}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DatasetError(f"cannot read image (corrupt or unsupported format): {path}")
+    img = _imread(path, "image")
     if img.dtype != np.uint8:
         raise DatasetError(f"expected an 8-bit image, got {img.dtype}: {path}")
     if img.ndim == 2:
@@ -43,11 +48,7 @@ def read_depth(path: str | Path, *, scale: float = 1.0) -> np.ndarray:
     left as they are (0, -1 or NaN); :func:`inpaint_depth` fills them.
     """
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"depth image not found: {path}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DatasetError(f"cannot read depth image (corrupt or unsupported format): {path}")
+    img = _imread(path, "depth image")
     if img.ndim == 3:
         if img.shape[2] != 1 and not np.allclose(img[..., 0], img[..., -1]):
             raise DatasetError(f"depth image must have one channel, got {img.shape[2]}: {path}")

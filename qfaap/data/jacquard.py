@@ -11,9 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from ..errors import ConfigError, DatasetError
+from ..errors import ConfigError
 from .base import GraspDataset, RawSample
-from .io import inpaint_depth, read_depth, read_jacquard_rects, read_rgb
+from .io import read_jacquard_rects, read_rgb
 
 SUFFIX = "_grasps.txt"
 DEPTH_KINDS = ("perfect", "stereo")
@@ -52,10 +52,5 @@ class JacquardDataset(GraspDataset):
 
     def load_raw(self, entry: JacquardEntry, *, need_depth: bool) -> RawSample:
         rgb = read_rgb(entry.path("_RGB.png"))
-        depth = None
-        depth_path = entry.path(f"_{self.depth_kind}_depth.tiff")
-        if need_depth or depth_path.exists():
-            depth = inpaint_depth(read_depth(depth_path))
-            if depth.shape != rgb.shape[:2]:
-                raise DatasetError(f"depth {depth_path} is {depth.shape}, RGB is {rgb.shape[:2]}")
+        depth = self.load_depth(entry.path(f"_{self.depth_kind}_depth.tiff"), rgb, need_depth=need_depth)
         return RawSample(rgb, depth, read_jacquard_rects(entry.path(SUFFIX)), entry.stem)

@@ -17,7 +17,7 @@ from ..errors import DatasetError
 from ..fileio import atomic_imwrite, atomic_write_text
 from ..grasp import rects_to_corners
 from .base import GraspDataset, RawSample
-from .io import inpaint_depth, read_corner_rects, read_depth, read_rgb, write_corner_rects
+from .io import read_corner_rects, read_rgb, write_corner_rects
 
 OFFICIAL = {"train": ["training_0"], "val": ["validation_0"], "all": ["training_0", "validation_0"]}
 
@@ -73,11 +73,7 @@ class OcidDataset(GraspDataset):
 
     def load_raw(self, entry: OcidEntry, *, need_depth: bool) -> RawSample:
         rgb = read_rgb(entry.path("rgb"))
-        depth = None
-        if need_depth or entry.path("depth").exists():
-            depth = inpaint_depth(read_depth(entry.path("depth"), scale=1e-3))
-            if depth.shape != rgb.shape[:2]:
-                raise DatasetError(f"depth {entry.path('depth')} is {depth.shape}, RGB is {rgb.shape[:2]}")
+        depth = self.load_depth(entry.path("depth"), rgb, need_depth=need_depth, scale=1e-3)
         return RawSample(rgb, depth, read_corner_rects(entry.path("grasps")), f"{entry.seq}/{entry.stem}")
 
 
