@@ -339,3 +339,53 @@ def init_patch(side: int, *, generator: torch.Generator | None = None,
     gen_device = generator.device if generator is not None else torch.device("cpu")
     p = torch.rand(3, side, side, generator=generator, device=gen_device)
     return p.to(device) if device is not None else p
+
+
+# --------------------------------------------------------------------------- files
+
+PATCH_FORMAT = "qfaap-aqp/1"
+
+
+def patch_to_uint8(patch: Tensor):
+    """3×S×S in [0, 1] → S×S×3 uint8 RGB (what the PNG stores)."""
+    return (patch.detach().clamp(0, 1) * 255).round().to(torch.uint8).permute(1, 2, 0).cpu().numpy()
+
+
+def save_patch(stem, patch: Tensor, **meta) -> tuple:
+    """Write ``stem.png`` (lossless 8-bit RGB) and ``stem.pt`` (float tensor + ``meta``), atomically."""
+    from pathlib import Path
+
+    from .fileio import atomic_imwrite, atomic_torch_save
+
+    stem = Path(stem)
+    png = atomic_imwrite(stem.with_suffix(".png"), patch_to_uint8(patch), rgb=True)
+    pt = atomic_torch_save({"format": PATCH_FORMAT, "patch": patch.detach().float().cpu().clone(), **meta},
+                           stem.with_suffix(".pt"))
+    return png, pt
+
+
+def load_patch(path, device: torch.device | str | None = None) -> Tensor:
+    """Read a patch from a PNG/JPEG (8-bit RGB; alpha dropped) or a ``save_patch`` ``.pt`` file: 3×S×S."""
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise AttackError(f"patch file not found: {path}")
+    if path.suffix == ".pt":
+        try:
+            obj = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # truncated or foreign file
+            raise AttackError(f"cannot read patch tensor {path}: {exc}") from None
+        patch = obj.get("patch") if isinstance(obj, dict) else obj
+        if not isinstance(patch, Tensor):
+            raise AttackError(f"{path} holds no patch tensor")
+    else:
+        import cv2
+
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise AttackError(f"cannot read patch image {path}")
+        patch = torch.from_numpy(cv2.cvtColor(img, cv2.COLOR_BGR2RGB)).permute(2, 0, 1).float() / 255.0
+    if patch.dim() != 3 or patch.shape[0] != 3 or patch.shape[1] != patch.shape[2]:
+        raise AttackError(f"{path}: a patch must be square RGB, got shape {tuple(patch.shape)}")
+    return patch.float().clamp(0, 1).to(device) if device is not None else patch.float().clamp(0, 1)

@@ -253,3 +253,41 @@ def hand_masks(
     dev = boxes.device if boxes is not None else None
     return render_hand_masks(sample_hand_params(n, generator=generator, device=dev, **sample_kw),
                              boxes, height, width)
+
+
+# --------------------------------------------------------------------------- one entry point for both shapes
+
+MASK_SHAPES = ("square", "hand")
+
+
+def draw_placements(kind: str, n: int, *, generator: torch.Generator | None = None,
+                    scale_range: tuple[float, float] = (0.1, 1.0),
+                    device: torch.device | str | None = None):
+    """A table of ``n`` random placements: squares (:class:`~qfaap.aqp.Placement`) or hands (:class:`HandParams`)."""
+    from .aqp import sample_placements
+
+    if kind == "square":
+        return sample_placements(n, scale_range=scale_range, generator=generator, device=device)
+    if kind == "hand":
+        return sample_hand_params(n, generator=generator, device=device)
+    raise AttackError(f"mask shape must be one of {', '.join(MASK_SHAPES)}, got {kind!r}")
+
+
+def place_patch(images: Tensor, patch: Tensor, rows, rects: Sequence[Tensor] | None = None
+                ) -> tuple[Tensor, Tensor]:
+    """Paste ``patch`` per placement ``rows`` (one per image): ``(patched, mask)``.
+
+    Squares: the patch scaled and placed (:func:`~qfaap.aqp.apply_patch`).
+    Hands: a silhouette touching the image's grasp rectangles (``rects``, as
+    collated; None places it freely), filled with the frame-sized patch as the
+    policy does at run time (:func:`~qfaap.aqp.paste_in_mask`).
+    """
+    from .aqp import Placement, apply_patch, paste_in_mask
+
+    if isinstance(rows, Placement):
+        return apply_patch(images, patch, rows)
+    if isinstance(rows, HandParams):
+        boxes = rect_boxes(rects, device=images.device) if rects is not None else None
+        mask = render_hand_masks(rows.to(images.device), boxes, images.shape[-2], images.shape[-1])
+        return paste_in_mask(images, patch, mask), mask
+    raise AttackError(f"placement rows must be a Placement or HandParams, got {type(rows).__name__}")

@@ -1,0 +1,277 @@
+"""Pieces shared by ``qfaap optimize-aqp`` and ``qfaap eval``.
+
+Loading the frozen model for an attack, building the held-out split with a
+fixed table of placements, the scoring pass over a test set (Q-ACC,
+Q-ACC-raw, O-ACC, speed per image for each method), and the torchrun
+process-group helpers.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import torch
+from torch import Tensor
+
+from ..errors import CheckpointError, ConfigError
+
+# ----------------------------------------------------------------------------- distributed
+
+
+@dataclass
+class DistInfo:
+    rank: int = 0
+    world: int = 1
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device_name: str | None) -> DistInfo:
+    """One process per device under torchrun (``WORLD_SIZE`` > 1), else a single process.
+
+    CUDA ranks take ``cuda:LOCAL_RANK`` and NCCL; CPU ranks use gloo.
+    """
+    from ..device import resolve_device
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    device = resolve_device(device_name)
+    if world <= 1:
+        return DistInfo(0, 1, device)
+    import torch.distributed as dist
+
+    rank = int(os.environ.get("RANK", "0"))
+    if device.type == "cuda":
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+        torch.cuda.set_device(device)
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return DistInfo(rank, world, device)
+
+
+def all_reduce_sum(t: Tensor, dist_info: DistInfo) -> Tensor:
+    if dist_info.world > 1:
+        import torch.distributed as dist
+
+        dist.all_reduce(t, op=dist.ReduceOp.SUM)
+    return t
+
+
+def shutdown_distributed(dist_info: DistInfo) -> None:
+    if dist_info.world > 1:
+        import torch.distributed as dist
+
+        if dist.is_initialized():
+            dist.destroy_process_group()
+
+
+# ----------------------------------------------------------------------------- model and data
+
+
+def load_attack_model(checkpoint: str, device: torch.device, *, channels_last: bool = True):
+    """The checkpoint's model, frozen-ready in eval mode on ``device`` (NHWC on CPU when asked)."""
+    from ..models.checkpoint import load_checkpoint
+
+    if not checkpoint:
+        raise ConfigError("--checkpoint MODEL.pt is required")
+    model, info = load_checkpoint(checkpoint, device)
+    if model.modality == "depth":
+        raise CheckpointError(
+            f"{checkpoint}: {model.model_name} reads depth only; the AQP and PQGD act on RGB (SPEC §2), "
+            "so use an rgb or rgbd model")
+    if channels_last and device.type == "cpu":
+        model = model.to(memory_format=torch.channels_last)
+    return model, info
+
+
+def build_split(cfg: Any, model, split: str, *, augment: bool):
+    """``cfg.dataset`` at the model's modality and input size (cfg: dataset, root, split_*)."""
+    from ..data import build_dataset
+
+    if not cfg.root:
+        raise ConfigError("--root DATASET_FOLDER is required")
+    return build_dataset(cfg.dataset, cfg.root, split=split, modality=model.modality,
+                         input_size=model.input_size, augment=augment, split_mode=cfg.split_mode,
+                         split_ratio=cfg.split_ratio, seed=cfg.split_seed)
+
+
+class IndexedSubset(torch.utils.data.Dataset):
+    """The items ``indices`` of a dataset, each tagged with its index into the full test table."""
+
+    def __init__(self, dataset, indices: Sequence[int]):
+        self.dataset, self.indices = dataset, list(indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i: int) -> dict:
+        item = dict(self.dataset[self.indices[i]])
+        item["index"] = self.indices[i]
+        return item
+
+
+def collate_indexed(items: list[dict]) -> dict:
+    from ..data import collate_grasp_batch
+
+    batch = collate_grasp_batch(items)
+    batch["index"] = torch.tensor([it["index"] for it in items], dtype=torch.long)
+    return batch
+
+
+def test_loader(dataset, *, limit: int | None, batch_size: int, num_workers: int = 0,
+                dist_info: DistInfo | None = None):
+    """The first ``limit`` items of ``dataset`` (all when None), sharded over ranks, in order."""
+    n = len(dataset) if limit is None else min(int(limit), len(dataset))
+    if n <= 0:
+        raise ConfigError("the test split is empty (check --limit / --val-limit and the split)")
+    idx = list(range(n))
+    if dist_info is not None and dist_info.world > 1:
+        idx = idx[dist_info.rank::dist_info.world]
+    loader = torch.utils.data.DataLoader(IndexedSubset(dataset, idx), batch_size=batch_size, shuffle=False,
+                                         num_workers=num_workers, collate_fn=collate_indexed)
+    return loader, n
+
+
+def to_device(batch: dict, device: torch.device, channels_last: bool) -> tuple[Tensor, Tensor]:
+    fmt = torch.channels_last if channels_last and device.type == "cpu" else torch.contiguous_format
+    rgb = batch["rgb"].to(device, non_blocking=True).contiguous(memory_format=fmt)
+    depth = batch["depth"].to(device, non_blocking=True)
+    return rgb, depth
+
+
+# ----------------------------------------------------------------------------- scoring
+
+
+@dataclass
+class Method:
+    """One row of the results: a patch (None: the clean image) and a number of PQGD iterations."""
+
+    name: str
+    patch: Tensor | None
+    iters: int = 0
+
+
+@dataclass
+class MethodScore:
+    q_sum: float = 0.0
+    q_raw_sum: float = 0.0
+    n_q: int = 0
+    seconds: float = 0.0
+    n_images: int = 0
+    hits: int = 0
+    n_oacc: int = 0
+
+    def row(self) -> dict[str, float]:
+        nan = float("nan")
+        return {
+            "q_acc": self.q_sum / self.n_q if self.n_q else nan,
+            "q_acc_raw": self.q_raw_sum / self.n_q if self.n_q else nan,
+            "o_acc": self.hits / self.n_oacc if self.n_oacc else nan,
+            "seconds_per_image": self.seconds / self.n_images if self.n_images else nan,
+            "images": self.n_images,
+        }
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def run_method(model, method: Method, rgb: Tensor, depth: Tensor, rows, rects, *, pqgd_kw: dict,
+               clean_mask: Tensor | None = None):
+    """Paste (when the method has a patch), PQGD ``method.iters`` times, predict: ``(maps, x, mask)``."""
+    from ..masks import place_patch
+    from ..pqgd import pqgd
+
+    if method.patch is None:
+        x, mask = rgb, clean_mask
+    else:
+        x, mask = place_patch(rgb, method.patch, rows, rects)
+        if method.iters:
+            x = pqgd(model, x, mask, depth, iters=method.iters, **pqgd_kw)
+    with torch.inference_mode():
+        maps = model(x, depth)
+    return maps, x, mask
+
+
+def score_methods(model, loader, table, methods: Sequence[Method], *, device: torch.device,
+                  channels_last: bool, pqgd_kw: dict, threshold: float = 0.5, o_acc_for: Sequence[str] = (),
+                  timed: bool = False, keep_examples: int = 0, progress: bool = False,
+                  dist_info: DistInfo | None = None) -> tuple[dict[str, dict], list[dict]]:
+    """Score each method over the loader with the fixed placement ``table`` (rows by item index).
+
+    Q-ACC is the mean over images of the per-image fraction of mask pixels
+    above ``threshold`` (normalised and raw quality). With ``timed`` the first
+    batch runs once untimed (warm-up) and each method's time per image covers
+    paste + PQGD + prediction. ``o_acc_for`` names the methods whose top grasp
+    is scored against the rectangles (O-ACC). Under torchrun the sums are
+    reduced over ranks. Returns per-method rows and, for the first
+    ``keep_examples`` images, the images, masks and quality maps.
+    """
+    from ..masks import place_patch
+    from ..metrics import grasp_success, q_acc_per_image
+
+    scores = {m.name: MethodScore() for m in methods}
+    examples: list[dict] = []
+    first = True
+    iterator = loader
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(loader, desc="eval", leave=False, dynamic_ncols=True)
+    for batch in iterator:
+        rgb, depth = to_device(batch, device, channels_last)
+        rows = table.select(batch["index"].to(table[0].device))
+        rects = [r.to(device) for r in batch["rects"]]
+        # The clean row is scored inside the same masks the patch would cover.
+        ref_patch = next((m.patch for m in methods if m.patch is not None), None)
+        clean_mask = place_patch(rgb, ref_patch, rows, rects)[1] if ref_patch is not None else None
+        if timed and first:
+            for m in methods:
+                run_method(model, m, rgb, depth, rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask)
+        first = False
+        b = rgb.shape[0]
+        keep = max(0, min(keep_examples - len(examples), b))
+        kept: dict[str, Any] = {}
+        for m in methods:
+            _sync(device)
+            t0 = time.perf_counter()
+            maps, x, mask = run_method(model, m, rgb, depth, rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask)
+            _sync(device)
+            dt = time.perf_counter() - t0
+            s = scores[m.name]
+            s.seconds += dt
+            s.n_images += b
+            if mask is not None:
+                qn = q_acc_per_image(maps.quality, mask, threshold=threshold, quality_norm="minmax")
+                qr = q_acc_per_image(maps.quality, mask, threshold=threshold, quality_norm="none")
+                ok = ~torch.isnan(qn)
+                s.q_sum += float(qn[ok].sum())
+                s.q_raw_sum += float(qr[ok].sum())
+                s.n_q += int(ok.sum())
+            if m.name in o_acc_for:
+                from ..grasp import decode_grasps
+
+                preds = decode_grasps(*maps, width_scale=rgb.shape[-1] / 2, k=1)
+                s.hits += sum(grasp_success(p[:, :5], r.cpu().numpy()) for p, r in zip(preds, batch["rects"]))
+                s.n_oacc += b
+            if keep:
+                kept[m.name] = {"x": x[:keep].detach().cpu(), "quality": maps.quality[:keep].detach().cpu(),
+                                "mask": None if mask is None else mask[:keep].cpu()}
+        for i in range(keep):
+            examples.append({"id": batch["id"][i], "rgb": rgb[i].cpu(),
+                             **{name: {k: (v[i] if v is not None else None) for k, v in d.items()}
+                                for name, d in kept.items()}})
+    if dist_info is not None and dist_info.world > 1:
+        for s in scores.values():
+            t = torch.tensor([s.q_sum, s.q_raw_sum, s.n_q, s.seconds, s.n_images, s.hits, s.n_oacc],
+                             dtype=torch.float64, device=device)
+            all_reduce_sum(t, dist_info)
+            s.q_sum, s.q_raw_sum, s.seconds = float(t[0]), float(t[1]), float(t[3])
+            s.n_q, s.n_images, s.hits, s.n_oacc = int(t[2]), int(t[4]), int(t[5]), int(t[6])
+    return {name: s.row() for name, s in scores.items()}, examples

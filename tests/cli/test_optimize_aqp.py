@@ -1,0 +1,96 @@
+"""End-to-end ``qfaap optimize-aqp`` on a toy dataset: files, metrics, resume, the extra options."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from qfaap.aqp import load_patch
+from qfaap.cli import main
+
+pytestmark = pytest.mark.slow
+
+S = 48  # GG-CNN at a multiple of 12, small enough for a CPU test
+
+
+@pytest.fixture(scope="module")
+def fixture_run(tmp_path_factory):
+    from qfaap.data.synthetic import write_toy_cornell
+    from qfaap.models import create_model
+    from qfaap.models.checkpoint import save_checkpoint
+
+    base = tmp_path_factory.mktemp("aqp")
+    root = write_toy_cornell(base / "toy", 40, size=64, seed=0)
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(base / "ggcnn.pt", create_model("ggcnn", 3, channel_size=8, input_size=S))
+    return base, root, ckpt
+
+
+def _args(root, ckpt, out, *extra):
+    return ["optimize-aqp", "--checkpoint", str(ckpt), "--dataset", "cornell", "--root", str(root),
+            "--out", str(out), "--batch-size", "4", "--batches-per-epoch", "2", "--val-limit", "4",
+            "--val-batch-size", "3", "--device", "cpu", "--lr-milestones", "2", *extra]
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_writes_patches_metrics_and_resumes_exactly(fixture_run, capsys):
+    base, root, ckpt = fixture_run
+    full, part = base / "full", base / "part"
+    assert main(_args(root, ckpt, full, "--epochs", "3")) == 0
+    out = capsys.readouterr().out
+    assert "Q-ACC" in out and "epoch 3/3" in out
+    for e in (1, 2, 3):
+        png, pt = full / "patches" / f"epoch_{e:03d}.png", full / "patches" / f"epoch_{e:03d}.pt"
+        assert png.is_file() and pt.is_file()
+    p_png, p_pt = load_patch(full / "patches" / "epoch_003.png"), load_patch(full / "patches" / "epoch_003.pt")
+    assert p_png.shape == (3, S, S) and float((p_png - p_pt).abs().max()) <= 0.5 / 255 + 1e-6  # lossless 8-bit
+    assert (full / "aqp_best.png").is_file() and (full / "aqp_best.pt").is_file()
+    assert (full / "qacc_per_epoch.png").is_file() and (full / "config.yaml").is_file()
+    rows = _rows(full / "metrics.csv")
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
+    for r in rows:
+        for k in ("q_acc", "q_acc_raw", "q_acc_pqgd", "q_acc_pqgd_raw"):
+            assert 0.0 <= float(r[k]) <= 1.0
+        assert int(r["steps"]) == 2 and int(r["val_images"]) == 4
+    assert float(rows[0]["lr"]) == pytest.approx(0.03) and float(rows[2]["lr"]) == pytest.approx(0.003)
+    best = torch.load(full / "aqp_best.pt", weights_only=True)
+    assert best["epoch"] == int(rows[-1]["best_epoch"])
+    assert best["metrics"]["q_acc"] == pytest.approx(max(float(r["q_acc"]) for r in rows))
+    # the patch moved away from its initialisation and stayed in [0, 1]
+    first = load_patch(full / "patches" / "epoch_001.pt")
+    assert float(p_pt.min()) >= 0 and float(p_pt.max()) <= 1 and not torch.equal(first, p_pt)
+
+    # 2 epochs, then --resume to 3: the same patch and the same metrics as the uninterrupted run
+    assert main(_args(root, ckpt, part, "--epochs", "2")) == 0
+    assert main(_args(root, ckpt, part, "--epochs", "3", "--resume")) == 0
+    assert torch.equal(load_patch(part / "aqp_last.pt"), load_patch(full / "aqp_last.pt"))
+    resumed = _rows(part / "metrics.csv")
+    assert [r["q_acc"] for r in resumed] == [r["q_acc"] for r in rows]
+    # a second run into the same folder without --resume is refused
+    assert main(_args(root, ckpt, part, "--epochs", "3")) == 2
+    assert "--resume" in capsys.readouterr().err
+
+
+def test_hand_placement_ring_and_reference_variant(fixture_run):
+    base, root, ckpt = fixture_run
+    out = base / "hand"
+    assert main(_args(root, ckpt, out, "--epochs", "1", "--placement", "hand", "--ring-weight", "1",
+                      "--ring-px", "4", "--variant", "reference", "--quality-norm", "none")) == 0
+    row = _rows(out / "metrics.csv")[0]
+    assert float(row["loss_ring"]) != 0.0
+    assert np.isfinite(float(row["loss"]))
+
+
+def test_bad_inputs_exit_2(fixture_run, tmp_path, capsys):
+    base, root, ckpt = fixture_run
+    assert main(["optimize-aqp", "--checkpoint", str(ckpt), "--root", str(root), "--resume"]) == 2
+    assert main(_args(root, tmp_path / "missing.pt", tmp_path / "o", "--epochs", "1")) == 2
+    err = capsys.readouterr().err
+    assert "--resume needs --out" in err and "missing.pt" in err
