@@ -1,0 +1,81 @@
+"""``qfaap eval`` on a toy dataset: the printed table, the files, hand masks, the epoch sweep."""
+
+from __future__ import annotations
+
+import csv
+
+import cv2
+import pytest
+import torch
+
+from qfaap.cli import main
+
+pytestmark = pytest.mark.slow
+
+S = 48
+
+
+@pytest.fixture(scope="module")
+def aqp_run(tmp_path_factory):
+    from qfaap.data.synthetic import write_toy_cornell
+    from qfaap.models import create_model
+    from qfaap.models.checkpoint import save_checkpoint
+
+    base = tmp_path_factory.mktemp("eval")
+    root = write_toy_cornell(base / "toy", 40, size=64, seed=1)
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(base / "ggcnn.pt", create_model("ggcnn", 3, channel_size=8, input_size=S))
+    run = base / "aqp"
+    assert main(["optimize-aqp", "--checkpoint", str(ckpt), "--dataset", "cornell", "--root", str(root),
+                 "--out", str(run), "--epochs", "2", "--batch-size", "4", "--batches-per-epoch", "2",
+                 "--val-limit", "4", "--device", "cpu"]) == 0
+    return base, root, ckpt, run
+
+
+def _eval(root, ckpt, patch, out, *extra):
+    return ["eval", "--checkpoint", str(ckpt), "--patch", str(patch), "--dataset", "cornell", "--root", str(root),
+            "--out", str(out), "--batch-size", "3", "--device", "cpu", "--overlays", "2", *extra]
+
+
+def test_prints_table_and_writes_results(aqp_run, capsys):
+    base, root, ckpt, run = aqp_run
+    out = base / "ev"
+    assert main(_eval(root, ckpt, run / "aqp_best.png", out, "--pqgd-iters", "1", "3")) == 0
+    text = capsys.readouterr().out
+    for name in ("| Method", "O-ACC (%)", "Q-ACC (%)", "Q-ACC-raw (%)", "Speed (s/image)", "| original",
+                 "| noise ", "| noise&PQGD (N=1)", "| AQP ", "| AQP&PQGD (N=1)", "| AQP&PQGD (N=3)",
+                 "Iteration Number N"):
+        assert name in text, name
+    with open(out / "results.csv", newline="") as fh:
+        rows = {r["method"]: r for r in csv.DictReader(fh)}
+    assert set(rows) == {"original", "noise", "noise&PQGD (N=1)", "AQP", "AQP&PQGD (N=1)", "AQP&PQGD (N=3)"}
+    for r in rows.values():
+        assert 0 <= float(r["q_acc"]) <= 1 and 0 <= float(r["q_acc_raw"]) <= 1
+        assert float(r["seconds_per_image"]) > 0 and int(r["images"]) == 4
+        assert r["o_acc"] == rows["original"]["o_acc"]
+    # PQGD raises (or keeps) the mean normalised quality fraction of the same patch in the same places
+    assert float(rows["AQP&PQGD (N=3)"]["q_acc"]) >= float(rows["AQP"]["q_acc"]) - 1e-9
+    for name in ("results.md", "table7.csv", "table7.md", "heatmap_iters.png", "overlays.png"):
+        assert (out / name).is_file(), name
+    assert cv2.imread(str(out / "overlays.png")).shape[0] > 2 * 100
+
+
+def test_hand_masks_run_folder_patch_and_epoch_sweep(aqp_run, capsys):
+    base, root, ckpt, run = aqp_run
+    out = base / "ev_hand"
+    assert main(_eval(root, ckpt, run, out, "--mask-shape", "hand", "--no-noise", "--sweep-epochs",
+                      "--pqgd-iters", "2")) == 0
+    text = capsys.readouterr().out
+    assert "hand masks" in text and "| AQP&PQGD " in text and "noise" not in text.split("\n\n")[1]
+    with open(out / "heatmap_epochs.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 1 and set(rows[0]) == {"pqgd_iters", "epoch_1", "epoch_2"}
+    assert (out / "heatmap_epochs.png").is_file()
+
+
+def test_eval_bad_inputs(aqp_run, tmp_path, capsys):
+    base, root, ckpt, run = aqp_run
+    assert main(_eval(root, ckpt, tmp_path / "nope.png", tmp_path / "o")) == 2
+    assert main(_eval(root, ckpt, run / "aqp_best.png", tmp_path / "o", "--pqgd-iters", "0")) == 2
+    err = capsys.readouterr().err
+    assert "nope.png" in err and "--pqgd-iters" in err
