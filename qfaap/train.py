@@ -398,6 +398,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
 
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
+        for stale in run_dir.glob(".*.tmp"):  # left by a save that a kill interrupted; never a finished file
+            stale.unlink(missing_ok=True)
         atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
         if state.history or resume:
             write_csv(run_dir / "metrics.csv", state.history)  # drop rows newer than last.pt
@@ -471,7 +473,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
             f"O-ACC {row['o_acc']:.3f} ({row['val_images']} images), {row['seconds']:.1f} s")
         _barrier(ctx)
 
-    summary = {"run_dir": str(run_dir), "global_step": state.global_step, "epochs": state.epoch,
+    summary = {"rank": ctx.rank, "run_dir": str(run_dir), "global_step": state.global_step, "epochs": state.epoch,
                "best_o_acc": state.best_o_acc, "best_epoch": state.best_epoch,
                "last": state.history[-1] if state.history else {}}
     return summary

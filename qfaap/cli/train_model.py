@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         summary = train(cfg, resume=args.resume, log=lambda msg: print(msg, file=sys.stderr, flush=True))
     finally:
         cleanup_distributed()
-    if summary is not None:
+    if summary.get("rank", 0) == 0:  # one line per run, not per torchrun process
         last = summary["last"]
         print(f"done: {summary['global_step']} optimiser steps, {summary['epochs']} epochs; "
               f"last O-ACC {last.get('o_acc', float('nan')):.3f}, best {summary['best_o_acc']:.3f} "

@@ -1,0 +1,114 @@
+"""The training library: sampler, RNG state, and learning on the toy Cornell scenes."""
+
+import random
+
+import numpy as np
+import pytest
+import torch
+
+from qfaap.train import ResumableDistributedSampler, TrainConfig, rng_state, set_rng_state, validate_config
+
+
+def test_sampler_is_deterministic_and_resumes_mid_epoch():
+    s = ResumableDistributedSampler(10, batch_size=3, steps=7, seed=5)
+    s.set_epoch(2)
+    full = list(s)
+    assert len(full) == len(s) == 21
+    # more steps than one pass: successive permutations, each a full pass over the data
+    assert sorted(full[:10]) == list(range(10)) and sorted(full[10:20]) == list(range(10))
+    s.set_epoch(2, start_step=4)
+    assert list(s) == full[12:] and len(s) == 9
+    s.set_epoch(3)
+    assert list(s) != full
+    again = ResumableDistributedSampler(10, batch_size=3, steps=7, seed=5)
+    again.set_epoch(2)
+    assert list(again) == full
+    s.set_epoch(2, start_step=7)
+    assert list(s) == []
+    with pytest.raises(ValueError):
+        s.set_epoch(2, start_step=8)
+
+
+def test_sampler_splits_each_global_batch_across_ranks():
+    ranks = [ResumableDistributedSampler(11, batch_size=2, steps=4, seed=1, rank=r, world_size=3) for r in range(3)]
+    for r in ranks:
+        r.set_epoch(0, start_step=1)
+    parts = [list(r) for r in ranks]
+    assert all(len(p) == 6 for p in parts)
+    order = ranks[0].global_order().view(4, 3, 2)
+    for step in range(3):
+        got = [parts[r][2 * step:2 * step + 2] for r in range(3)]
+        assert sum(got, []) == order[step + 1].reshape(-1).tolist()
+
+
+def test_rng_state_round_trip_is_plain_data(tmp_path):
+    state = rng_state()
+    torch.save(state, tmp_path / "rng.pt")
+    loaded = torch.load(tmp_path / "rng.pt", weights_only=True)
+    a = (torch.rand(3), np.random.rand(3), random.random())
+    set_rng_state(loaded)
+    b = (torch.rand(3), np.random.rand(3), random.random())
+    assert torch.equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
+
+
+def test_config_validation_names_the_problem():
+    from qfaap.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="root"):
+        validate_config(TrainConfig())
+    with pytest.raises(ConfigError, match="known models"):
+        validate_config(TrainConfig(root=".", model="vgg"))
+    with pytest.raises(ConfigError, match="batch_size"):
+        validate_config(TrainConfig(root=".", batch_size=0))
+
+
+def test_paper_defaults():
+    cfg = TrainConfig()
+    assert (cfg.lr, cfg.batch_size, cfg.epochs, cfg.split_mode, cfg.split_ratio) == (1e-3, 8, 50, "image", 0.9)
+    from qfaap.train import resolved_augment
+
+    assert resolved_augment(TrainConfig(dataset="cornell")) and resolved_augment(TrainConfig(dataset="ocid"))
+    assert not resolved_augment(TrainConfig(dataset="jacquard"))
+    assert resolved_augment(TrainConfig(dataset="jacquard", augment=True))
+
+
+@pytest.fixture(scope="module")
+def toy_root(tmp_path_factory):
+    from qfaap.data.synthetic import write_toy_cornell
+
+    return write_toy_cornell(tmp_path_factory.mktemp("toy") / "cornell", 80, size=64, seed=3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model, extra, steps", [
+    ("ggcnn", [], 200),
+    ("grconvnet", ["--channel-size", "8"], 400),
+])
+def test_train_model_learns_on_toy_scenes(toy_root, tmp_path, model, extra, steps):
+    """A few hundred CPU steps of train-model lift held-out O-ACC well above the untrained model's."""
+    from torch.utils.data import DataLoader
+
+    from qfaap.cli import main
+    from qfaap.data import build_dataset, collate_grasp_batch
+    from qfaap.models import create_model, load_checkpoint
+    from qfaap.train import evaluate
+
+    out = tmp_path / "run"
+    epochs = 4
+    args = ["train-model", "--dataset", "cornell", "--root", str(toy_root), "--model", model, *extra,
+            "--input-size", "48", "--epochs", str(epochs), "--batches-per-epoch", str(steps // epochs),
+            "--split-ratio", "0.75", "--no-augment", "--num-workers", "0", "--no-progress", "--seed", "1",
+            "--out", str(out)]
+    assert main(args) == 0
+    val = build_dataset("cornell", toy_root, split="val", modality="rgb", input_size=48, augment=False,
+                        split_ratio=0.75)
+    assert len(val) == 20
+    loader = DataLoader(val, batch_size=8, collate_fn=collate_grasp_batch)
+    torch.manual_seed(1)
+    untrained = evaluate(create_model(model, channel_size=8 if extra else None, input_size=48), loader,
+                         torch.device("cpu"))["o_acc"]
+    trained_model, info = load_checkpoint(out / "best.pt")
+    trained = evaluate(trained_model, loader, torch.device("cpu"))["o_acc"]
+    assert info["metrics"]["o_acc"] == pytest.approx(trained)
+    assert info["trainer"]["global_step"] <= steps
+    assert trained >= 0.5 and trained >= untrained + 0.3, (untrained, trained)
