@@ -112,3 +112,22 @@ def test_train_model_learns_on_toy_scenes(toy_root, tmp_path, model, extra, step
     assert info["metrics"]["o_acc"] == pytest.approx(trained)
     assert info["trainer"]["global_step"] <= steps
     assert trained >= 0.5 and trained >= untrained + 0.3, (untrained, trained)
+
+
+def test_every_paper_config_exists_and_loads():
+    from pathlib import Path
+
+    from qfaap.config import load_config
+    from qfaap.models import create_model, list_models
+
+    folder = Path(__file__).resolve().parents[1] / "configs" / "train"
+    for model in list_models():
+        for dataset in ("cornell", "jacquard", "ocid"):
+            cfg = load_config(TrainConfig, folder / f"{model}_{dataset}.yaml", {"root": "."})
+            validate_config(cfg)
+            assert (cfg.model, cfg.dataset, cfg.lr, cfg.batch_size, cfg.epochs) == (model, dataset, 1e-3, 8, 50)
+            assert cfg.input_size == create_model(model).input_size
+            assert cfg.augment is (dataset != "jacquard")
+    small = load_config(TrainConfig, folder / "cpu_small.yaml", {"root": "."})
+    validate_config(small)
+    assert small.device == "cpu" and small.batches_per_epoch
