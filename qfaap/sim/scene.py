@@ -254,8 +254,8 @@ class Scene:
         """Reset and lay out scene ``index`` of ``seed``: objects dropped and settled by physics.
 
         ``single``: one object near the image centre; ``pair``: two objects
-        6-11 cm apart; ``clutter``: ``n_objects`` (default 10) dropped into a
-        14 cm square pile. Objects are drawn from ``split`` unless
+        6-11 cm apart; ``clutter``: ``n_objects`` (default 10) dropped at least
+        4 cm apart in a 17 cm square. Objects are drawn from ``split`` unless
         ``object_ids`` names them (each must be in the split).
         """
         if layout not in ("single", "pair", "clutter"):
@@ -285,7 +285,7 @@ class Scene:
             else:
                 q = rng.normal(size=4)
                 orn = tuple(q / np.linalg.norm(q))
-            z = TABLE_TOP + 0.05 + (0.045 * k if layout == "clutter" else 0.0)
+            z = TABLE_TOP + 0.05 + (0.01 * k if layout == "clutter" else 0.0)
             self.add_object(oid, (xy[0], xy[1], z), orn, color=_object_color(app))
         self.settle()
         # Objects that rolled out of view are dropped again near the centre (twice at most),
@@ -306,7 +306,7 @@ class Scene:
             raise SimError(f"scene {index} of seed {seed} lost all its objects while settling")
         return self.info
 
-    def settle(self, max_steps: int = 2400, min_steps: int = 120, check_every: int = 30, tol: float = 2e-3) -> int:
+    def settle(self, max_steps: int = 1200, min_steps: int = 120, check_every: int = 30, tol: float = 2e-3) -> int:
         """Step physics until every object is at rest twice in a row (or ``max_steps``); return the steps."""
         c = self.client
         steps, calm = 0, 0
@@ -323,7 +323,7 @@ class Scene:
 
     def _paint_table(self, rng: np.random.Generator) -> None:
         h, s, v = rng.uniform(0, 1), rng.uniform(0.0, 0.35), rng.uniform(0.35, 0.85)
-        if h < 0.14 or h > 0.95:   # reddish-brown tables look like skin: keep them nearly grey
+        if h < 0.14 or h > 0.85:   # reddish-brown tables look like skin: keep them nearly grey
             s = min(s, 0.08)
         self.client.changeVisualShape(self.table, -1, rgbaColor=[*colorsys.hsv_to_rgb(h, s, v), 1.0])
 
@@ -366,7 +366,18 @@ def _layout_positions(layout: str, n: int, rng: np.random.Generator) -> np.ndarr
         c = rng.uniform(-0.02, 0.02, size=2)
         off = 0.5 * d * np.array([math.cos(a), math.sin(a)])
         return np.stack([c - off, c + off])[:n]
-    return rng.uniform(-0.07, 0.07, size=(n, 2))
+    # clutter: dart throwing in a 17 cm square with a 4 cm minimum spacing, so most objects touch
+    # or nearly touch a neighbour without being buried under a pile
+    pts: list[np.ndarray] = []
+    for _ in range(4000):
+        if len(pts) == n:
+            break
+        p = rng.uniform(-0.085, 0.085, size=2)
+        if all(np.linalg.norm(p - q) >= 0.04 for q in pts):
+            pts.append(p)
+    while len(pts) < n:
+        pts.append(rng.uniform(-0.085, 0.085, size=2))
+    return np.stack(pts)
 
 
 def _object_color(rng: np.random.Generator) -> list[float]:
