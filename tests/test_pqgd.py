@@ -152,3 +152,31 @@ def test_cuda_matches_cpu(model):
     # sign steps can flip on near-zero gradients across devices: compare the fraction that agrees
     agree = (gpu.cpu() - cpu).abs().le(1e-5).float().mean()
     assert agree > 0.99
+
+
+SMALL = {"ggcnn": 36, "ggcnn2": 32, "grconvnet": 32, "fcgnet": 32, "se_resunet": 32, "tf_grasp": 64}
+
+
+@pytest.mark.parametrize("name", sorted(SMALL))
+def test_every_zoo_model(name):
+    from qfaap.models import list_models
+
+    assert set(SMALL) == set(list_models())  # a new zoo model must be added here
+    torch.manual_seed(0)
+    m = create_model(name, in_channels=4)
+    s = SMALL[name]
+    g = torch.Generator().manual_seed(1)
+    rgb = torch.rand(2, 3, s, s, generator=g)
+    depth = 0.6 + 0.2 * torch.rand(2, 1, s, s, generator=g)
+    mask = torch.zeros(2, 1, s, s, dtype=torch.bool)
+    mask[0, :, 2:s // 2, 4:s - 4] = True
+    mask[1, :, s // 3:, : s // 2] = True
+    out = pqgd(m, rgb, mask, depth, iters=2)
+    inside = mask.expand_as(rgb)
+    assert torch.equal(out[~inside], rgb[~inside])
+    assert float((out - rgb).abs()[inside].max()) <= 8 / 255 + 1e-6
+    assert float((out - rgb).abs()[inside].max()) > 0
+    assert all(p.grad is None and p.requires_grad for p in m.parameters())
+    single = torch.cat([pqgd(m, rgb[i:i + 1], mask[i:i + 1], depth[i:i + 1], iters=2) for i in range(2)])
+    # sign steps may flip where a gradient is ~0 and batched kernels round differently
+    assert (single - out).abs().le(1e-6).float().mean() > 0.99

@@ -94,3 +94,19 @@ def test_bad_inputs_exit_2(fixture_run, tmp_path, capsys):
     assert main(_args(root, tmp_path / "missing.pt", tmp_path / "o", "--epochs", "1")) == 2
     err = capsys.readouterr().err
     assert "--resume needs --out" in err and "missing.pt" in err
+
+
+def test_shipped_configs_load():
+    from pathlib import Path
+
+    from qfaap.cli.evaluate import EvalConfig
+    from qfaap.cli.optimize_aqp import AQPConfig
+    from qfaap.config import load_config
+
+    top = Path(__file__).resolve().parents[2] / "configs"
+    for cls, folder in ((AQPConfig, "aqp"), (EvalConfig, "eval")):
+        files = sorted((top / folder).glob("*.yaml"))
+        assert files
+        for f in files:
+            load_config(cls, f)
+    assert load_config(AQPConfig, top / "aqp" / "paper.yaml") == AQPConfig()

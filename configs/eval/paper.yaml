@@ -1,0 +1,16 @@
+# Tables I-VI: AQP and AQP&PQGD (N=1) on the held-out 10 % (image-wise split, seed 123), squares of
+# random scale 0.1-1 from placement seed 0, plus the uniform-noise control rows.
+# Usage: qfaap eval --config configs/eval/paper.yaml --checkpoint MODEL.pt --patch RUN_OR_PNG --dataset cornell --root DATA
+pqgd_iters: [1]
+pqgd_step: 0.008
+pqgd_eps: 0.03137254901960784   # 8/255
+mask_shape: square
+scale_min: 0.1
+scale_max: 1.0
+noise: true
+split: val
+split_mode: image
+split_ratio: 0.9
+split_seed: 123
+seed: 0
+batch_size: 8
