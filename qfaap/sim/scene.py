@@ -31,6 +31,7 @@ TABLE_CENTRE = (0.58, 0.05)
 TABLE_HALF = (0.38, 0.50)
 TABLE_THICKNESS = 0.04
 
+_LAYOUT_CAMERA = Camera(224)
 STREAM_LAYOUT, STREAM_APPEARANCE, STREAM_HAND, STREAM_TRIAL = 0, 1, 2, 3
 Layout = Literal["single", "pair", "clutter"]
 Split = Literal["train", "novel", "all"]
@@ -331,8 +332,9 @@ class Scene:
         pos = self.client.getBasePositionAndOrientation(obj.body)[0]
         if pos[2] < TABLE_TOP - 0.01:
             return False
-        u, v, _ = self.camera.world_to_pixel(np.array(pos), self.camera_pose())
-        intr = self.camera.intrinsics
+        # layouts are made for the 224 px view whatever the render size, so scenes do not depend on it
+        u, v, _ = _LAYOUT_CAMERA.world_to_pixel(np.array(pos), observation_camera_pose())
+        intr = _LAYOUT_CAMERA.intrinsics
         return margin <= u <= intr.width - 1 - margin and margin <= v <= intr.height - 1 - margin
 
     # -- camera

@@ -1,0 +1,4 @@
+import pytest
+
+pytest.importorskip("pybullet")
+pytest.importorskip("pybullet_data")
