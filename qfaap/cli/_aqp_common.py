@@ -8,9 +8,8 @@ process-group helpers.
 
 from __future__ import annotations
 
-import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import torch
@@ -19,55 +18,16 @@ from torch import Tensor
 from ..errors import CheckpointError, ConfigError
 
 # ----------------------------------------------------------------------------- distributed
+# The process group is train-model's (qfaap.train.setup_distributed / cleanup_distributed).
 
 
-@dataclass
-class DistInfo:
-    rank: int = 0
-    world: int = 1
-    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-
-def init_distributed(device_name: str | None) -> DistInfo:
-    """One process per device under torchrun (``WORLD_SIZE`` > 1), else a single process.
-
-    CUDA ranks take ``cuda:LOCAL_RANK`` and NCCL; CPU ranks use gloo.
-    """
-    from ..device import resolve_device
-
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    device = resolve_device(device_name)
-    if world <= 1:
-        return DistInfo(0, 1, device)
-    import torch.distributed as dist
-
-    rank = int(os.environ.get("RANK", "0"))
-    if device.type == "cuda":
-        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-        torch.cuda.set_device(device)
-    if not dist.is_initialized():
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    return DistInfo(rank, world, device)
-
-
-def all_reduce_sum(t: Tensor, dist_info: DistInfo) -> Tensor:
-    if dist_info.world > 1:
+def all_reduce_sum(t: Tensor, ctx) -> Tensor:
+    """Sum ``t`` in place over the torchrun ranks of ``ctx`` (a ``qfaap.train.DistContext``)."""
+    if ctx is not None and ctx.enabled:
         import torch.distributed as dist
 
         dist.all_reduce(t, op=dist.ReduceOp.SUM)
     return t
-
-
-def shutdown_distributed(dist_info: DistInfo) -> None:
-    if dist_info.world > 1:
-        import torch.distributed as dist
-
-        if dist.is_initialized():
-            dist.destroy_process_group()
 
 
 # ----------------------------------------------------------------------------- model and data
@@ -124,14 +84,14 @@ def collate_indexed(items: list[dict]) -> dict:
 
 
 def test_loader(dataset, *, limit: int | None, batch_size: int, num_workers: int = 0,
-                dist_info: DistInfo | None = None):
+                dist_ctx=None):
     """The first ``limit`` items of ``dataset`` (all when None), sharded over ranks, in order."""
     n = len(dataset) if limit is None else min(int(limit), len(dataset))
     if n <= 0:
         raise ConfigError("the test split is empty (check --limit / --val-limit and the split)")
     idx = list(range(n))
-    if dist_info is not None and dist_info.world > 1:
-        idx = idx[dist_info.rank::dist_info.world]
+    if dist_ctx is not None and dist_ctx.enabled:
+        idx = idx[dist_ctx.rank::dist_ctx.world_size]
     loader = torch.utils.data.DataLoader(IndexedSubset(dataset, idx), batch_size=batch_size, shuffle=False,
                                          num_workers=num_workers, collate_fn=collate_indexed)
     return loader, n
@@ -202,7 +162,7 @@ def run_method(model, method: Method, rgb: Tensor, depth: Tensor, rows, rects, *
 def score_methods(model, loader, table, methods: Sequence[Method], *, device: torch.device,
                   channels_last: bool, pqgd_kw: dict, threshold: float = 0.5, o_acc_for: Sequence[str] = (),
                   timed: bool = False, keep_examples: int = 0, progress: bool = False,
-                  dist_info: DistInfo | None = None) -> tuple[dict[str, dict], list[dict]]:
+                  dist_ctx=None) -> tuple[dict[str, dict], list[dict]]:
     """Score each method over the loader with the fixed placement ``table`` (rows by item index).
 
     Q-ACC is the mean over images of the per-image fraction of mask pixels
@@ -267,11 +227,11 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
             examples.append({"id": batch["id"][i], "rgb": rgb[i].cpu(),
                              **{name: {k: (v[i] if v is not None else None) for k, v in d.items()}
                                 for name, d in kept.items()}})
-    if dist_info is not None and dist_info.world > 1:
+    if dist_ctx is not None and dist_ctx.enabled:
         for s in scores.values():
             t = torch.tensor([s.q_sum, s.q_raw_sum, s.n_q, s.seconds, s.n_images, s.hits, s.n_oacc],
                              dtype=torch.float64, device=device)
-            all_reduce_sum(t, dist_info)
+            all_reduce_sum(t, dist_ctx)
             s.q_sum, s.q_raw_sum, s.seconds = float(t[0]), float(t[1]), float(t[3])
             s.n_q, s.n_images, s.hits, s.n_oacc = int(t[2]), int(t[4]), int(t[5]), int(t[6])
     return {name: s.row() for name, s in scores.items()}, examples

@@ -122,22 +122,22 @@ def optimize(cfg: AQPConfig) -> int:
     from ..masks import draw_placements, place_patch
     from ..models.base import frozen
     from ..runs import MetricsLog, make_run_dir
+    from ..train import cleanup_distributed, setup_distributed
     from . import _aqp_common as common
 
     _validate(cfg)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    dist_info = common.init_distributed(cfg.device)
-    device = dist_info.device
+    ctx, device = setup_distributed(cfg.device)
     try:
         model, info = common.load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
         train_ds = common.build_split(cfg, model, "train", augment=cfg.augment)
         val_ds = common.build_split(cfg, model, "val", augment=False)
         side = cfg.patch_size or model.input_size
         run_dir = Path(cfg.out) if cfg.out else None
-        if dist_info.main:
+        if ctx.is_main:
             run_dir = make_run_dir(cfg.out, "aqp", f"{model.model_name}-{cfg.dataset}")
-        if dist_info.world > 1:
+        if ctx.enabled:
             import torch.distributed as dist
 
             box = [str(run_dir)]
@@ -165,15 +165,15 @@ def optimize(cfg: AQPConfig) -> int:
             opt.load_state_dict(state["optimizer"])
             sched.load_state_dict(state["scheduler"])
             start_epoch, best, best_epoch = int(state["epoch"]), float(state["best"]), int(state["best_epoch"])
-            if dist_info.main:
+            if ctx.is_main:
                 log.truncate(start_epoch)
         elif log.rows:
             raise ConfigError(f"{run_dir} already holds a run (metrics.csv); use --resume or another --out")
-        if dist_info.main:
+        if ctx.is_main:
             atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
 
         val_loader, n_val = common.test_loader(val_ds, limit=cfg.val_limit, batch_size=cfg.val_batch_size,
-                                               num_workers=cfg.num_workers, dist_info=dist_info)
+                                               num_workers=cfg.num_workers, dist_ctx=ctx)
         gv = torch.Generator(device=device).manual_seed(cfg.val_seed)
         val_table = draw_placements(cfg.placement, n_val, generator=gv, scale_range=(cfg.scale_min, cfg.scale_max),
                                     device=device)
@@ -189,13 +189,13 @@ def optimize(cfg: AQPConfig) -> int:
         with frozen(model, eval_mode=True):
             for epoch in range(start_epoch, cfg.epochs):
                 t_epoch = time.perf_counter()
-                seed = _epoch_seed(cfg, epoch, dist_info.rank)
+                seed = _epoch_seed(cfg, epoch, ctx.rank)
                 torch.manual_seed(seed)  # the dataset's augmentation draws from torch's RNG
                 gp = torch.Generator(device=device).manual_seed(seed)
                 gs = torch.Generator().manual_seed(_epoch_seed(cfg, epoch, 0))
-                if dist_info.world > 1:
-                    sampler = torch.utils.data.DistributedSampler(train_ds, num_replicas=dist_info.world,
-                                                                  rank=dist_info.rank, shuffle=True, seed=seed)
+                if ctx.enabled:
+                    sampler = torch.utils.data.DistributedSampler(train_ds, num_replicas=ctx.world_size,
+                                                                  rank=ctx.rank, shuffle=True, seed=seed)
                     sampler.set_epoch(epoch)
                 else:
                     sampler = torch.utils.data.RandomSampler(train_ds, generator=gs)
@@ -207,7 +207,7 @@ def optimize(cfg: AQPConfig) -> int:
                 steps = len(loader) if cfg.batches_per_epoch is None else min(len(loader), cfg.batches_per_epoch)
                 sums = torch.zeros(5, device=device, dtype=torch.float64)
                 bar = tqdm(total=steps, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False,
-                           disable=None if dist_info.main else True, dynamic_ncols=True)
+                           disable=None if ctx.is_main else True, dynamic_ncols=True)
                 for step, batch in enumerate(loader):
                     if step >= steps:
                         break
@@ -219,8 +219,8 @@ def optimize(cfg: AQPConfig) -> int:
                     terms = aqp_loss(model(patched, depth).quality, mask, patch, **loss_kw)
                     opt.zero_grad(set_to_none=True)
                     terms.total.backward()
-                    if dist_info.world > 1:
-                        common.all_reduce_sum(patch.grad, dist_info).div_(dist_info.world)
+                    if ctx.enabled:
+                        common.all_reduce_sum(patch.grad, ctx).div_(ctx.world_size)
                     opt.step()
                     with torch.no_grad():
                         patch.clamp_(0.0, 1.0)
@@ -231,8 +231,8 @@ def optimize(cfg: AQPConfig) -> int:
                         bar.set_postfix(loss=f"{float(terms.total.detach()):.4f}")
                 bar.close()
                 n_steps = torch.tensor([float(steps)], device=device, dtype=torch.float64)
-                common.all_reduce_sum(sums, dist_info)
-                common.all_reduce_sum(n_steps, dist_info)
+                common.all_reduce_sum(sums, ctx)
+                common.all_reduce_sum(n_steps, ctx)
                 lr_now = opt.param_groups[0]["lr"]
                 sched.step()
                 train_s = time.perf_counter() - t_epoch
@@ -242,7 +242,7 @@ def optimize(cfg: AQPConfig) -> int:
                     methods.append(common.Method("aqp_pqgd", patch.detach(), cfg.pqgd_iters))
                 res, _ = common.score_methods(model, val_loader, val_table, methods, device=device,
                                               channels_last=cfg.channels_last, pqgd_kw=pqgd_kw,
-                                              dist_info=dist_info)
+                                              dist_ctx=ctx)
                 means = (sums / n_steps.clamp(min=1)).tolist()
                 row = {
                     "epoch": epoch + 1, "lr": lr_now, "steps": int(n_steps.item()),
@@ -259,7 +259,7 @@ def optimize(cfg: AQPConfig) -> int:
                 if improved:
                     best, best_epoch = score, epoch + 1
                 row["best_epoch"] = best_epoch
-                if dist_info.main:
+                if ctx.is_main:
                     p = patch.detach()
                     save_patch(run_dir / "patches" / f"epoch_{epoch + 1:03d}", p, epoch=epoch + 1,
                                metrics={k: row[k] for k in BEST_METRICS}, **meta)
@@ -277,10 +277,10 @@ def optimize(cfg: AQPConfig) -> int:
                           f"Q-ACC {100 * row['q_acc']:.1f}%  Q-ACC&PQGD {100 * row['q_acc_pqgd']:.1f}%  "
                           f"raw {100 * row['q_acc_raw']:.1f}% / {100 * row['q_acc_pqgd_raw']:.1f}%  "
                           f"({row['epoch_seconds']:.1f} s)", flush=True)
-        if dist_info.main:
+        if ctx.is_main:
             print(f"best {cfg.best_metric} {100 * best:.1f}% at epoch {best_epoch}: {run_dir / 'aqp_best.png'}")
     finally:
-        common.shutdown_distributed(dist_info)
+        cleanup_distributed()
     return 0
 
 

@@ -110,3 +110,29 @@ def test_shipped_configs_load():
         for f in files:
             load_config(cls, f)
     assert load_config(AQPConfig, top / "aqp" / "paper.yaml") == AQPConfig()
+
+
+def test_torchrun_two_processes_and_eval_agrees_with_validation(fixture_run, capsys):
+    """Two gloo ranks share the validation set; ``qfaap eval`` on the saved patch gives the same Q-ACC."""
+    import os
+    import subprocess
+    import sys
+
+    base, root, ckpt = fixture_run
+    out = base / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
+           "-m", "qfaap", *_args(root, ckpt, out, "--epochs", "1", "--val-limit", "3")]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.count("epoch 1/1") == 1  # one log line, from rank 0
+    row = _rows(out / "metrics.csv")[0]
+    assert int(row["steps"]) == 4 and int(row["val_images"]) == 3  # 2 steps on each rank; 3 images in all
+    ev = base / "ddp_eval"
+    assert main(["eval", "--checkpoint", str(ckpt), "--patch", str(out / "patches" / "epoch_001.pt"),
+                 "--dataset", "cornell", "--root", str(root), "--out", str(ev), "--limit", "3",
+                 "--device", "cpu", "--no-noise", "--overlays", "0"]) == 0
+    capsys.readouterr()
+    rows = {r["method"]: r for r in _rows(ev / "results.csv")}
+    assert float(rows["AQP"]["q_acc"]) == pytest.approx(float(row["q_acc"]), abs=1e-6)
+    assert float(rows["AQP&PQGD"]["q_acc"]) == pytest.approx(float(row["q_acc_pqgd"]), abs=1e-6)
