@@ -1,0 +1,126 @@
+import json
+import os
+
+import numpy as np
+import pytest
+
+from qfaap.cli import main
+from qfaap.data import build_dataset
+from qfaap.data.io import read_corner_rects
+from qfaap.sim.dataset import MANIFEST, DatasetSpec, make_dataset, ocid_location
+
+N = 20
+
+
+@pytest.fixture(scope="module")
+def single_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sim_cornell")
+    stats = make_dataset(DatasetSpec(kind="single", n=N, seed=3), root, workers=2, progress=False)
+    return root, stats
+
+
+@pytest.fixture(scope="module")
+def clutter_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sim_ocid")
+    stats = make_dataset(DatasetSpec(kind="clutter", n=N, seed=3), root, workers=2, progress=False)
+    return root, stats
+
+
+@pytest.mark.slow
+def test_single_scenes_load_as_cornell(single_root):
+    root, stats = single_root
+    assert len(stats) == N and all(s.objects == 1 for s in stats)
+    assert all(c >= 1 for s in stats for c in s.rects_per_object)
+    ds = build_dataset("cornell", root, split="all", modality="rgbd", input_size=224, augment=False)
+    assert len(ds) == N
+    item = ds[0]
+    assert item["rgb"].shape == (3, 224, 224) and item["depth"].shape == (1, 224, 224)
+    assert len(item["rects"]) >= 1 and float(item["target"][0].max()) == 1.0
+    d = item["depth"].numpy()
+    assert 0.5 < float(np.median(d)) < 0.8        # camera ~0.65 m above the table
+
+
+@pytest.mark.slow
+def test_clutter_scenes_load_as_ocid(clutter_root):
+    root, stats = clutter_root
+    assert len(stats) == N
+    ds = build_dataset("ocid", root, split="all", split_mode="official", modality="rgb", input_size=224,
+                       augment=False)
+    assert len(ds) == N
+    import cv2
+    for s in stats:
+        seq, name = ocid_location(s.index)
+        inst = cv2.imread(str(root / seq / "seg_mask_instances_combi" / name), cv2.IMREAD_UNCHANGED)
+        rects = read_corner_rects(root / seq / "Annotations" / (name[:-4] + ".txt"))
+        assert inst.max() == s.objects >= 8
+        assert len(rects) == sum(s.rects_per_object)
+        # every object has a rectangle centred on it (an object buried under others may have none)
+        labelled = sum(c >= 1 for c in s.rects_per_object)
+        assert labelled >= 0.7 * s.objects
+        centres = np.round(rects[:, :2]).astype(int)
+        near = cv2.dilate((inst > 0).astype(np.uint8), np.ones((3, 3), np.uint8))   # vertices are rounded
+        assert near[centres[:, 1], centres[:, 0]].all()
+    train = (root / "data_split" / "training_0.txt").read_text().split()
+    val = (root / "data_split" / "validation_0.txt").read_text().split()
+    assert len(train) + len(val) == N and val
+
+
+@pytest.mark.slow
+def test_resume_skips_finished_scenes(single_root):
+    root, _ = single_root
+    stats = make_dataset(DatasetSpec(kind="single", n=N + 1, seed=3), root, workers=1, progress=False)
+    assert sum(not s.skipped for s in stats) == 1
+
+
+def test_bad_input_one_line_errors(tmp_path, capsys):
+    def err(argv):
+        assert main(["make-dataset", *argv]) == 2
+        msg = capsys.readouterr().err.strip()
+        assert msg.startswith("error: ") and "\n" not in msg
+        return msg
+
+    out = str(tmp_path / "d")
+    assert "unknown --kind" in err(["--kind", "pile", "--n", "2", "--out", out, "--no-progress"])
+    assert "--n must be at least 1" in err(["--kind", "single", "--n", "0", "--out", out, "--no-progress"])
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "pcd0100r.png").write_bytes(b"x")
+    assert "holds another dataset" in err(["--kind", "single", "--n", "1", "--out", str(other), "--no-progress"])
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / MANIFEST).write_text(json.dumps({**DatasetSpec(kind="clutter").manifest()}))
+    assert "holds another dataset" in err(["--kind", "single", "--n", "1", "--out", str(mine), "--no-progress"])
+    if os.geteuid() != 0:   # root can write anywhere
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        assert "not writable" in err(["--kind", "single", "--n", "1", "--out", str(ro), "--no-progress"])
+    f = tmp_path / "file"
+    f.write_text("")
+    assert "not a folder" in err(["--kind", "single", "--n", "1", "--out", str(f), "--no-progress"])
+
+
+def test_not_writable_folder_is_an_error(tmp_path, monkeypatch):
+    from qfaap.sim._bullet import SimError
+    from qfaap.sim.dataset import prepare_out_dir
+
+    target = tmp_path / "locked"
+    target.mkdir()
+
+    def deny(self, *a, **k):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(type(target), "write_bytes", deny)
+    with pytest.raises(SimError, match="not writable"):
+        prepare_out_dir(target, DatasetSpec())
+
+
+def test_cli_one_scene_with_preview_and_physics(tmp_path, capsys):
+    out = tmp_path / "one"
+    assert main(["make-dataset", "--kind", "single", "--n", "1", "--out", str(out), "--seed", "1",
+                 "--verify-physics", "--preview", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "physics check:" in text and (out / "preview.png").is_file()
+    import cv2
+    img = cv2.imread(str(out / "preview.png"))
+    assert img.shape == (448, 1344, 3)
