@@ -1,0 +1,387 @@
+"""The QFAAP grasp policy on one RGB(-D) frame (paper Eq. 14-17, SPEC §6).
+
+Per frame and method::
+
+    hand mask M_h  ->  x' = paste(AQP, M_h)  ->  x'' = PQGD(x', M_h, N)  ->  maps = model(x'')
+    ->  smoothed Q, angle, width  ->  Q~ = Q with M_h (dilated by a margin) zeroed
+    ->  argmax  ->  Eq. 15 (pixel + depth -> camera)  ->  Eq. 16 (camera -> robot base)
+    ->  Eq. 17 (width, angle -> gripper stroke, yaw)
+
+Methods (what each one does to the frame and to the map):
+
+=============  ===============  =====  ==============
+method         patch in M_h     PQGD   Q zeroed in M_h
+=============  ===============  =====  ==============
+original       -                -      -
+original-sz    -                -      yes
+qfaap          AQP              yes    yes
+qfaap-nsz      AQP              yes    -   (for pictures: how strong the hand's quality is)
+noise-sz       U(0,1) noise     yes    yes (control: what the optimised patch adds, SPEC §13)
+=============  ===============  =====  ==============
+
+Methods that share a network input share one forward pass (``original`` and
+``original-sz``; ``qfaap`` and ``qfaap-nsz``). Each input runs alone (batch 1),
+so a method's result does not depend on which other methods are asked for.
+
+The policy needs only a frame, a mask and the camera model, so the same code
+runs in the simulator and on recorded frames. The camera model is the
+simulator's :class:`~qfaap.sim.camera.Camera` (pure numpy; nothing of PyBullet
+is imported).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Mapping, NamedTuple, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .aqp import as_mask, paste_in_mask, resize_patch
+from .errors import QfaapError
+from .grasp import decode_grasps, smooth_maps
+from .pqgd import pqgd
+from .sim.camera import Camera, Intrinsics
+
+__all__ = [
+    "METHODS", "MethodSpec", "METHOD_SPECS", "PolicyError", "PolicyConfig", "RobotGrasp", "PolicyOutput",
+    "QfaapPolicy", "check_methods", "dilate_mask", "grasp_to_robot", "median_depth",
+]
+
+PatchKind = Literal["none", "aqp", "noise"]
+
+
+class MethodSpec(NamedTuple):
+    """What a method does: which patch goes into the hand, whether PQGD refines it, whether Q is zeroed there."""
+
+    patch: PatchKind
+    pqgd: bool
+    zero_hand: bool
+
+
+METHOD_SPECS: dict[str, MethodSpec] = {
+    "original": MethodSpec("none", False, False),
+    "original-sz": MethodSpec("none", False, True),
+    "qfaap": MethodSpec("aqp", True, True),
+    "qfaap-nsz": MethodSpec("aqp", True, False),
+    "noise-sz": MethodSpec("noise", True, True),
+}
+METHODS: tuple[str, ...] = tuple(METHOD_SPECS)
+
+
+class PolicyError(QfaapError, ValueError):
+    """Bad policy input: an unknown method, a frame of the wrong size, a depth model asked to take a patch."""
+
+
+def check_methods(methods: Sequence[str]) -> list[str]:
+    """The methods in order without duplicates; an unknown name is a :class:`PolicyError` listing the known ones."""
+    out: list[str] = []
+    for m in methods:
+        if m not in METHOD_SPECS:
+            raise PolicyError(f"unknown method {m!r}; methods: {', '.join(METHODS)}")
+        if m not in out:
+            out.append(m)
+    if not out:
+        raise PolicyError(f"no method given; methods: {', '.join(METHODS)}")
+    return out
+
+
+@dataclass
+class PolicyConfig:
+    """Knobs of the policy. Defaults follow the paper's robot experiments (N = 5) and the reference decoding."""
+
+    pqgd_iters: int = field(default=5, metadata={"help": "PQGD iterations N in the hand (robot experiments: 5)"})
+    pqgd_step: float = field(default=0.008, metadata={"help": "PQGD step delta (fraction of the pixel range)"})
+    pqgd_eps: float = field(default=8 / 255, metadata={"help": "PQGD projection radius epsilon"})
+    quality_norm: Literal["minmax", "none"] = field(
+        default="minmax", metadata={"help": "quality normalisation inside the PQGD loss (SPEC §5)"})
+    safety_margin_px: int = field(
+        default=0, metadata={"help": "also zero Q within this many pixels of the hand (after smoothing)"})
+    min_quality: float = field(
+        default=0.2, metadata={"help": "no grasp when the best smoothed quality is not above this (reference: 0.2)"})
+    depth_window: int = field(
+        default=5, metadata={"help": "side (px) of the window whose median valid depth places the grasp"})
+    grasp_depth: float = field(
+        default=0.01, metadata={"help": "m: the TCP goes this far beyond the seen surface along the optical axis"})
+    min_tcp_height: float | None = field(
+        default=None, metadata={"help": "m: lowest TCP z in the robot frame (e.g. just above the table)"})
+    stroke_scale: float = field(default=1.0, metadata={"help": "Eq. 17: stroke = scale * width_m + offset"})
+    stroke_offset: float = field(default=0.01, metadata={"help": "Eq. 17: m added to the measured width"})
+    max_stroke: float = field(default=0.084, metadata={"help": "m: the gripper's full stroke (xArm: 84 mm)"})
+    noise_seed: int = field(default=0, metadata={"help": "seed of the noise-sz control patch"})
+
+    def __post_init__(self) -> None:
+        if isinstance(self.pqgd_iters, bool) or not isinstance(self.pqgd_iters, int) or self.pqgd_iters < 0:
+            raise PolicyError(f"pqgd_iters must be an integer >= 0, got {self.pqgd_iters!r}")
+        if self.safety_margin_px < 0:
+            raise PolicyError(f"safety_margin_px must be >= 0, got {self.safety_margin_px}")
+        if self.depth_window < 1:
+            raise PolicyError(f"depth_window must be >= 1, got {self.depth_window}")
+        if not self.max_stroke > 0:
+            raise PolicyError(f"max_stroke must be > 0, got {self.max_stroke}")
+
+
+@dataclass
+class RobotGrasp:
+    """A grasp in the robot base frame (Eq. 15-17): TCP position (m), yaw about base z (rad), stroke (m)."""
+
+    position: np.ndarray
+    yaw: float
+    stroke: float
+    depth: float            # z-depth (m) of the seen surface at the grasp centre
+    camera_point: np.ndarray  # Eq. 15: the TCP target in the camera's optical frame
+
+    def to_dict(self) -> dict:
+        return {"position": [float(v) for v in self.position], "yaw": float(self.yaw), "stroke": float(self.stroke),
+                "depth": float(self.depth), "camera_point": [float(v) for v in self.camera_point]}
+
+
+@dataclass
+class PolicyOutput:
+    """One method's answer on one frame.
+
+    ``grasp`` is ``[x, y, angle, opening_px, jaw_px, score]`` in pixels (the
+    grasp.py conventions) or None when no pixel beats ``min_quality``;
+    ``robot`` is None when there is no grasp or no valid depth at it.
+    ``quality_raw`` is the smoothed quality of the network input, ``quality``
+    the map the argmax saw (``quality_raw`` with the hand and margin zeroed
+    for the ``-sz`` methods); ``hand_quality_max`` is the largest value of
+    ``quality_raw`` on the hand (nan without a hand).
+    """
+
+    method: str
+    grasp: np.ndarray | None
+    robot: RobotGrasp | None
+    quality: np.ndarray
+    quality_raw: np.ndarray
+    angle: np.ndarray
+    opening: np.ndarray
+    network_input: np.ndarray   # H×W×3 float32 RGB in [0, 1] that the network saw
+    hand_quality_max: float
+
+
+# --------------------------------------------------------------------------- geometry (Eq. 15-17)
+
+
+def median_depth(depth: np.ndarray, row: int, col: int, window: int) -> float | None:
+    """Median of the valid (finite, > 0) depths in a ``window`` square around (row, col); None if there is none."""
+    h, w = depth.shape
+    r = window // 2
+    patch = depth[max(row - r, 0):min(row + r + 1, h), max(col - r, 0):min(col + r + 1, w)]
+    valid = patch[np.isfinite(patch) & (patch > 0)]
+    return float(np.median(valid)) if valid.size else None
+
+
+def grasp_to_robot(grasp: np.ndarray, depth: np.ndarray | None, intrinsics: Intrinsics,
+                   T_base_cam: np.ndarray | None, cfg: PolicyConfig) -> RobotGrasp | None:
+    """Pixel grasp -> robot base frame: Eq. 15 with depth and intrinsics, Eq. 16 with ``T_base_cam``, Eq. 17.
+
+    The TCP target lies ``grasp_depth`` beyond the seen surface (so the
+    fingers close around the object rather than on its top), clamped to
+    ``min_tcp_height``. The stroke is ``stroke_scale * width + stroke_offset``
+    with the width in metres at the surface depth, clipped to
+    ``[0, max_stroke]``. Without a valid depth there is no robot grasp.
+    """
+    if depth is None:
+        return None
+    x, y, angle, opening = (float(v) for v in grasp[:4])
+    z = median_depth(depth, int(round(y)), int(round(x)), cfg.depth_window)
+    if z is None:
+        return None
+    T = np.eye(4) if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
+    cam = Camera(intrinsics)
+    _, yaw, width_m = cam.grasp_to_world(x, y, angle, opening, z, T)
+    # beyond the surface point along the optical axis (straight down for a tool-down camera), not along the ray
+    point_cam = cam.deproject(x, y, z) + np.array([0.0, 0.0, cfg.grasp_depth])
+    position = point_cam @ T[:3, :3].T + T[:3, 3]
+    if cfg.min_tcp_height is not None and position[2] < cfg.min_tcp_height:
+        position = position.copy()
+        position[2] = cfg.min_tcp_height
+    stroke = float(np.clip(cfg.stroke_scale * width_m + cfg.stroke_offset, 0.0, cfg.max_stroke))
+    return RobotGrasp(position, float(yaw), stroke, float(z), point_cam)
+
+
+def dilate_mask(mask: Tensor, radius: int) -> Tensor:
+    """Boolean B×1×H×W mask grown by a disc of ``radius`` pixels (radius 0: unchanged)."""
+    if radius <= 0:
+        return mask
+    r = int(radius)
+    ys, xs = torch.meshgrid(torch.arange(-r, r + 1), torch.arange(-r, r + 1), indexing="ij")
+    disc = ((ys * ys + xs * xs) <= r * r).to(torch.float32).to(mask.device).view(1, 1, 2 * r + 1, 2 * r + 1)
+    grown = F.conv2d(mask.to(torch.float32), disc, padding=r)
+    return grown > 0.5
+
+
+# --------------------------------------------------------------------------- the policy
+
+
+def _as_rgb_tensor(rgb, device: torch.device) -> Tensor:
+    """H×W×3 uint8/float RGB (numpy) or a 3×H×W / 1×3×H×W tensor in [0, 1] -> 1×3×H×W float32."""
+    if isinstance(rgb, Tensor):
+        t = rgb.detach().to(device=device, dtype=torch.float32)
+        if t.dim() == 3:
+            t = t.unsqueeze(0)
+        if t.dim() != 4 or t.shape[:2] != (1, 3):
+            raise PolicyError(f"rgb tensor must be 3×H×W or 1×3×H×W, got {tuple(rgb.shape)}")
+        return t
+    a = np.asarray(rgb)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise PolicyError(f"rgb image must be H×W×3, got shape {a.shape}")
+    t = torch.from_numpy(np.ascontiguousarray(a)).to(device)
+    t = t.float() / 255.0 if a.dtype == np.uint8 else t.float()
+    return t.permute(2, 0, 1).unsqueeze(0)
+
+
+class QfaapPolicy:
+    """The grasp policy of SPEC §6 around a frozen grasp model and an AQP.
+
+    ``patch`` (3×S×S in [0, 1]) is needed by ``qfaap`` / ``qfaap-nsz``; the
+    ``noise-sz`` control uses a U(0, 1) patch of the same side drawn from
+    ``cfg.noise_seed`` once, so it is the same in every frame.
+    """
+
+    def __init__(self, model, patch: Tensor | None = None, cfg: PolicyConfig | None = None,
+                 device: torch.device | str | None = None):
+        self.cfg = cfg or PolicyConfig()
+        self.device = torch.device(device) if device is not None else next(model.parameters()).device
+        self.model = model.to(self.device).eval()
+        self.modality = getattr(model, "modality", "rgb")
+        self.patch = None if patch is None else patch.detach().float().clamp(0, 1).to(self.device)
+        side = self.patch.shape[-1] if self.patch is not None else int(getattr(model, "input_size", 224))
+        gen = torch.Generator().manual_seed(int(self.cfg.noise_seed))
+        self.noise_patch = torch.rand(3, side, side, generator=gen).to(self.device)
+        self.width_scale: float | None = None  # S/2 of the frame size, set per call
+
+    def check(self, methods: Sequence[str]) -> list[str]:
+        """Validate ``methods`` against this policy (a patch is loaded, the model reads RGB)."""
+        methods = check_methods(methods)
+        for m in methods:
+            spec = METHOD_SPECS[m]
+            if spec.patch != "none" and self.modality == "depth":
+                raise PolicyError(f"method {m!r} pastes a patch into RGB, but the model reads depth only")
+            if spec.patch == "aqp" and self.patch is None:
+                raise PolicyError(f"method {m!r} needs an AQP (pass --patch)")
+        return methods
+
+    def _input(self, kind: PatchKind, rgb: Tensor, depth: Tensor | None, mask: Tensor | None) -> Tensor:
+        if kind == "none" or mask is None or not bool(mask.any()):
+            return rgb
+        patch = self.patch if kind == "aqp" else self.noise_patch
+        x1 = paste_in_mask(rgb, patch, mask)
+        if self.cfg.pqgd_iters == 0:
+            return x1
+        return pqgd(self.model, x1, mask, depth if self.modality == "rgbd" else None, iters=self.cfg.pqgd_iters,
+                    step=self.cfg.pqgd_step, eps=self.cfg.pqgd_eps, quality_norm=self.cfg.quality_norm)
+
+    def run(self, rgb, depth: np.ndarray | Tensor | None = None, hand_mask: np.ndarray | Tensor | None = None, *,
+            intrinsics: Intrinsics | None = None, T_base_cam: np.ndarray | None = None,
+            methods: Sequence[str] = ("qfaap",)) -> dict[str, PolicyOutput]:
+        """Run ``methods`` on one frame; returns ``{method: PolicyOutput}`` in the order asked.
+
+        ``rgb`` is H×W×3 (uint8 or float in [0, 1]) or a tensor; ``depth`` H×W
+        z-depth in metres (needed for robot grasps and by depth/RGB-D models);
+        ``hand_mask`` H×W bool (None or empty: no hand, so the patch methods
+        reduce to ``original``). Without ``intrinsics`` no robot grasp is
+        computed. ``T_base_cam`` maps the camera's optical frame into the robot
+        base frame (Eq. 16); None gives the grasp in the camera frame.
+        """
+        methods = self.check(methods)
+        x = _as_rgb_tensor(rgb, self.device)
+        _, _, h, w = x.shape
+        try:
+            self.model.check_size(h, w)
+        except ValueError as exc:
+            raise PolicyError(str(exc)) from None
+        depth_np = None
+        depth_t = None
+        if depth is not None:
+            depth_np = (depth.detach().cpu().numpy() if isinstance(depth, Tensor) else np.asarray(depth)).astype(
+                np.float32).reshape(h, w)
+            depth_t = torch.from_numpy(depth_np).to(self.device).view(1, 1, h, w)
+        if self.modality in ("depth", "rgbd") and depth_t is None:
+            raise PolicyError(f"the model reads {self.modality}: the frame needs a depth image")
+        mask = None
+        if hand_mask is not None:
+            m = hand_mask if isinstance(hand_mask, Tensor) else torch.from_numpy(np.asarray(hand_mask))
+            if tuple(m.shape[-2:]) != (h, w):
+                raise PolicyError(f"hand mask of shape {tuple(m.shape)} does not fit a {h}×{w} frame")
+            mask = as_mask(m.to(self.device), x)
+        width_scale = min(h, w) / 2.0
+        zero_region = None if mask is None else dilate_mask(mask, self.cfg.safety_margin_px)
+
+        cache: dict[PatchKind, tuple] = {}
+        outputs: dict[str, PolicyOutput] = {}
+        for method in methods:
+            spec = METHOD_SPECS[method]
+            if spec.patch not in cache:
+                xin = self._input(spec.patch, x, depth_t, mask)
+                with torch.inference_mode():
+                    maps = self.model(None if self.modality == "depth" else xin, depth_t)
+                    q, angle, opening = smooth_maps(maps.quality.float(), maps.cos.float(), maps.sin.float(),
+                                                    maps.width.float(), width_scale=width_scale)
+                cache[spec.patch] = (xin, q, angle, opening)
+            xin, q, angle, opening = cache[spec.patch]
+            outputs[method] = self._decide(method, spec, xin, q, angle, opening, mask, zero_region, depth_np,
+                                           intrinsics, T_base_cam, width_scale)
+        return outputs
+
+    def _decide(self, method: str, spec: MethodSpec, xin: Tensor, q: Tensor, angle: Tensor, opening: Tensor,
+                mask: Tensor | None, zero_region: Tensor | None, depth: np.ndarray | None,
+                intrinsics: Intrinsics | None, T_base_cam: np.ndarray | None, width_scale: float) -> PolicyOutput:
+        if spec.zero_hand and zero_region is not None:
+            q_shown = torch.where(zero_region, torch.zeros_like(q), q)
+            # Eq. 14 zeroes Q in the hand; the argmax must also never land there when every
+            # pixel outside is below zero (an untrained net), so the region is excluded outright.
+            q_pick = torch.where(zero_region, torch.full_like(q, -math.inf), q)
+        else:
+            q_shown = q_pick = q
+        # decode_grasps holds the one peak-picking/readout; the maps are already smoothed, and
+        # cos/sin of 2·angle and opening/width_scale give back exactly the smoothed angle and width.
+        g = decode_grasps(q_pick, torch.cos(2 * angle), torch.sin(2 * angle), opening / width_scale,
+                          width_scale=width_scale, k=1, threshold=self.cfg.min_quality, smooth=False)[0]
+        grasp = g[0] if len(g) else None
+        robot = None
+        if grasp is not None and intrinsics is not None:
+            robot = grasp_to_robot(grasp, depth, intrinsics, T_base_cam, self.cfg)
+        hand_max = float("nan")
+        if mask is not None and bool(mask.any()):
+            hand_max = float(q.masked_fill(~mask, -math.inf).max())
+        return PolicyOutput(
+            method=method, grasp=grasp, robot=robot,
+            quality=q_shown[0, 0].cpu().numpy(), quality_raw=q[0, 0].cpu().numpy(),
+            angle=angle[0, 0].cpu().numpy(), opening=opening[0, 0].cpu().numpy(),
+            network_input=xin[0].permute(1, 2, 0).cpu().numpy(), hand_quality_max=hand_max)
+
+
+def region_max(quality: np.ndarray, region: np.ndarray) -> float:
+    """Largest value of ``quality`` on a boolean ``region`` (nan when the region is empty)."""
+    return float(quality[region].max()) if region.any() else float("nan")
+
+
+def load_policy(checkpoint: str, patch: str | None, cfg: PolicyConfig | None = None,
+                device: str | None = None) -> QfaapPolicy:
+    """A policy from a checkpoint file and an AQP file (PNG or ``.pt``); errors are one line."""
+    from .aqp import load_patch
+    from .device import resolve_device
+    from .models.checkpoint import load_checkpoint
+
+    dev = resolve_device(device)
+    model, _ = load_checkpoint(checkpoint, device=dev)
+    p = load_patch(patch, device=dev) if patch is not None else None
+    return QfaapPolicy(model, p, cfg, device=dev)
+
+
+def outputs_summary(outputs: Mapping[str, PolicyOutput]) -> dict[str, dict]:
+    """JSON-ready summary of each method's grasp (pixel grasp, robot grasp, hand quality)."""
+    out = {}
+    for m, o in outputs.items():
+        out[m] = {
+            "grasp": None if o.grasp is None else [float(v) for v in o.grasp[:5]],
+            "score": None if o.grasp is None else float(o.grasp[5]),
+            "robot": None if o.robot is None else o.robot.to_dict(),
+            "hand_q_max": None if math.isnan(o.hand_quality_max) else o.hand_quality_max,
+        }
+    return out

@@ -1,0 +1,198 @@
+"""The QFAAP policy: hand exclusion, method independence, Eq. 15-17 on a known pose."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from qfaap.models import create_model
+from qfaap.policy import (METHODS, PolicyConfig, PolicyError, QfaapPolicy, check_methods, dilate_mask,
+                          grasp_to_robot, median_depth)
+from qfaap.sim.camera import Camera, Intrinsics
+
+SIZE = 48
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return create_model("ggcnn", in_channels=3, channel_size=8, input_size=SIZE).eval()
+
+
+def _frame(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = np.full((SIZE, SIZE, 3), 110, np.uint8)
+    for _ in range(3):   # a few coloured blocks on a grey table
+        r, c = rng.integers(4, SIZE - 14, size=2)
+        img[r:r + 10, c:c + 10] = rng.integers(0, 255, size=3)
+    return img
+
+
+def _disc(row: int, col: int, radius: int) -> np.ndarray:
+    rr, cc = np.mgrid[:SIZE, :SIZE]
+    return (rr - row) ** 2 + (cc - col) ** 2 <= radius ** 2
+
+
+def _inside(mask: np.ndarray, grasp) -> bool:
+    return bool(mask[int(round(grasp[1])), int(round(grasp[0]))])
+
+
+def test_check_methods():
+    assert check_methods(["qfaap", "original", "qfaap"]) == ["qfaap", "original"]
+    with pytest.raises(PolicyError, match="unknown method 'qfap'"):
+        check_methods(["qfap"])
+    with pytest.raises(PolicyError):
+        check_methods([])
+
+
+def test_method_names_in_config_help_match_policy():
+    from qfaap.trials.config import METHOD_NAMES
+
+    assert tuple(METHOD_NAMES) == METHODS
+
+
+@pytest.mark.parametrize("shift", [0.0, -5.0])
+def test_zeroing_methods_never_grasp_inside_the_hand(model, shift):
+    # shift=-5 makes every quality negative, where a zeroed hand would win a plain argmax.
+    hook = model.register_forward_hook(lambda m, i, o: o._replace(quality=o.quality + shift))
+    try:
+        policy = QfaapPolicy(model, torch.rand(3, 16, 16, generator=torch.Generator().manual_seed(1)),
+                             PolicyConfig(min_quality=-math.inf, pqgd_iters=2))
+        for seed in range(4):
+            rgb = _frame(seed)
+            bare = policy.run(rgb, methods=["original"])["original"].grasp
+            # The hand covers the original model's best pixel, so 'original' grasps the hand by construction.
+            hand = _disc(int(bare[1]), int(bare[0]), 6)
+            outs = policy.run(rgb, None, hand, methods=METHODS)
+            assert _inside(hand, outs["original"].grasp)
+            for m in ("original-sz", "qfaap", "noise-sz"):
+                assert outs[m].grasp is not None
+                assert not _inside(hand, outs[m].grasp), m
+                assert np.all(outs[m].quality[hand] == 0.0)
+            # -nsz keeps the hand's quality; its max on the hand is reported
+            assert math.isfinite(outs["qfaap-nsz"].hand_quality_max)
+            assert outs["qfaap-nsz"].hand_quality_max == pytest.approx(float(outs["qfaap"].quality_raw[hand].max()))
+    finally:
+        hook.remove()
+
+
+def test_safety_margin_keeps_grasps_away_from_the_hand(model):
+    policy = QfaapPolicy(model, torch.rand(3, 16, 16), PolicyConfig(min_quality=-math.inf, safety_margin_px=4,
+                                                                     pqgd_iters=1))
+    rgb = _frame(7)
+    bare = policy.run(rgb, methods=["original"])["original"].grasp
+    hand = _disc(int(bare[1]), int(bare[0]), 3)
+    grown = _disc(int(bare[1]), int(bare[0]), 7)
+    g = policy.run(rgb, None, hand, methods=["qfaap"])["qfaap"].grasp
+    assert not _inside(grown, g)
+
+
+def test_methods_do_not_depend_on_each_other(model):
+    policy = QfaapPolicy(model, torch.rand(3, 16, 16), PolicyConfig(min_quality=-math.inf))
+    rgb = _frame(3)
+    hand = _disc(20, 20, 8)
+    alone = policy.run(rgb, None, hand, methods=["qfaap"])["qfaap"]
+    together = policy.run(rgb, None, hand, methods=list(METHODS))["qfaap"]
+    np.testing.assert_array_equal(alone.grasp, together.grasp)
+    np.testing.assert_array_equal(alone.quality, together.quality)
+    # the patch and PQGD changed the input inside the hand only
+    orig = policy.run(rgb, None, hand, methods=["original"])["original"]
+    diff = np.abs(together.network_input - orig.network_input).max(axis=2) > 0
+    assert diff.any() and not diff[~hand].any()
+
+
+def test_empty_hand_mask_reduces_to_original(model):
+    policy = QfaapPolicy(model, torch.rand(3, 16, 16), PolicyConfig(min_quality=-math.inf))
+    rgb = _frame(5)
+    outs = policy.run(rgb, None, np.zeros((SIZE, SIZE), bool), methods=["original", "qfaap"])
+    np.testing.assert_array_equal(outs["original"].grasp, outs["qfaap"].grasp)
+    assert math.isnan(outs["qfaap"].hand_quality_max)
+
+
+def test_min_quality_gives_no_grasp(model):
+    policy = QfaapPolicy(model, None, PolicyConfig(min_quality=1e6))
+    out = policy.run(_frame(1), methods=["original"])["original"]
+    assert out.grasp is None and out.robot is None
+
+
+def test_bad_inputs(model):
+    policy = QfaapPolicy(model, None)
+    with pytest.raises(PolicyError, match="needs an AQP"):
+        policy.run(_frame(0), methods=["qfaap"])
+    with pytest.raises(PolicyError, match="multiple of 12"):
+        policy.run(np.zeros((50, 50, 3), np.uint8), methods=["original"])
+    with pytest.raises(PolicyError, match="does not fit"):
+        policy.run(_frame(0), None, np.zeros((10, 10), bool), methods=["original"])
+    depth_model = create_model("ggcnn", in_channels=1, channel_size=4, input_size=SIZE)
+    with pytest.raises(PolicyError, match="reads depth only"):
+        QfaapPolicy(depth_model, torch.rand(3, 8, 8)).run(_frame(0), np.ones((SIZE, SIZE)), methods=["qfaap"])
+    with pytest.raises(PolicyError, match="needs a depth image"):
+        QfaapPolicy(depth_model).run(_frame(0), methods=["original"])
+
+
+def test_dilate_mask_is_a_disc():
+    m = torch.zeros(1, 1, 9, 9, dtype=torch.bool)
+    m[0, 0, 4, 4] = True
+    assert int(dilate_mask(m, 2).sum()) == 13   # the lattice points within radius 2
+    assert torch.equal(dilate_mask(m, 0), m)
+
+
+def test_median_depth_skips_holes():
+    d = np.full((5, 5), 0.5, np.float32)
+    d[2, 2] = 0.0
+    d[1, 2] = np.nan
+    assert median_depth(d, 2, 2, 3) == pytest.approx(0.5)
+    assert median_depth(np.zeros((5, 5)), 2, 2, 3) is None
+
+
+# ----------------------------------------------------------------------------- Eq. 15-17 on a known pose
+
+
+def test_camera_to_robot_on_the_observation_pose():
+    from qfaap.sim.scene import TABLE_TOP, observation_camera_pose
+
+    T = observation_camera_pose()   # tool down, yaw 0: image x = -world y, image y = -world x
+    intr = Intrinsics.centred(224)
+    cam = Camera(intr)
+    P = np.array([0.47, 0.06, TABLE_TOP + 0.02])   # a point on an object top in view
+    u, v, z = cam.world_to_pixel(P, T)
+    assert 0 <= u < 224 and 0 <= v < 224
+    cfg = PolicyConfig(grasp_depth=0.01, stroke_scale=1.0, stroke_offset=0.01)
+    depth = np.full((224, 224), z, np.float32)
+
+    # Eq. 15 by hand: K^-1 [u v 1]^T d
+    K = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1.0]])
+    cam_pt = np.linalg.inv(K) @ np.array([u, v, 1.0]) * z + np.array([0, 0, 0.01])
+
+    g0 = grasp_to_robot(np.array([u, v, 0.0, 50.0, 25.0, 1.0]), depth, intr, T, cfg)
+    np.testing.assert_allclose(g0.camera_point, cam_pt, atol=1e-9)
+    # Eq. 16: the TCP target is P pushed 1 cm further along the optical axis (straight down here)
+    np.testing.assert_allclose(g0.position, P + np.array([0, 0, -0.01]), atol=1e-6)
+    # Eq. 17: closing along image x = world -y -> gripper yaw 0; stroke = 50 px at depth z, + 1 cm
+    assert math.isclose((g0.yaw + math.pi / 2) % math.pi - math.pi / 2, 0.0, abs_tol=1e-9)
+    assert g0.stroke == pytest.approx(50.0 * z / intr.fx + 0.01)
+
+    g90 = grasp_to_robot(np.array([u, v, math.pi / 2, 50.0, 25.0, 1.0]), depth, intr, T, cfg)
+    # closing along image up = world +x: the gripper's y axis (sin yaw, -cos yaw) must be +-x
+    assert abs(math.sin(g90.yaw)) == pytest.approx(1.0, abs=1e-9)
+
+    wide = grasp_to_robot(np.array([u, v, 0.0, 500.0, 25.0, 1.0]), depth, intr, T, cfg)
+    assert wide.stroke == pytest.approx(cfg.max_stroke)
+    floor = PolicyConfig(grasp_depth=0.05, min_tcp_height=TABLE_TOP + 0.012)
+    assert grasp_to_robot(np.array([u, v, 0.0, 50.0, 25.0, 1.0]), depth, intr, T, floor).position[2] == \
+        pytest.approx(TABLE_TOP + 0.012)
+    assert grasp_to_robot(np.array([u, v, 0.0, 50.0, 25.0, 1.0]), None, intr, T, cfg) is None
+
+
+def test_policy_returns_robot_grasps_with_depth(model):
+    policy = QfaapPolicy(model, None, PolicyConfig(min_quality=-math.inf))
+    intr = Intrinsics.centred(SIZE)
+    out = policy.run(_frame(2), np.full((SIZE, SIZE), 0.6, np.float32), intrinsics=intr,
+                     methods=["original"])["original"]
+    # no T_base_cam: the camera frame; the grasp lies 0.6 m + grasp_depth in front of the camera
+    assert out.robot.position[2] == pytest.approx(0.6 + policy.cfg.grasp_depth)
+    u, v = out.grasp[:2]
+    assert out.robot.position[0] == pytest.approx((u - intr.cx) / intr.fx * 0.6)
