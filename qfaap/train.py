@@ -318,11 +318,11 @@ def _build_data(cfg: TrainConfig, input_size: int, ctx: DistContext, device: tor
 
 
 def _checkpoint_extra(cfg: TrainConfig, state: TrainState, optimizer: torch.optim.Optimizer,
-                      steps_per_epoch: int) -> dict[str, Any]:
+                      steps_per_epoch: int, world_size: int) -> dict[str, Any]:
     return {
         "train_config": dataclasses.asdict(cfg),
         "optimizer": optimizer.state_dict(),
-        "trainer": {**dataclasses.asdict(state), "steps_per_epoch": steps_per_epoch},
+        "trainer": {**dataclasses.asdict(state), "steps_per_epoch": steps_per_epoch, "world_size": world_size},
         "rng": rng_state(),
     }
 
@@ -377,11 +377,16 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
         if data["model_name"] != cfg.model or data["modality"] != cfg.modality:
             raise ConfigError(f"{last_path} trained {data['model_name']} ({data['modality']}), "
                               f"but the config asks for {cfg.model} ({cfg.modality})")
+        if trainer.get("world_size", 1) != ctx.world_size:
+            raise ConfigError(f"{last_path} was trained by {trainer.get('world_size', 1)} process(es), this run has "
+                              f"{ctx.world_size}: resume with the same number of processes")
         if trainer.get("steps_per_epoch") != steps_per_epoch:
             raise ConfigError(f"{last_path} has {trainer.get('steps_per_epoch')} steps per epoch, this config "
                               f"{steps_per_epoch}: resume with the same dataset, batch size and world size")
         model.load_state_dict(data["state_dict"])
         optimizer.load_state_dict(data["optimizer"])
+        for group in optimizer.param_groups:  # the config decides the hyper-parameters, not the old run
+            group["lr"], group["weight_decay"] = cfg.lr, cfg.weight_decay
         state = TrainState(**{f.name: trainer[f.name] for f in dataclasses.fields(TrainState)})
         if ctx.is_main:
             set_rng_state(data["rng"])
@@ -413,7 +418,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
     def save_last() -> None:
         if ctx.is_main:
             save_checkpoint(last_path, model, metrics=state.history[-1] if state.history else {},
-                            **_checkpoint_extra(cfg, state, optimizer, steps_per_epoch))
+                            **_checkpoint_extra(cfg, state, optimizer, steps_per_epoch, ctx.world_size))
 
     say(f"training {cfg.model} ({cfg.modality}, {input_size}px) on {cfg.dataset}: {len(train_ds)} train / "
         f"{len(val_ds)} held-out images, {steps_per_epoch} steps × {cfg.epochs} epochs, "
@@ -433,7 +438,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
             sums += torch.tensor(state.epoch_sums, dtype=torch.float64, device=device)
             n_steps = state.epoch_steps
         bar = tqdm(total=steps_per_epoch, initial=state.step_in_epoch, desc=f"epoch {epoch + 1}/{cfg.epochs}",
-                   disable=not (ctx.is_main and cfg.progress), dynamic_ncols=True, leave=False)
+                   # None: tqdm turns itself off when stderr is not a terminal (logs stay readable)
+                   disable=True if not (ctx.is_main and cfg.progress) else None, dynamic_ncols=True, leave=False)
         for batch in train_loader:
             rgb, depth, target = _to_device(batch, device, use_cl)
             losses = compute_loss(net(rgb, depth), target, cfg.loss)
@@ -465,7 +471,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
             state.best_o_acc, state.best_epoch = scores["o_acc"], epoch + 1
             if ctx.is_main:
                 save_checkpoint(best_path, model, metrics=row, **_checkpoint_extra(cfg, state, optimizer,
-                                                                                  steps_per_epoch))
+                                                                                  steps_per_epoch, ctx.world_size))
         save_last()
         if ctx.is_main:
             write_csv(run_dir / "metrics.csv", state.history)
