@@ -98,6 +98,8 @@ def _validate(cfg: AQPConfig) -> None:
         raise ConfigError("ring_weight must be >= 0 and ring_px >= 1")
     if cfg.pqgd_iters < 0:
         raise ConfigError(f"pqgd_iters must be >= 0, got {cfg.pqgd_iters}")
+    if cfg.pqgd_iters == 0 and "pqgd" in cfg.best_metric:
+        raise ConfigError(f"best_metric {cfg.best_metric} needs pqgd_iters >= 1")
     if cfg.resume and not cfg.out:
         raise ConfigError("--resume needs --out RUN_FOLDER (the run to continue)")
 
