@@ -119,6 +119,7 @@ def optimize(cfg: AQPConfig) -> int:
     import torch
 
     from ..aqp import aqp_loss, init_patch, save_patch
+    from ..data import collate_grasp_batch
     from ..errors import ConfigError
     from ..fileio import atomic_torch_save, atomic_write_text
     from ..masks import draw_placements, place_patch
@@ -196,12 +197,12 @@ def optimize(cfg: AQPConfig) -> int:
                 gp = torch.Generator(device=device).manual_seed(seed)
                 gs = torch.Generator().manual_seed(_epoch_seed(cfg, epoch, 0))
                 if ctx.enabled:
+                    # one permutation for all ranks (same seed), split by rank; set_epoch varies it
                     sampler = torch.utils.data.DistributedSampler(train_ds, num_replicas=ctx.world_size,
-                                                                  rank=ctx.rank, shuffle=True, seed=seed)
+                                                                  rank=ctx.rank, shuffle=True, seed=cfg.seed)
                     sampler.set_epoch(epoch)
                 else:
                     sampler = torch.utils.data.RandomSampler(train_ds, generator=gs)
-                from ..data import collate_grasp_batch
 
                 loader = torch.utils.data.DataLoader(train_ds, batch_size=cfg.batch_size, sampler=sampler,
                                                      num_workers=cfg.num_workers, collate_fn=collate_grasp_batch,
