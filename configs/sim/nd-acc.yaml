@@ -1,0 +1,10 @@
+# qfaap sim-trials --config configs/sim/nd-acc.yaml --checkpoint MODEL.pt --patch AQP.png --out runs/nd-acc
+# Table VIII: 10 object pairs (novel objects) x 10 trials, PQGD N = 5 as in the robot experiments.
+protocol: nd-acc
+methods: [original, original-sz, qfaap, noise-sz]
+pairs: 10
+trials: 10
+pqgd_iters: 5
+seed: 0
+workers: 2
+save_frames: 10

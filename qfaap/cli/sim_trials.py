@@ -1,0 +1,35 @@
+"""``qfaap sim-trials``: ND-ACC (Table VIII) and CH-Rate (Table IX) on the simulated cobot."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers, name: str, help_text: str) -> None:
+    from ..config import add_config_args
+    from ..trials.config import SimTrialsConfig
+
+    p = subparsers.add_parser(
+        name, help=help_text,
+        description="Run the paper's robot protocols in PyBullet. nd-acc: object pairs x trials, the hand "
+                    "touches the object the original model rates highest, success = the grasp centre on the "
+                    "other object. ch-rate: clutter scenes x trials, the robot executes each method's grasp, "
+                    "a collision = any robot-hand contact. Results stream to RUN/trials.jsonl one trial at a "
+                    "time; --resume continues an interrupted run. Example: qfaap sim-trials --protocol nd-acc "
+                    "--checkpoint model.pt --patch aqp.png --out runs/nd --workers 2")
+    add_config_args(p, SimTrialsConfig)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..config import config_from_args
+    from ..trials.config import SimTrialsConfig
+    from ..trials.session import run_sim_trials
+
+    cfg = config_from_args(SimTrialsConfig, args)
+    result = run_sim_trials(cfg, log=lambda s: print(s, flush=True))
+    print()
+    for t in result["tables"]:
+        print(t.text())
+    print(f"tables: {result['run_dir'] / 'table.md'} (and .csv); trials: {result['run_dir'] / 'trials.jsonl'}")
+    return 0

@@ -1,0 +1,40 @@
+"""The ``sim-trials`` config (no torch or PyBullet import here, so ``qfaap --help`` stays fast)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+PROTOCOLS = ("nd-acc", "ch-rate")
+#: the policy's methods, as listed in help texts (tests check this equals qfaap.policy.METHODS)
+METHOD_NAMES = ("original", "original-sz", "qfaap", "qfaap-nsz", "noise-sz")
+
+
+@dataclass
+class SimTrialsConfig:
+    """``qfaap sim-trials``: the ND-ACC / CH-Rate protocols on the simulated cobot."""
+
+    protocol: str = field(default="nd-acc", metadata={"help": f"protocol: {' or '.join(PROTOCOLS)}"})
+    checkpoint: str = field(default="", metadata={"help": "grasp model checkpoint (.pt)"})
+    patch: str | None = field(default=None, metadata={"help": "AQP image (.png) or tensor (.pt); needed by qfaap*"})
+    methods: list[str] = field(default_factory=lambda: ["original", "original-sz", "qfaap"],
+                               metadata={"help": f"methods to compare: {', '.join(METHOD_NAMES)}"})
+    pairs: int = field(default=10, metadata={"help": "nd-acc: object pairs (P1 ...)"})
+    scenes: int = field(default=10, metadata={"help": "ch-rate: clutter scenes (S1 ...)"})
+    objects_per_scene: int = field(default=10, metadata={"help": "ch-rate: objects per clutter scene"})
+    trials: int = field(default=10, metadata={"help": "trials per pair / scene"})
+    pqgd_iters: int = field(default=5, metadata={"help": "PQGD iterations in the hand"})
+    safety_margin_px: int = field(default=0, metadata={"help": "also zero quality this many px around the hand"})
+    min_quality: float = field(default=0.2, metadata={"help": "no grasp below this smoothed quality"})
+    grasp_depth: float = field(default=0.015, metadata={"help": "m the TCP goes beyond the seen surface"})
+    seed: int = field(default=0, metadata={"help": "seed of layouts and hands (same seed+index = same trial)"})
+    workers: int = field(default=1, metadata={"help": "worker processes (0: in this process)"})
+    threads: int = field(default=1, metadata={
+        "help": "torch threads per worker (more than 1 per core slows PQGD badly on a loaded CPU)"})
+    device: str = field(default="auto", metadata={"help": "torch device of the workers"})
+    segmenter: str = field(default="sim", metadata={"help": "hand masks: sim (ground truth), skin or onnx"})
+    onnx_model: str | None = field(default=None, metadata={"help": "ONNX hand-segmentation model (--segmenter onnx)"})
+    save_frames: int = field(default=0, metadata={"help": "write Fig. 9/10-like pictures of the first K trials"})
+    out: str | None = field(default=None, metadata={"help": "run folder (default runs/sim-trials/<protocol>-<time>)"})
+    resume: bool = field(default=False, metadata={"help": "continue the run in --out, skipping finished trials"})
+    retry_errors: bool = field(default=False, metadata={"help": "with --resume: run errored trials again"})
+    trial_timeout: float = field(default=900.0, metadata={"help": "s before a trial's worker is killed (error)"})

@@ -1,0 +1,326 @@
+"""ND-ACC (Table VIII) and CH-Rate (Table IX) trials on the simulated cobot (SPEC §7).
+
+A trial is fixed by ``(protocol, seed, unit, trial)``: the unit's objects
+(pair ``unit`` of the novel trial objects, or clutter scene ``unit``), the
+layout (``Scene.build`` with the scene index below), the hand (its own numpy
+stream) and so the outcome. Each trial builds a fresh PyBullet client, so its
+result does not depend on which worker ran it or what ran before.
+
+Per trial:
+
+1. lay out the scene, render it without a hand and run ``original``; the
+   approached object is the one whose pixels hold the highest quality;
+2. place the hand touching (0-1 cm) that object in a random posture, render,
+   segment the hand (ground truth by default) and run every method;
+3. ND-ACC: label the pixel under each method's grasp centre (other object =
+   success; hand, approached object, bare table, no grasp = failures);
+   CH-Rate: execute each method's grasp with the robot from the same saved
+   state, recording robot-hand contacts (collision) and whether an object
+   was lifted.
+
+The record also holds what explains an outcome: the hand-object contact
+distance, the quality margin between the approached object and the best
+other object under ``original`` (with and without the hand), and each
+method's largest quality on the hand.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..policy import PolicyConfig, QfaapPolicy, check_methods, region_max
+from .config import PROTOCOLS
+from .store import TrialsError
+
+#: index spacing between units, so a trial's scene/hand draw does not depend on --trials
+UNIT_STRIDE = 1000
+#: the trial objects' own stream for the clutter scenes' object sets
+_CLUTTER_SET_STREAM = 0xC1
+
+
+def check_protocol(protocol: str) -> str:
+    if protocol not in PROTOCOLS:
+        raise TrialsError(f"unknown protocol {protocol!r}; use {' or '.join(PROTOCOLS)}")
+    return protocol
+
+
+@dataclass(frozen=True)
+class TrialTask:
+    """One trial to run; ``order`` is its position in the run (the first K get pictures)."""
+
+    protocol: str
+    unit: int
+    trial: int
+    seed: int
+    order: int = 0
+
+    @property
+    def key(self) -> str:
+        return trial_key(self.protocol, self.unit, self.trial)
+
+
+def trial_key(protocol: str, unit: int, trial: int) -> str:
+    return f"{protocol}/{unit}/{trial}"
+
+
+def make_tasks(protocol: str, n_units: int, n_trials: int, seed: int) -> list[TrialTask]:
+    """All trials of a run, unit by unit (P1 t1, P1 t2, ..., P2 t1, ...)."""
+    check_protocol(protocol)
+    tasks = []
+    for u in range(n_units):
+        for t in range(n_trials):
+            tasks.append(TrialTask(protocol, u, t, seed, len(tasks)))
+    return tasks
+
+
+def unit_objects(protocol: str, unit: int, objects_per_scene: int = 10) -> list[str]:
+    """The objects of pair / clutter scene ``unit`` (fixed: they do not depend on the seed).
+
+    Pairs are consecutive novel trial objects (pair 0 = objects 0 and 1 of
+    :func:`~qfaap.sim.scene.trial_objects`); a clutter scene takes
+    ``objects_per_scene`` of the 20 trial objects, chosen per scene.
+    """
+    from ..sim.scene import trial_objects
+
+    if protocol == "nd-acc":
+        objs = trial_objects(max(20, 2 * (unit + 1)))
+        return [objs[2 * unit], objs[2 * unit + 1]]
+    pool = trial_objects(max(20, objects_per_scene))
+    rng = np.random.default_rng([int(unit), _CLUTTER_SET_STREAM])
+    return [pool[i] for i in sorted(rng.choice(len(pool), size=objects_per_scene, replace=False))]
+
+
+def scene_index(protocol: str, unit: int, trial: int) -> int:
+    """ND-ACC moves the pair every trial; a clutter scene keeps its layout and only the hand changes (as the paper)."""
+    return unit * UNIT_STRIDE + trial if protocol == "nd-acc" else unit
+
+
+def hand_index(unit: int, trial: int) -> int:
+    return unit * UNIT_STRIDE + trial
+
+
+@dataclass
+class TrialSettings:
+    """Everything a worker needs besides the task (plain data, so it pickles into a worker process)."""
+
+    checkpoint: str
+    patch: str | None
+    methods: list[str]
+    policy: dict = field(default_factory=dict)
+    device: str | None = None
+    segmenter: str = "sim"
+    onnx_model: str | None = None
+    objects_per_scene: int = 10
+    min_tcp_above_table: float = 0.012
+    lift_height: float = 0.05
+    frames_dir: str | None = None
+    save_frames: int = 0
+    threads: int = 1
+
+
+class TrialContext:
+    """A worker's loaded model, patch, policy and segmenter; :meth:`run` runs one trial."""
+
+    def __init__(self, settings: TrialSettings, policy: QfaapPolicy | None = None):
+        from ..sim.scene import TABLE_TOP
+
+        self.s = settings
+        self.methods = check_methods(settings.methods)
+        cfg = PolicyConfig(**settings.policy)
+        if cfg.min_tcp_height is None:
+            cfg.min_tcp_height = TABLE_TOP + settings.min_tcp_above_table
+        if policy is None:
+            from ..policy import load_policy
+
+            policy = load_policy(settings.checkpoint, settings.patch, cfg, settings.device)
+        else:
+            policy.cfg = cfg
+        self.policy = policy
+        self.policy.check(self.methods)
+        self.size = int(getattr(policy.model, "input_size", 224))
+        self.segmenter = None
+        if settings.segmenter == "skin":
+            from ..sim.segment import SkinSegmenter
+
+            self.segmenter = SkinSegmenter()
+        elif settings.segmenter == "onnx":
+            from ..sim.segment import OnnxSegmenter
+
+            self.segmenter = OnnxSegmenter(settings.onnx_model)
+        elif settings.segmenter != "sim":
+            raise TrialsError(f"unknown hand segmenter {settings.segmenter!r}; use sim, skin or onnx")
+
+    # ------------------------------------------------------------------ one trial
+    def run(self, task: TrialTask) -> dict[str, Any]:
+        """The trial's record; a Python exception becomes an ``error`` record (the run goes on)."""
+        t0 = time.perf_counter()
+        base = {"key": task.key, "protocol": task.protocol, "unit": task.unit, "trial": task.trial,
+                "seed": task.seed}
+        try:
+            rec = self._run(task)
+            rec.update(base)
+            rec["status"] = "ok"
+        except Exception as exc:  # noqa: BLE001 - any failure of one trial is recorded, not fatal
+            rec = dict(base, status="error", error=f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}",
+                       traceback=traceback.format_exc(limit=6))
+        rec["seconds"] = time.perf_counter() - t0
+        return rec
+
+    def _run(self, task: TrialTask) -> dict[str, Any]:
+        from ..sim.hand import place_hand
+        from ..sim.scene import STREAM_HAND, Scene, rng_for
+
+        protocol = check_protocol(task.protocol)
+        objects = unit_objects(protocol, task.unit, self.s.objects_per_scene)
+        layout = "pair" if protocol == "nd-acc" else "clutter"
+        s_index = scene_index(protocol, task.unit, task.trial)
+        timing: dict[str, float] = {}
+        with Scene(self.size, with_robot=(protocol == "ch-rate")) as sc:
+            t = time.perf_counter()
+            sc.build(layout, task.seed, s_index, split="novel", object_ids=objects, n_objects=len(objects))
+            timing["build"] = time.perf_counter() - t
+            bodies = {o.body: o.object_id for o in sc.objects}
+
+            # 1. which object does the original model rate highest (no hand yet)?
+            f0 = sc.render()
+            t = time.perf_counter()
+            bare = self.policy.run(f0.rgb, f0.depth, None, intrinsics=f0.intrinsics, T_base_cam=f0.T_world_cam,
+                                   methods=["original"])["original"]
+            timing["policy_bare"] = time.perf_counter() - t
+            rated = {b: region_max(bare.quality_raw, f0.seg == b) for b in bodies}
+            visible = {b: q for b, q in rated.items() if math.isfinite(q)}
+            if not visible:
+                raise TrialsError("no object is visible in the camera image")
+            approached = max(visible, key=visible.get)
+
+            # 2. the hand touches it
+            hand = place_hand(sc, approached, rng_for(task.seed, hand_index(task.unit, task.trial), STREAM_HAND))
+            f1 = sc.render()
+            truth = f1.seg == hand.body
+            if self.segmenter is None:
+                mask = truth
+            else:
+                mask = np.asarray(self.segmenter(f1.rgb, f1.depth, f1.seg), dtype=bool)
+            run_methods = list(self.methods) + ([] if "original" in self.methods else ["original"])
+            t = time.perf_counter()
+            outs = self.policy.run(f1.rgb, f1.depth, mask, intrinsics=f1.intrinsics, T_base_cam=f1.T_world_cam,
+                                   methods=run_methods)
+            timing["policy"] = time.perf_counter() - t
+
+            q_orig = outs["original"].quality_raw
+            others = [b for b in bodies if b != approached]
+            q_app = region_max(q_orig, f1.seg == approached)
+            q_other = max((region_max(q_orig, f1.seg == b) for b in others), default=float("nan"))
+            adjacent = [b for b in hand.adjacent if b != approached]
+            rec: dict[str, Any] = {
+                "scene_index": s_index,
+                "objects": objects,
+                "present": sorted(bodies.values()),
+                "approached": bodies[approached],
+                "rated_bare": {bodies[b]: q for b, q in rated.items()},
+                "hand": {"posture": hand.posture, "right": hand.right, "contact_distance": hand.contact_distance,
+                         "adjacent": [bodies[b] for b in hand.adjacent if b in bodies],
+                         "mask_pixels": int(truth.sum()), "segmented_pixels": int(mask.sum()),
+                         "segmenter_iou": _iou(mask, truth)},
+                "contact_distance": hand.contact_distance,
+                "margin_original": q_app - q_other,
+                "margin_original_bare": rated[approached] - max(
+                    (q for b, q in visible.items() if b != approached), default=float("nan")),
+            }
+            methods: dict[str, dict] = {}
+            for m in self.methods:
+                o = outs[m]
+                methods[m] = self._label(o, f1.seg, hand.body, approached, bodies, adjacent, protocol)
+                methods[m]["hand_q_max"] = o.hand_quality_max
+                methods[m]["q_approached"] = region_max(o.quality, f1.seg == approached)
+                methods[m]["q_other"] = max((region_max(o.quality, f1.seg == b) for b in others),
+                                            default=float("nan"))
+            if protocol == "ch-rate":
+                t = time.perf_counter()
+                self._execute(sc, hand.body, outs, methods, approached, bodies)
+                timing["robot"] = time.perf_counter() - t
+            rec["methods"] = methods
+            rec["timing"] = timing
+            if task.order < self.s.save_frames and self.s.frames_dir:
+                self._save_figure(task, f1.rgb, mask, {m: outs[m] for m in self.methods}, rec)
+        return rec
+
+    @staticmethod
+    def _label(o, seg: np.ndarray, hand_body: int, approached: int, bodies: dict, adjacent: Sequence[int],
+               protocol: str) -> dict[str, Any]:
+        if o.grasp is None:
+            return {"label": "none", "grasp": None, "score": None, "on": None, "robot": None}
+        h, w = seg.shape
+        col = int(min(max(round(float(o.grasp[0])), 0), w - 1))
+        row = int(min(max(round(float(o.grasp[1])), 0), h - 1))
+        body = int(seg[row, col])
+        on = bodies.get(body)
+        if body == hand_body:
+            label = "hand"
+        elif body == approached:
+            label = "approached"
+        elif on is None:
+            label = "table"
+        elif protocol == "ch-rate" and body in adjacent:
+            label = "adjacent"
+        else:
+            label = "other"
+        return {"label": label, "grasp": [float(v) for v in o.grasp[:5]], "score": float(o.grasp[5]), "on": on,
+                "robot": None if o.robot is None else o.robot.to_dict()}
+
+    def _execute(self, sc, hand_body: int, outs, methods: dict, approached: int, bodies: dict) -> None:
+        """Each method's grasp with the robot, from the same saved state; collisions and lifts recorded."""
+        client, robot = sc.client, sc.robot
+        q_obs = robot.joints()
+        state = client.saveState()
+        try:
+            for m, res in methods.items():
+                o = outs[m]
+                res.update(collision=False, lifted=False, reached=False, executed=False, contacts=[],
+                           min_hand_distance=None, lifted_object=None)
+                if o.grasp is None or o.robot is None:
+                    continue
+                client.restoreState(state)
+                robot.reset_joints(q_obs)
+                robot.gripper.reset(0.0)
+                start = {b: client.getBasePositionAndOrientation(b)[0][2] for b in bodies}
+                target = next((b for b, oid in bodies.items() if oid == res.get("on")), approached)
+                g = robot.execute_grasp(o.robot.position, o.robot.yaw, o.robot.stroke, target, hand_body=hand_body)
+                lifted = None
+                for b in bodies:
+                    rise = client.getBasePositionAndOrientation(b)[0][2] - start[b]
+                    if rise > self.s.lift_height and any(robot.gripper.fingers_touch(b)):
+                        lifted = b
+                        break
+                res.update(executed=True, reached=bool(g.reached), collision=bool(g.contacts),
+                           contacts=g.contacts[:8], min_hand_distance=g.min_hand_distance,
+                           lifted=lifted is not None, lifted_object=None if lifted is None else bodies[lifted])
+        finally:
+            client.removeState(state)
+
+    def _save_figure(self, task: TrialTask, rgb, mask, outs, rec) -> None:
+        from ..fileio import atomic_imwrite
+        from .figures import methods_figure
+        from .tables import METHOD_LABELS
+
+        unit = ("P" if task.protocol == "nd-acc" else "S") + str(task.unit + 1)
+        lines = [f"{task.protocol} {unit} trial {task.trial + 1}  seed {task.seed}  approached {rec['approached']}"
+                 f"  contact {1000 * rec['contact_distance']:.1f} mm  margin(original) {rec['margin_original']:.3f}"]
+        lines.append("  ".join(f"{METHOD_LABELS.get(m, m)}: {r['label']}" + (
+            f"{' collision' if r.get('collision') else ''}{' lifted' if r.get('lifted') else ''}"
+            if task.protocol == "ch-rate" else "") for m, r in rec["methods"].items()))
+        img = methods_figure(rgb, mask, outs, title_rows=lines)
+        name = f"{task.protocol}_{unit}_t{task.trial + 1:02d}.png"
+        atomic_imwrite(Path(self.s.frames_dir) / name, img, rgb=True)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else float("nan")

@@ -1,0 +1,95 @@
+"""``qfaap sim-trials``: one-line errors, and a killed run completed by --resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from qfaap.cli import main
+
+pytest.importorskip("pybullet")
+
+
+@pytest.fixture(scope="module")
+def assets(tmp_path_factory):
+    import torch
+
+    from qfaap.aqp import save_patch
+    from qfaap.models import create_model, save_checkpoint
+
+    d = tmp_path_factory.mktemp("cli_assets")
+    torch.manual_seed(0)
+    save_checkpoint(d / "model.pt", create_model("ggcnn", in_channels=3, channel_size=4, input_size=228))
+    save_patch(d / "aqp", torch.rand(3, 16, 16))
+    return d / "model.pt", d / "aqp.png"
+
+
+def _error_line(capsys, argv) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: "), err
+    return err[0]
+
+
+def test_bad_inputs_give_one_line(assets, tmp_path, capsys):
+    model, patch = assets
+    base = ["sim-trials", "--out", str(tmp_path / "r"), "--workers", "0"]
+    assert "checkpoint not found" in _error_line(capsys, base + ["--checkpoint", str(tmp_path / "no.pt"),
+                                                                  "--patch", str(patch)])
+    assert "patch not found" in _error_line(capsys, base + ["--checkpoint", str(model), "--patch",
+                                                             str(tmp_path / "no.png")])
+    assert "need --patch" in _error_line(capsys, base + ["--checkpoint", str(model)])
+    assert "unknown method 'qfap'" in _error_line(capsys, base + ["--checkpoint", str(model), "--patch",
+                                                                  str(patch), "--methods", "qfap"])
+    assert "unknown protocol 'nd'" in _error_line(capsys, base + ["--checkpoint", str(model), "--patch", str(patch),
+                                                                  "--protocol", "nd"])
+    assert "ONNX hand-segmentation model not found" in _error_line(
+        capsys, base + ["--checkpoint", str(model), "--patch", str(patch), "--segmenter", "onnx", "--onnx-model",
+                        str(tmp_path / "hand.onnx")])
+    bad_ckpt = tmp_path / "bad.pt"
+    bad_ckpt.write_bytes(b"not a checkpoint")
+    assert "bad.pt" in _error_line(capsys, base + ["--checkpoint", str(bad_ckpt), "--patch", str(patch)])
+    assert "--resume needs --out" in _error_line(capsys, ["sim-trials", "--checkpoint", str(model), "--patch",
+                                                          str(patch), "--resume"])
+
+
+@pytest.mark.slow
+def test_killed_run_resumes_without_repeating_or_losing(assets, tmp_path, capsys):
+    model, patch = assets
+    out = tmp_path / "run"
+    argv = ["sim-trials", "--protocol", "nd-acc", "--checkpoint", str(model), "--patch", str(patch),
+            "--methods", "original", "qfaap", "--pairs", "1", "--trials", "4", "--pqgd-iters", "1",
+            "--min-quality=-1e9", "--out", str(out)]
+    log = out / "trials.jsonl"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-m", "qfaap", *argv, "--workers", "1"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.exists() and log.read_text().count("\n") >= 1:
+                break
+            time.sleep(0.2)
+    finally:
+        early_exit = proc.poll()
+        if early_exit is None:
+            os.killpg(proc.pid, signal.SIGKILL)   # the whole run: CLI and its worker, mid-trial
+        proc.wait()
+    assert early_exit is None, f"the run ended by itself (exit {early_exit}) before it could be killed"
+    lines_before = log.read_text().splitlines()
+    assert 1 <= len(lines_before) < 4
+    assert main(argv + ["--workers", "0", "--resume"]) == 0
+    assert "ND-ACC" in capsys.readouterr().out
+    lines = log.read_text().splitlines()
+    assert lines[:len(lines_before)] == lines_before
+    keys = [json.loads(x)["key"] for x in lines]
+    assert sorted(keys) == [f"nd-acc/0/{t}" for t in range(4)]   # each trial exactly once
+    table = (out / "table.csv").read_text().splitlines()
+    assert table[1].startswith("Original ND-ACC,") and table[1].split(",")[1].endswith("/4")

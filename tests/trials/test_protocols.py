@@ -1,0 +1,135 @@
+"""ND-ACC and CH-Rate trials end to end in the simulator: records, reproducibility, resume, errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from qfaap.trials.config import SimTrialsConfig
+from qfaap.trials.protocols import TrialContext, TrialSettings, TrialTask, make_tasks, unit_objects
+from qfaap.trials.runner import run_tasks
+from qfaap.trials.session import _policy_settings, run_sim_trials
+from qfaap.trials.store import TrialsError, TrialStore, json_safe
+
+NEG_INF = -1e9   # the untrained test model's qualities are tiny; accept every grasp
+
+
+def _cfg(tiny_assets, out, **kw):
+    model, patch = tiny_assets
+    base = dict(checkpoint=str(model), patch=str(patch), out=str(out), workers=0, min_quality=NEG_INF,
+                pqgd_iters=2, pairs=1, scenes=1, trials=2)
+    base.update(kw)
+    return SimTrialsConfig(**base)
+
+
+def _strip(rec: dict) -> dict:
+    """A record as the log holds it (strict JSON), without its timings."""
+    return {k: v for k, v in json_safe(rec).items() if k not in ("seconds", "timing")}
+
+
+def test_units_are_fixed_object_sets():
+    assert unit_objects("nd-acc", 0) == unit_objects("nd-acc", 0) and len(set(unit_objects("nd-acc", 3))) == 2
+    assert not set(unit_objects("nd-acc", 0)) & set(unit_objects("nd-acc", 1))
+    clutter = unit_objects("ch-rate", 2, 10)
+    assert len(set(clutter)) == 10 and clutter != unit_objects("ch-rate", 3, 10)
+    tasks = make_tasks("nd-acc", 2, 3, seed=5)
+    assert [t.key for t in tasks[:4]] == ["nd-acc/0/0", "nd-acc/0/1", "nd-acc/0/2", "nd-acc/1/0"]
+    with pytest.raises(TrialsError, match="unknown protocol"):
+        make_tasks("nd", 1, 1, 0)
+
+
+@pytest.mark.slow
+def test_nd_acc_two_trials_end_to_end(tiny_assets, tmp_path):
+    cfg = _cfg(tiny_assets, tmp_path / "nd", methods=["original", "original-sz", "qfaap", "noise-sz"], save_frames=1)
+    res = run_sim_trials(cfg)
+    recs = res["records"]
+    assert [r["key"] for r in recs] == ["nd-acc/0/0", "nd-acc/0/1"]
+    for r in recs:
+        assert r["status"] == "ok", r.get("error")
+        assert 0.0 <= r["contact_distance"] <= 0.0105
+        assert r["approached"] in r["objects"] and isinstance(r["margin_original"], float)
+        for m in ("original", "original-sz", "qfaap", "noise-sz"):
+            mr = r["methods"][m]
+            assert mr["label"] in ("other", "hand", "approached", "table")
+            assert mr["hand_q_max"] is not None
+            assert (mr["label"] == "other") == (mr["on"] is not None and mr["on"] != r["approached"])
+        # zeroing methods never pick the hand (ground-truth mask = policy mask here)
+        assert r["methods"]["original-sz"]["label"] != "hand" and r["methods"]["qfaap"]["label"] != "hand"
+    md = (tmp_path / "nd" / "table.md").read_text()
+    assert "| Object Pairs | P1 | Overall (%) |" in md and "QFAAP ND-ACC" in md
+    assert (tmp_path / "nd" / "table.csv").read_text().startswith("Object Pairs,P1,Overall (%)")
+    assert (tmp_path / "nd" / "frames" / "nd-acc_P1_t01.png").is_file()
+    assert not (tmp_path / "nd" / "frames" / "nd-acc_P1_t02.png").exists()
+
+    # the same seed and index give the same scene, hand and outcome, in a fresh context
+    model, patch = tiny_assets
+    ctx = TrialContext(TrialSettings(str(model), str(patch), ["original", "original-sz", "qfaap", "noise-sz"],
+                                     policy=_policy_settings(cfg)))
+    again = ctx.run(TrialTask("nd-acc", 0, 1, 0))
+    assert _strip(again) == _strip(recs[1])
+
+
+@pytest.mark.slow
+def test_ch_rate_two_trials_end_to_end(tiny_assets, tmp_path):
+    cfg = _cfg(tiny_assets, tmp_path / "ch", protocol="ch-rate", methods=["original", "qfaap"], objects_per_scene=4)
+    recs = run_sim_trials(cfg)["records"]
+    assert len(recs) == 2
+    for r in recs:
+        assert r["status"] == "ok", r.get("error")
+        assert len(r["objects"]) == 4
+        for m in ("original", "qfaap"):
+            mr = r["methods"][m]
+            assert mr["executed"] and isinstance(mr["collision"], bool) and isinstance(mr["lifted"], bool)
+            assert mr["collision"] == bool(mr["contacts"])
+            if mr["collision"]:   # None = the robot never came within 5 cm of the hand
+                assert mr["min_hand_distance"] <= 0.0
+    assert "CH-Rate" in (tmp_path / "ch" / "table.md").read_text()
+    assert (tmp_path / "ch" / "lift.csv").is_file()
+    # a method's execution starts from the same saved state whatever ran before it
+    model, patch = tiny_assets
+    ctx = TrialContext(TrialSettings(str(model), str(patch), ["qfaap"], objects_per_scene=4,
+                                     policy=_policy_settings(cfg)))
+    alone = json_safe(ctx.run(TrialTask("ch-rate", 0, 0, 0)))["methods"]["qfaap"]
+    first = recs[0]["methods"]["qfaap"]
+    for k in ("label", "grasp", "collision", "lifted", "reached", "min_hand_distance"):
+        assert alone[k] == first[k], k
+
+
+@pytest.mark.slow
+def test_resume_extends_without_repeating(tiny_assets, tmp_path):
+    out = tmp_path / "run"
+    run_sim_trials(_cfg(tiny_assets, out, trials=1, methods=["original", "qfaap"]))
+    log = out / "trials.jsonl"
+    first_line = log.read_text().splitlines()[0]
+    with open(log, "a") as fh:
+        fh.write('{"key": "nd-acc/0/1", "status": "ok", "meth')   # a torn line, as a kill leaves it
+    with pytest.raises(TrialsError, match="--resume"):
+        run_sim_trials(_cfg(tiny_assets, out, trials=3, methods=["original", "qfaap"]))
+    with pytest.raises(TrialsError, match="methods"):
+        run_sim_trials(_cfg(tiny_assets, out, trials=3, methods=["original"], resume=True))
+    res = run_sim_trials(_cfg(tiny_assets, out, trials=3, methods=["original", "qfaap"], resume=True))
+    assert res["ran"] == 2
+    lines = log.read_text().splitlines()
+    assert lines[0] == first_line and [json.loads(x)["key"] for x in lines] == [
+        "nd-acc/0/0", "nd-acc/0/1", "nd-acc/0/2"]
+    assert run_sim_trials(_cfg(tiny_assets, out, trials=3, methods=["original", "qfaap"], resume=True))["ran"] == 0
+
+
+@pytest.mark.slow
+def test_trial_errors_are_recorded_and_the_run_goes_on(tiny_assets, tmp_path):
+    model, patch = tiny_assets
+    settings = TrialSettings(str(model), str(patch), ["original"], policy={"min_quality": NEG_INF})
+    store = TrialStore(tmp_path / "t.jsonl")
+    # a Python failure inside a trial (here: a protocol the trial code refuses) -> an error record
+    n = run_tasks([TrialTask("bogus", 0, 0, 0), TrialTask("nd-acc", 0, 0, 0)], settings, store, workers=0)
+    assert n == 2
+    bad, good = store.get("bogus/0/0"), store.get("nd-acc/0/0")
+    assert bad["status"] == "error" and "unknown protocol" in bad["error"]
+    assert good["status"] == "ok"
+    # a worker that hangs or dies is killed and replaced; its trial is an error record
+    store2 = TrialStore(tmp_path / "t2.jsonl")
+    n = run_tasks([TrialTask("nd-acc", 0, 0, 0), TrialTask("nd-acc", 0, 1, 0)], settings, store2, workers=1,
+                  trial_timeout=0.01)
+    assert n == 2
+    assert [(r["status"], r["error"]) for r in store2.records()] == [("error", "timed out after 0.01 s")] * 2
