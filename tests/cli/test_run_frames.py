@@ -1,0 +1,129 @@
+"""``qfaap run-frames`` on a small video and an image folder, and its one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from qfaap.cli import main
+
+SIZE = 48
+
+
+@pytest.fixture(scope="module")
+def assets(tmp_path_factory):
+    import torch
+
+    from qfaap.aqp import save_patch
+    from qfaap.models import create_model, save_checkpoint
+
+    d = tmp_path_factory.mktemp("rf_assets")
+    torch.manual_seed(0)
+    save_checkpoint(d / "model.pt", create_model("ggcnn", in_channels=3, channel_size=4, input_size=SIZE))
+    save_patch(d / "aqp", torch.rand(3, 16, 16))
+    return d / "model.pt", d / "aqp.png"
+
+
+def _scene(i: int) -> np.ndarray:
+    """A grey table, a green block, and a skin-coloured hand blob moving towards it (BGR)."""
+    img = np.full((60, 80, 3), 120, np.uint8)
+    cv2.rectangle(img, (15, 22), (30, 38), (40, 160, 40), -1)
+    cv2.ellipse(img, (52 - 2 * i, 30), (12, 7), 0, 0, 360, (120, 150, 205), -1)
+    return img
+
+
+def _error_line(capsys, argv) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: "), err
+    return err[0]
+
+
+def test_video_with_depth(assets, tmp_path, capsys):
+    model, patch = assets
+    video = tmp_path / "clip.mp4"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 5, (80, 60))
+    assert w.isOpened()
+    (tmp_path / "depth").mkdir()
+    for i in range(3):
+        w.write(_scene(i))
+        d = np.full((60, 80), 600, np.uint16)
+        d[22:38, 15:30] = 560
+        cv2.imwrite(str(tmp_path / "depth" / f"{i:06d}.png"), d)
+    w.release()
+    out = tmp_path / "out"
+    assert main(["run-frames", "--checkpoint", str(model), "--patch", str(patch), "--input", str(video),
+                 "--depth", str(tmp_path / "depth"), "--out", str(out), "--min-quality=-1e9",
+                 "--pqgd-iters", "1", "--methods", "original", "qfaap"]) == 0
+    assert "3 frame(s)" in capsys.readouterr().out
+    cap = cv2.VideoCapture(str(out / "clip_qfaap.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 3
+    recs = [json.loads(x) for x in (out / "grasps.jsonl").read_text().splitlines()]
+    assert [r["frame"] for r in recs] == ["000000", "000001", "000002"]
+    for r in recs:
+        assert r["hand_pixels"] > 0 and r["has_depth"]
+        q = r["methods"]["qfaap"]
+        # 16-bit PNG millimetres -> metres; no camera pose -> the grasp is in the camera frame
+        assert 0.55 <= q["robot"]["depth"] <= 0.61
+        assert q["robot"]["position"] == pytest.approx(q["robot"]["camera_point"])
+    assert not list(out.glob(".*tmp*"))
+
+
+def test_image_folder_with_camera_pose(assets, tmp_path):
+    model, patch = assets
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(2):
+        cv2.imwrite(str(frames / f"f{i}.png"), _scene(i))
+    pose = np.eye(4)
+    pose[:3, 3] = [0.4, 0.0, 0.7]
+    np.save(tmp_path / "pose.npy", pose)
+    depth = tmp_path / "depth"
+    depth.mkdir()
+    for i in range(2):
+        np.save(depth / f"f{i}.npy", np.full((60, 80), 0.5, np.float32))
+    out = tmp_path / "out"
+    assert main(["run-frames", "--checkpoint", str(model), "--patch", str(patch), "--input", str(frames),
+                 "--depth", str(depth), "--camera-pose", str(tmp_path / "pose.npy"), "--out", str(out),
+                 "--min-quality=-1e9", "--pqgd-iters", "1", "--crop", "resize"]) == 0
+    assert sorted(p.name for p in out.glob("*.png")) == ["f0.png", "f1.png"]
+    img = cv2.imread(str(out / "f0.png"))
+    assert img is not None and img.shape[0] > SIZE
+    r = json.loads((out / "grasps.jsonl").read_text().splitlines()[0])
+    g = r["methods"]["qfaap"]["robot"]
+    assert r["frame_of_grasp"] == "robot"
+    np.testing.assert_allclose(g["position"], np.array(g["camera_point"]) + [0.4, 0.0, 0.7])
+
+
+def test_bad_inputs_give_one_line(assets, tmp_path, capsys):
+    model, patch = assets
+    not_video = tmp_path / "broken.mp4"
+    not_video.write_text("this is not a video")
+    base = ["run-frames", "--checkpoint", str(model), "--patch", str(patch), "--out", str(tmp_path / "o")]
+    assert "cannot open video" in _error_line(capsys, base + ["--input", str(not_video)])
+    assert "input not found" in _error_line(capsys, base + ["--input", str(tmp_path / "nope.mp4")])
+    assert "ONNX hand-segmentation model not found" in _error_line(
+        capsys, base + ["--input", str(not_video), "--segmenter", "onnx", "--onnx-model", str(tmp_path / "m.onnx")])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert "no images" in _error_line(capsys, base + ["--input", str(empty)])
+    assert "checkpoint not found" in _error_line(
+        capsys, ["run-frames", "--checkpoint", str(tmp_path / "x.pt"), "--patch", str(patch), "--input",
+                 str(_folder(tmp_path)), "--out", str(tmp_path / "o")])
+    assert "patch file not found" in _error_line(
+        capsys, ["run-frames", "--checkpoint", str(model), "--patch", str(tmp_path / "p.png"), "--input",
+                 str(_folder(tmp_path)), "--out", str(tmp_path / "o")])
+    assert "unknown method" in _error_line(capsys, base + ["--input", str(empty), "--methods", "qfap"])
+
+
+def _folder(tmp_path):
+    d = tmp_path / "one"
+    d.mkdir(exist_ok=True)
+    cv2.imwrite(str(d / "a.png"), _scene(0))
+    return d
