@@ -355,10 +355,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
     seed_everything(cfg.seed)  # the same initial weights on every rank
     model = create_model(cfg.model, modality=cfg.modality, input_size=cfg.input_size,
                          channel_size=cfg.channel_size, dropout=cfg.dropout)
-    input_size = model.input_size
-    if input_size % model.size_multiple:
-        raise ConfigError(f"{cfg.model} needs an input size that is a multiple of {model.size_multiple}, "
-                          f"got {input_size}")
+    input_size = model.input_size  # the model refuses sizes its arithmetic cannot return
     train_ds, val_ds, sampler, train_loader, val_loader = _build_data(cfg, input_size, ctx, device)
     steps_per_epoch = sampler.steps
 
@@ -377,6 +374,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
         if data["model_name"] != cfg.model or data["modality"] != cfg.modality:
             raise ConfigError(f"{last_path} trained {data['model_name']} ({data['modality']}), "
                               f"but the config asks for {cfg.model} ({cfg.modality})")
+        if data["input_size"] != input_size:
+            raise ConfigError(f"{last_path} trained at {data['input_size']} px, the config asks for {input_size} px")
         if trainer.get("world_size", 1) != ctx.world_size:
             raise ConfigError(f"{last_path} was trained by {trainer.get('world_size', 1)} process(es), this run has "
                               f"{ctx.world_size}: resume with the same number of processes")

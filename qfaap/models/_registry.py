@@ -61,7 +61,7 @@ def create_model(name: str, in_channels: int | None = 3, *, modality: str | None
     kwargs = {k: v for k, v in kwargs.items() if v is not None}
     try:
         model = _ENTRYPOINTS[name](in_channels=in_channels, **kwargs)
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:
         raise ConfigError(f"model {name!r}: {exc}") from None
     model.model_name = name
     model.model_kwargs = {"in_channels": int(in_channels), **kwargs}

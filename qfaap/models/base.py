@@ -84,6 +84,9 @@ class GraspModel(nn.Module):
         self.input_size: int = int(input_size)
         self.model_name: str = type(self).__name__.lower()
         self.model_kwargs: dict = {}
+        if self.input_size < 1 or self.input_size % self.size_multiple:
+            raise ValueError(f"{type(self).__name__} needs an input size that is a multiple of "
+                             f"{self.size_multiple}, got input_size={input_size}")
 
     # -- preprocessing -----------------------------------------------------
     def preprocess(self, rgb: Tensor | None, depth: Tensor | None = None) -> Tensor:

@@ -100,6 +100,10 @@ def test_ggcnn_refuses_sizes_that_are_not_multiples_of_12():
     with pytest.raises(ValueError, match="multiple of 12"):
         m(torch.rand(1, 3, 36, 40))
     assert m(torch.rand(1, 3, 24, 24)).quality.shape == (1, 1, 24, 24)
+    from qfaap.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="multiple of 12"):
+        create_model("ggcnn", input_size=224)
 
 
 @pytest.mark.parametrize("name", ["ggcnn2", "grconvnet", "fcgnet", "se_resunet", "tf_grasp"])
