@@ -123,9 +123,12 @@ def test_kill_mid_epoch_then_resume_gives_the_same_number_of_steps(toy_root, tmp
 @pytest.mark.slow
 def test_torchrun_two_processes_on_gloo(toy_root, tmp_path):
     out = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
-           "-m", "qfaap", *_args(toy_root, out, "--epochs", "2", "--batches-per-epoch", "3", "--device", "cpu")]
-    res = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
+    def cmd(epochs, *extra):
+        return [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "-m",
+                "qfaap", *_args(toy_root, out, "--epochs", str(epochs), "--batches-per-epoch", "3", "--device", "cpu",
+                                *extra)]
+
+    res = subprocess.run(cmd(2), env=_env(), capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert sorted(p.name for p in out.iterdir()) == ["best.pt", "config.yaml", "last.pt", "metrics.csv"]
     last = read_checkpoint(out / "last.pt")
@@ -137,3 +140,9 @@ def test_torchrun_two_processes_on_gloo(toy_root, tmp_path):
     val_images = int(float(rows[1].split(",")[header.index("val_images")]))
     assert val_images == 3  # 10 % of 24 images: both ranks' shares reduced into one count
     torch.load(out / "last.pt", weights_only=True)
+    # resuming under torchrun continues the same run (here: one more epoch)
+    res = subprocess.run(cmd(3, "--resume"), env=_env(), capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    last = read_checkpoint(out / "last.pt")
+    assert last["trainer"]["global_step"] == 9 and _adam_steps(last) == 9
+    assert len((out / "metrics.csv").read_text().splitlines()) == 4
