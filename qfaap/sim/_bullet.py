@@ -40,10 +40,30 @@ def connect():
     import pybullet
     from pybullet_utils.bullet_client import BulletClient
 
-    client = BulletClient(connection_mode=pybullet.DIRECT)
+    client = _quiet(lambda: BulletClient(connection_mode=pybullet.DIRECT))
     client.setGravity(0, 0, -9.81)
     client.setTimeStep(1.0 / 240.0)
     return client
+
+
+def _quiet(fn):
+    """Run ``fn`` with the process's stdout (fd 1) silenced: PyBullet's C code prints on connect."""
+    import os
+    import sys
+
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError, AttributeError):
+        return fn()
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        return fn()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
 
 
 def pybullet_data_path() -> Path:

@@ -29,8 +29,8 @@ from typing import Literal
 import numpy as np
 
 from ..fileio import atomic_imwrite, atomic_write_text
-from ._bullet import SimError
-from .scene import STREAM_HAND, STREAM_TRIAL, TABLE_TOP, Scene, rng_for
+from ._bullet import SimError, min_distance
+from .scene import OBJECT_MASS, STREAM_HAND, STREAM_TRIAL, TABLE_TOP, Scene, rng_for
 
 MANIFEST = "qfaap_sim_dataset.json"
 FORMAT = "qfaap-sim-dataset"
@@ -184,8 +184,17 @@ def verify_rects(sc: Scene, frame, sample: SceneSample) -> None:
     client = sc.client
     gripper = FreeGripper(client)
     state = client.saveState()
+    bodies = sc.object_bodies()
     try:
         for b in sample.bodies:
+            if not len(sample.rects[b]):
+                continue
+            # Objects more than 2 cm from the target cannot take part in its grasp: freeze them
+            # (mass 0) while it is tried, which makes each physics step several times cheaper.
+            frozen = [o for o in bodies if o != b and min_distance(client, b, o, 0.02) > 0.02]
+            inertia = {o: client.getDynamicsInfo(o, -1)[2] for o in frozen}
+            for o in frozen:
+                client.changeDynamics(o, -1, mass=0.0)
             keep = []
             for rect in sample.rects[b]:
                 client.restoreState(state)
@@ -194,7 +203,9 @@ def verify_rects(sc: Scene, frame, sample: SceneSample) -> None:
                 sample.verify_tried += 1
                 sample.verify_passed += int(ok)
                 keep.append(ok)
-            sample.rects[b] = sample.rects[b][np.asarray(keep, dtype=bool)] if keep else sample.rects[b]
+            for o in frozen:
+                client.changeDynamics(o, -1, mass=OBJECT_MASS, localInertiaDiagonal=inertia[o])
+            sample.rects[b] = sample.rects[b][np.asarray(keep, dtype=bool)]
         client.restoreState(state)
     finally:
         client.removeState(state)

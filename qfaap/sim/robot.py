@@ -269,6 +269,13 @@ def q_to_opening(q: float) -> float:
     return max(0.0, (-8.47 + math.sqrt(disc)) / (2 * 13.2))
 
 
+def _in_com_frame(client, body: int, link: int, p_link: np.ndarray) -> np.ndarray:
+    """A point given in a link's URDF frame, expressed in its inertial frame (constraint frames use it)."""
+    dyn = client.getDynamicsInfo(body, link)
+    T = homogeneous(matrix_from_quat(dyn[4]), dyn[3])
+    return np.linalg.inv(T)[:3, :3] @ p_link + np.linalg.inv(T)[:3, 3]
+
+
 class _GearedGripper:
     """Drive joint + five gear-coupled followers; shared by the arm and the free gripper."""
 
@@ -289,6 +296,16 @@ class _GearedGripper:
                                         jointAxis=[1, 0, 0], parentFramePosition=[0, 0, 0],
                                         childFramePosition=[0, 0, 0])
             client.changeConstraint(c, gearRatio=-1, maxForce=100, erp=0.8)
+        # Close each four-bar: the inner knuckle's far end is pinned to its finger (the URDF is an
+        # open tree, so without this a blocked finger lets the knuckles fold past it).
+        for side, sgn in (("left", 1.0), ("right", -1.0)):
+            inner, finger = self.links[f"{side}_inner_knuckle"], self.links[f"{side}_finger"]
+            p_inner = np.array([0.0, sgn * 0.035465, 0.042039])   # = the outer knuckle's finger joint offset
+            p_finger = np.array([0.0, -sgn * 0.015, 0.015])       # the same point in the finger frame at q = 0
+            c = client.createConstraint(body, inner, body, finger, client.JOINT_POINT2POINT, [0, 0, 0],
+                                        parentFramePosition=_in_com_frame(client, body, inner, p_inner).tolist(),
+                                        childFramePosition=_in_com_frame(client, body, finger, p_finger).tolist())
+            client.changeConstraint(c, maxForce=200, erp=0.8)
         for link in self.gripper_links:
             client.changeDynamics(body, link, lateralFriction=1.0, spinningFriction=0.001)
 
@@ -629,18 +646,22 @@ class FreeGripper:
         return link_pose(self.client, self.body, self.gripper.links["link_tcp"])[:3, 3]
 
     def try_grasp(self, tcp: Sequence[float], yaw: float, opening: float, object_body: int, *,
-                  pregrasp_height: float = 0.08, lift_height: float = 0.10, lift_success: float = 0.05) -> bool:
-        """Open, descend from above to ``tcp``, close, lift; True if ``object_body`` rose and is held."""
+                  pregrasp_height: float = 0.05, lift_height: float = 0.08, lift_success: float = 0.04,
+                  speed: float = 0.3) -> bool:
+        """Open, descend from above to ``tcp``, close, lift; True if ``object_body`` rose and is held.
+
+        Faster than the arm (no IK, 0.3 m/s) because it runs once per labelled rectangle.
+        """
         client = self.client
         tcp = np.asarray(tcp, dtype=np.float64)
         z0 = client.getBasePositionAndOrientation(object_body)[0][2]
         self.gripper.reset_opening(min(opening, GRIPPER_MAX_OPENING))
         self.teleport(tcp + np.array([0.0, 0.0, pregrasp_height]), yaw)
-        self.move(tcp, yaw)
+        self.move(tcp, yaw, speed=speed, settle=10)
         self.gripper.close()
-        for _ in range(120):
+        for _ in range(90):
             client.stepSimulation()
-        self.move(tcp + np.array([0.0, 0.0, lift_height]), yaw, settle=60)
+        self.move(tcp + np.array([0.0, 0.0, lift_height]), yaw, speed=speed, settle=30)
         z1 = client.getBasePositionAndOrientation(object_body)[0][2]
         left, right = self.gripper.fingers_touch(object_body)
         return bool(z1 - z0 > lift_success and (left or right))

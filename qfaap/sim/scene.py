@@ -30,6 +30,7 @@ TABLE_TOP = 0.28
 TABLE_CENTRE = (0.58, 0.05)
 TABLE_HALF = (0.38, 0.50)
 TABLE_THICKNESS = 0.04
+OBJECT_MASS = 0.1   # kg, every object (random_urdfs' own value)
 
 _LAYOUT_CAMERA = Camera(224)
 STREAM_LAYOUT, STREAM_APPEARANCE, STREAM_HAND, STREAM_TRIAL = 0, 1, 2, 3
@@ -182,7 +183,7 @@ class Scene:
         c.resetSimulation()
         c.setGravity(0, 0, -9.81)
         c.setTimeStep(1.0 / 240.0)
-        c.setPhysicsEngineParameter(numSolverIterations=80)
+        c.setPhysicsEngineParameter(numSolverIterations=50)
         half = [TABLE_HALF[0], TABLE_HALF[1], TABLE_THICKNESS / 2]
         col = c.createCollisionShape(c.GEOM_BOX, halfExtents=half)
         vis = c.createVisualShape(c.GEOM_BOX, halfExtents=half, rgbaColor=[0.55, 0.55, 0.52, 1])
@@ -225,7 +226,7 @@ class Scene:
         body = self._load(spec, scale, position, orientation)
         c = self.client
         for link in range(-1, c.getNumJoints(body)):
-            c.changeDynamics(body, link, mass=0.1 if link == -1 else 0.01, lateralFriction=1.0,
+            c.changeDynamics(body, link, mass=OBJECT_MASS if link == -1 else 0.01, lateralFriction=1.0,
                              rollingFriction=0.0005, spinningFriction=0.001)
         set_group(c, body, GROUP_OBJECT, MASK_ALL)
         if color is not None:
