@@ -209,6 +209,12 @@ class TrialContext:
             else:
                 mask = np.asarray(self.segmenter(f1.rgb, f1.depth, f1.seg), dtype=bool)
             run_methods = list(self.methods) + ([] if "original" in self.methods else ["original"])
+            picture = task.order < self.s.save_frames and bool(self.s.frames_dir)
+            shown = list(self.methods)
+            if picture and "qfaap" in shown and "qfaap-nsz" not in shown:
+                # Fig. 9 also shows QFAAP without zeroing; it shares QFAAP's input, so it costs nothing
+                shown.insert(shown.index("qfaap") + 1, "qfaap-nsz")
+                run_methods.append("qfaap-nsz")
             t = time.perf_counter()
             outs = self.policy.run(f1.rgb, f1.depth, mask, intrinsics=f1.intrinsics, T_base_cam=f1.T_world_cam,
                                    methods=run_methods)
@@ -248,8 +254,8 @@ class TrialContext:
                 timing["robot"] = time.perf_counter() - t
             rec["methods"] = methods
             rec["timing"] = timing
-            if task.order < self.s.save_frames and self.s.frames_dir:
-                self._save_figure(task, f1.rgb, mask, {m: outs[m] for m in self.methods}, rec)
+            if picture:
+                self._save_figure(task, f1.rgb, mask, {m: outs[m] for m in shown}, rec)
         return rec
 
     @staticmethod

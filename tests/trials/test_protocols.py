@@ -133,3 +133,32 @@ def test_trial_errors_are_recorded_and_the_run_goes_on(tiny_assets, tmp_path):
                   trial_timeout=0.01)
     assert n == 2
     assert [(r["status"], r["error"]) for r in store2.records()] == [("error", "timed out after 0.01 s")] * 2
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_mid_trial_is_an_error_and_the_run_goes_on(tiny_assets, tmp_path):
+    import multiprocessing as mp
+    import os
+    import signal
+    import threading
+
+    model, patch = tiny_assets
+    settings = TrialSettings(str(model), str(patch), ["original"], policy={"min_quality": NEG_INF})
+    store = TrialStore(tmp_path / "t.jsonl")
+    killed = []
+
+    def kill_soon(rec):
+        if rec["key"] == "nd-acc/0/0":   # the worker gets trial 1 next; kill it while it runs (as a segfault would)
+            def kill():
+                for p in mp.active_children():
+                    os.kill(p.pid, signal.SIGKILL)
+                    killed.append(p.pid)
+            threading.Timer(0.3, kill).start()
+
+    tasks = [TrialTask("nd-acc", 0, t, 0) for t in range(3)]
+    assert run_tasks(tasks, settings, store, workers=1, on_record=kill_soon) == 3
+    assert killed
+    recs = {r["key"]: r for r in store.records()}
+    assert recs["nd-acc/0/0"]["status"] == "ok" and recs["nd-acc/0/2"]["status"] == "ok"
+    assert recs["nd-acc/0/1"]["status"] == "error"
+    assert "worker process died (exit code -9)" in recs["nd-acc/0/1"]["error"]
