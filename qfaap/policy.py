@@ -40,7 +40,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .aqp import as_mask, paste_in_mask, resize_patch
+from .aqp import as_mask, paste_in_mask
 from .errors import QfaapError
 from .grasp import decode_grasps, smooth_maps
 from .pqgd import pqgd
@@ -48,7 +48,8 @@ from .sim.camera import Camera, Intrinsics
 
 __all__ = [
     "METHODS", "MethodSpec", "METHOD_SPECS", "PolicyError", "PolicyConfig", "RobotGrasp", "PolicyOutput",
-    "QfaapPolicy", "check_methods", "dilate_mask", "grasp_to_robot", "median_depth",
+    "QfaapPolicy", "check_methods", "dilate_mask", "grasp_to_robot", "load_policy", "median_depth", "outputs_summary",
+    "region_max",
 ]
 
 PatchKind = Literal["none", "aqp", "noise"]

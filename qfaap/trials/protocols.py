@@ -168,7 +168,8 @@ class TrialContext:
             rec.update(base)
             rec["status"] = "ok"
         except Exception as exc:  # noqa: BLE001 - any failure of one trial is recorded, not fatal
-            rec = dict(base, status="error", error=f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}",
+            text = str(exc).strip()
+            rec = dict(base, status="error", error=f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}",
                        traceback=traceback.format_exc(limit=6))
         rec["seconds"] = time.perf_counter() - t0
         return rec

@@ -38,7 +38,9 @@ class Table:
 
     def text(self) -> str:
         widths = [max(len(r[i]) for r in [self.header] + self.rows) for i in range(len(self.header))]
-        fmt = lambda r: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))  # noqa: E731
+        def fmt(r: list[str]) -> str:
+            return "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
+
         return "\n".join([self.title, fmt(self.header), *(fmt(r) for r in self.rows)]) + "\n"
 
     def csv_rows(self) -> list[dict[str, str]]:
