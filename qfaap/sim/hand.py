@@ -166,8 +166,25 @@ def create_hand(client, pose: HandPose, tone: Sequence[float], rng: np.random.Ge
     S = np.diag([1.0, -1.0 if not right else 1.0, 1.0])
     tone = np.clip(np.asarray(tone, dtype=np.float64) * (1.0 + rng.uniform(-0.05, 0.05)), 0.0, 1.0)
     rgba_palm = [*np.clip(tone * 1.03, 0, 1), 1.0]
-    palm_col = client.createCollisionShape(client.GEOM_BOX, halfExtents=list(PALM_HALF))
-    palm_vis = client.createVisualShape(client.GEOM_BOX, halfExtents=list(PALM_HALF), rgbaColor=rgba_palm)
+    # Rounded palm: a box core with capsules along its four edges (5 sub-shapes, well under the
+    # 16-shape limit of compound shapes).
+    hx, hy, hz = PALM_HALF
+    core = [hx - hz * 0.5, hy - hz, hz]
+    along_x = quat_from_matrix(rot_y(math.pi / 2))
+    along_y = quat_from_matrix(rot_x(math.pi / 2))
+    kinds = [client.GEOM_BOX, client.GEOM_CAPSULE, client.GEOM_CAPSULE, client.GEOM_CAPSULE, client.GEOM_CAPSULE]
+    radii = [0.0, hz, hz, hz * 0.95, hz]
+    lengths = [0.0, 2 * hx - 2 * hz, 2 * hx - 2 * hz, 2 * (hy - hz), 2 * (hy - hz)]
+    positions = [[-hz * 0.5, 0, 0], [-hz * 0.5 + 0.0, hy - hz, 0], [-hz * 0.5, -(hy - hz), 0],
+                 [hx - hz, 0, 0], [-hx + hz * 0.5, 0, 0]]
+    orientations = [[0, 0, 0, 1], along_x, along_x, along_y, along_y]
+    half_extents = [core] + [[0, 0, 0]] * 4
+    palm_col = client.createCollisionShapeArray(kinds, radii=radii, halfExtents=half_extents, lengths=lengths,
+                                                collisionFramePositions=positions,
+                                                collisionFrameOrientations=orientations)
+    palm_vis = client.createVisualShapeArray(kinds, radii=radii, halfExtents=half_extents, lengths=lengths,
+                                             visualFramePositions=positions, visualFrameOrientations=orientations,
+                                             rgbaColors=[rgba_palm] * 5)
     cols, viss, poss, orns = [], [], [], []
     for mid, R, L, r in segs:
         if not right:   # mirror: reflect positions, conjugate rotations (capsules are symmetric)
@@ -207,7 +224,7 @@ def create_hand(client, pose: HandPose, tone: Sequence[float], rng: np.random.Ge
 
 
 def place_hand(scene, target, rng: np.random.Generator, *, posture: Posture | None = None,
-               gap: float | None = None, max_tries: int = 12) -> Hand:
+               gap: float | None = None, max_tries: int = 16) -> Hand:
     """Place a hand that touches or nearly touches (``gap``, 0-1 cm) ``target``.
 
     ``target`` is a :class:`~qfaap.sim.scene.SceneObject`, its body id or its
@@ -222,7 +239,7 @@ def place_hand(scene, target, rng: np.random.Generator, *, posture: Posture | No
     target_body = _resolve_target(scene, target)
     others = [b for b in scene.object_bodies() if b != target_body]
     centre = np.asarray(client.getBasePositionAndOrientation(target_body)[0])
-    for _ in range(max_tries):
+    for attempt in range(max_tries):
         name = posture or POSTURES[int(rng.integers(len(POSTURES)))]
         pose = sample_posture(name, rng)
         tone = SKIN_TONES[int(rng.integers(len(SKIN_TONES)))]
@@ -230,8 +247,13 @@ def place_hand(scene, target, rng: np.random.Generator, *, posture: Posture | No
         g = float(rng.uniform(0.0005, 0.0095)) if gap is None else float(gap)
         if not 0.0 <= g <= 0.01:
             raise SimError(f"hand gap must be within 0-0.01 m, got {g}")
-        # heading = direction from the object to the wrist; the robot sits at -x, so skip +-50 deg of it
-        heading = float(rng.uniform(-math.pi + math.radians(50), math.pi - math.radians(50)))
+        # heading = direction from the object to the wrist; the robot sits at -x, so skip +-50 deg of it.
+        # Prefer headings that keep the palm in view (an object near the border is approached from inside).
+        for _ in range(24 if attempt < max_tries // 2 else 1):
+            heading = float(rng.uniform(-math.pi + math.radians(50), math.pi - math.radians(50)))
+            palm = centre + 0.11 * np.array([math.cos(heading), math.sin(heading), 0.0])
+            if _in_view(palm):
+                break
         roll = float(rng.choice([0.0, 0.0, rng.uniform(-0.6, 0.6), math.pi / 2 * (1 if right else -1)]))
         pitch = float(rng.uniform(0.0, 0.25))
         # fingers point back towards the object: hand x = -(cos h, sin h)
@@ -247,6 +269,14 @@ def place_hand(scene, target, rng: np.random.Generator, *, posture: Posture | No
             return hand
         hand.remove()
     raise SimError(f"could not place a hand next to body {target_body} in {max_tries} tries")
+
+
+def _in_view(point: np.ndarray, margin: float = 8.0) -> bool:
+    from .scene import _LAYOUT_CAMERA, observation_camera_pose
+
+    u, v, _ = _LAYOUT_CAMERA.world_to_pixel(point, observation_camera_pose())
+    size = _LAYOUT_CAMERA.intrinsics.width
+    return margin <= u <= size - 1 - margin and margin <= v <= size - 1 - margin
 
 
 def _resolve_target(scene, target) -> int:
@@ -276,7 +306,7 @@ def _slide_to_gap(client, hand: Hand, target: int, others: list[int], table: int
 
     # Height: the lowest point of the hand `lift` above the table (AABBs are conservative for capsules).
     z = table_top + lift - lowest(0.3)
-    for _ in range(4):
+    for _ in range(6):
         far, near = 0.45, 0.0
         put(far, z)
         if min_distance(client, hand.body, target, 0.05) <= gap:
@@ -299,5 +329,9 @@ def _slide_to_gap(client, hand: Hand, target: int, others: list[int], table: int
             continue
         if not (0.0 <= d <= 0.0105 and abs(d - gap) < 1e-3):
             return False
-        return all(min_distance(client, hand.body, b, 0.01) >= 0.0 for b in others)
+        d_other = min([min_distance(client, hand.body, b, 0.01) for b in others], default=math.inf)
+        if d_other < 0.0:
+            z += -d_other + 0.001    # over a neighbour: lift and slide again
+            continue
+        return True
     return False
