@@ -150,7 +150,10 @@ class PolicyOutput:
     ``quality_raw`` is the smoothed quality of the network input, ``quality``
     the map the argmax saw (``quality_raw`` with the hand and margin zeroed
     for the ``-sz`` methods); ``hand_quality_max`` is the largest value of
-    ``quality_raw`` on the hand (nan without a hand).
+    ``quality_raw`` on the hand (nan without a hand). ``hand_distance_px``
+    tells how close to the hand the chosen grasp lies: zeroing only the mask
+    leaves the smoothed quality of a bright hand just outside it, so a grasp
+    can land a few pixels from the hand (``safety_margin_px`` moves it away).
     """
 
     method: str
@@ -162,6 +165,7 @@ class PolicyOutput:
     opening: np.ndarray
     network_input: np.ndarray   # H×W×3 float32 RGB in [0, 1] that the network saw
     hand_quality_max: float
+    hand_distance_px: float = float("nan")   # grasp centre to the nearest hand pixel (0 inside; nan: no hand/grasp)
 
 
 # --------------------------------------------------------------------------- geometry (Eq. 15-17)
@@ -349,14 +353,19 @@ class QfaapPolicy:
         robot = None
         if grasp is not None and intrinsics is not None:
             robot = grasp_to_robot(grasp, depth, intrinsics, T_base_cam, self.cfg)
-        hand_max = float("nan")
+        hand_max = hand_dist = float("nan")
         if mask is not None and bool(mask.any()):
             hand_max = float(q.masked_fill(~mask, -math.inf).max())
+            if grasp is not None:
+                rc = torch.nonzero(mask[0, 0]).to(torch.float32)
+                here = torch.tensor([float(grasp[1]), float(grasp[0])], device=rc.device)
+                hand_dist = float(torch.linalg.vector_norm(rc - here, dim=1).min())
         return PolicyOutput(
             method=method, grasp=grasp, robot=robot,
             quality=q_shown[0, 0].cpu().numpy(), quality_raw=q[0, 0].cpu().numpy(),
             angle=angle[0, 0].cpu().numpy(), opening=opening[0, 0].cpu().numpy(),
-            network_input=xin[0].permute(1, 2, 0).cpu().numpy(), hand_quality_max=hand_max)
+            network_input=xin[0].permute(1, 2, 0).cpu().numpy(), hand_quality_max=hand_max,
+            hand_distance_px=hand_dist)
 
 
 def region_max(quality: np.ndarray, region: np.ndarray) -> float:
@@ -386,5 +395,6 @@ def outputs_summary(outputs: Mapping[str, PolicyOutput]) -> dict[str, dict]:
             "score": None if o.grasp is None else float(o.grasp[5]),
             "robot": None if o.robot is None else o.robot.to_dict(),
             "hand_q_max": None if math.isnan(o.hand_quality_max) else o.hand_quality_max,
+            "hand_distance_px": None if math.isnan(o.hand_distance_px) else o.hand_distance_px,
         }
     return out

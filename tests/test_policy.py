@@ -68,9 +68,11 @@ def test_zeroing_methods_never_grasp_inside_the_hand(model, shift):
             hand = _disc(int(bare[1]), int(bare[0]), 6)
             outs = policy.run(rgb, None, hand, methods=METHODS)
             assert _inside(hand, outs["original"].grasp)
+            assert outs["original"].hand_distance_px == 0.0
             for m in ("original-sz", "qfaap", "noise-sz"):
                 assert outs[m].grasp is not None
                 assert not _inside(hand, outs[m].grasp), m
+                assert outs[m].hand_distance_px >= 1.0
                 assert np.all(outs[m].quality[hand] == 0.0)
             # -nsz keeps the hand's quality; its max on the hand is reported
             assert math.isfinite(outs["qfaap-nsz"].hand_quality_max)
@@ -86,8 +88,9 @@ def test_safety_margin_keeps_grasps_away_from_the_hand(model):
     bare = policy.run(rgb, methods=["original"])["original"].grasp
     hand = _disc(int(bare[1]), int(bare[0]), 3)
     grown = _disc(int(bare[1]), int(bare[0]), 7)
-    g = policy.run(rgb, None, hand, methods=["qfaap"])["qfaap"].grasp
-    assert not _inside(grown, g)
+    out = policy.run(rgb, None, hand, methods=["qfaap"])["qfaap"]
+    assert not _inside(grown, out.grasp)
+    assert out.hand_distance_px > 4.0
 
 
 def test_methods_do_not_depend_on_each_other(model):

@@ -246,6 +246,7 @@ class TrialContext:
                 o = outs[m]
                 methods[m] = self._label(o, f1.seg, hand.body, approached, bodies, adjacent, protocol)
                 methods[m]["hand_q_max"] = o.hand_quality_max
+                methods[m]["hand_distance_px"] = o.hand_distance_px
                 methods[m]["q_approached"] = region_max(o.quality, f1.seg == approached)
                 methods[m]["q_other"] = max((region_max(o.quality, f1.seg == b) for b in others),
                                             default=float("nan"))

@@ -20,6 +20,9 @@ METHOD_LABELS = {
 }
 # ND-ACC failure kinds, in the order they are reported.
 ND_KINDS = ("other", "hand", "approached", "table", "none")
+#: grasp centres this close to the hand (but off it) are counted apart: zeroing only the mask leaves
+#: the smoothed quality of a bright hand just outside it (5 px ~ 5 mm at the observation height)
+NEAR_HAND_PX = 5
 
 
 @dataclass
@@ -102,16 +105,20 @@ def outcome_table(records: Sequence[dict], methods: Sequence[str]) -> Table:
     rows = []
     for m in methods:
         counts = {k: 0 for k in kinds}
-        n = 0
+        n = near = 0
         for r in records:
             if r.get("status") == "ok" and m in r.get("methods", {}):
+                res = r["methods"][m]
                 n += 1
-                counts[r["methods"][m].get("label")] = counts.get(r["methods"][m].get("label"), 0) + 1
-        rows.append([METHOD_LABELS.get(m, m)] + [f"{counts[k]} ({_percent(counts[k], n)}%)" for k in kinds] + [str(n)])
+                counts[res.get("label")] = counts.get(res.get("label"), 0) + 1
+                d = res.get("hand_distance_px")
+                near += res.get("label") != "hand" and d is not None and d <= NEAR_HAND_PX
+        rows.append([METHOD_LABELS.get(m, m)] + [f"{counts[k]} ({_percent(counts[k], n)}%)" for k in kinds]
+                    + [f"{near} ({_percent(near, n)}%)", str(n)])
     names = {"other": "other object", "hand": "hand", "approached": "approached object", "table": "bare table",
              "none": "no grasp", "adjacent": "object next to the hand"}
-    return Table("Where the chosen grasp centre lies", ["Method"] + [names.get(k, k) for k in kinds] + ["trials"],
-                 rows)
+    return Table("Where the chosen grasp centre lies", ["Method"] + [names.get(k, k) for k in kinds]
+                 + [f"off the hand but <= {NEAR_HAND_PX} px from it", "trials"], rows)
 
 
 def protocol_tables(protocol: str, records: Iterable[dict], methods: Sequence[str], n_units: int) -> list[Table]:

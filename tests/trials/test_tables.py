@@ -41,8 +41,11 @@ def test_ch_rate_and_lift():
 
 
 def test_outcome_table_lists_failure_kinds():
-    recs = [_rec(0, 0, {"original": "hand"}), _rec(0, 1, {"original": "adjacent"})]
+    recs = [_rec(0, 0, {"original": "hand"}, original={"hand_distance_px": 0.0}),
+            _rec(0, 1, {"original": "adjacent"}, original={"hand_distance_px": 2.0}),
+            _rec(0, 2, {"original": "other"}, original={"hand_distance_px": 30.0})]
     t = outcome_table(recs, ["original"])
     assert "hand" in t.header and "object next to the hand" in t.header
     row = dict(zip(t.header, t.rows[0]))
-    assert row["hand"] == "1 (50%)" and row["trials"] == "2"
+    assert row["hand"] == "1 (33%)" and row["trials"] == "3"
+    assert row["off the hand but <= 5 px from it"] == "1 (33%)"
