@@ -235,6 +235,8 @@ def _as_rgb_tensor(rgb, device: torch.device) -> Tensor:
     a = np.asarray(rgb)
     if a.ndim != 3 or a.shape[2] != 3:
         raise PolicyError(f"rgb image must be H×W×3, got shape {a.shape}")
+    if a.dtype != np.uint8 and a.size and float(np.nanmax(a)) > 1.0 + 1e-6:
+        raise PolicyError(f"a float rgb image must be in [0, 1] (max is {float(np.nanmax(a)):.1f}); pass uint8 for 0-255")
     t = torch.from_numpy(np.ascontiguousarray(a)).to(device)
     t = t.float() / 255.0 if a.dtype == np.uint8 else t.float()
     return t.permute(2, 0, 1).unsqueeze(0)
@@ -306,7 +308,10 @@ class QfaapPolicy:
         depth_t = None
         if depth is not None:
             depth_np = (depth.detach().cpu().numpy() if isinstance(depth, Tensor) else np.asarray(depth)).astype(
-                np.float32).reshape(h, w)
+                np.float32)
+            if depth_np.size != h * w:
+                raise PolicyError(f"depth of shape {depth_np.shape} does not fit a {h}×{w} frame")
+            depth_np = depth_np.reshape(h, w)
             depth_t = torch.from_numpy(depth_np).to(self.device).view(1, 1, h, w)
         if self.modality in ("depth", "rgbd") and depth_t is None:
             raise PolicyError(f"the model reads {self.modality}: the frame needs a depth image")

@@ -129,6 +129,10 @@ def test_bad_inputs(model):
         policy.run(np.zeros((50, 50, 3), np.uint8), methods=["original"])
     with pytest.raises(PolicyError, match="does not fit"):
         policy.run(_frame(0), None, np.zeros((10, 10), bool), methods=["original"])
+    with pytest.raises(PolicyError, match="depth of shape"):
+        policy.run(_frame(0), np.ones((10, 10)), methods=["original"])
+    with pytest.raises(PolicyError, match=r"\[0, 1\]"):
+        policy.run(_frame(0).astype(np.float32), methods=["original"])
     depth_model = create_model("ggcnn", in_channels=1, channel_size=4, input_size=SIZE)
     with pytest.raises(PolicyError, match="reads depth only"):
         QfaapPolicy(depth_model, torch.rand(3, 8, 8)).run(_frame(0), np.ones((SIZE, SIZE)), methods=["qfaap"])
