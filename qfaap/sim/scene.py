@@ -210,10 +210,13 @@ class Scene:
         if spec.kind == "urdf":
             body = c.loadURDF(path, list(pos), list(orn), globalScaling=float(scale))
         else:
+            # these OBJs sit far from their own origin (they come from one shape-sorter scene):
+            # centre them so the body's position is the object's
             s = [float(scale)] * 3
-            col = c.createCollisionShape(c.GEOM_MESH, fileName=path, meshScale=s)
-            vis = c.createVisualShape(c.GEOM_MESH, fileName=path, meshScale=s)
-            body = c.createMultiBody(0.1, col, vis, list(pos), list(orn))
+            off = (-_obj_centre(path) * scale).tolist()
+            col = c.createCollisionShape(c.GEOM_MESH, fileName=path, meshScale=s, collisionFramePosition=off)
+            vis = c.createVisualShape(c.GEOM_MESH, fileName=path, meshScale=s, visualFramePosition=off)
+            body = c.createMultiBody(OBJECT_MASS, col, vis, list(pos), list(orn))
         if body < 0:
             raise SimError(f"PyBullet could not load object {spec.id} from {path}")
         return body
@@ -386,6 +389,20 @@ def _layout_positions(layout: str, n: int, rng: np.random.Generator) -> np.ndarr
 def _object_color(rng: np.random.Generator) -> list[float]:
     h, s, v = rng.uniform(0, 1), rng.uniform(0.35, 0.95), rng.uniform(0.35, 0.95)
     return [*colorsys.hsv_to_rgb(h, s, v), 1.0]
+
+
+@lru_cache(maxsize=None)
+def _obj_centre(path: str) -> np.ndarray:
+    """Centre of the bounding box of an OBJ file's vertices."""
+    pts = []
+    with open(path) as fh:
+        for line in fh:
+            if line.startswith("v "):
+                pts.append([float(v) for v in line.split()[1:4]])
+    if not pts:
+        raise SimError(f"mesh without vertices: {path}")
+    arr = np.asarray(pts)
+    return (arr.min(axis=0) + arr.max(axis=0)) / 2
 
 
 def _body_aabb(client, body: int) -> tuple[np.ndarray, np.ndarray]:

@@ -124,3 +124,28 @@ def test_cli_one_scene_with_preview_and_physics(tmp_path, capsys):
     import cv2
     img = cv2.imread(str(out / "preview.png"))
     assert img.shape == (448, 1344, 3)
+
+
+@pytest.mark.slow
+def test_scenes_do_not_depend_on_workers(single_root, tmp_path):
+    root, _ = single_root
+    other = tmp_path / "again"
+    make_dataset(DatasetSpec(kind="single", n=2, seed=3), other, workers=1, progress=False)
+    for i in range(2):
+        name = f"00/pcd{i:04d}cpos.txt"
+        assert (other / name).read_text() == (root / name).read_text()
+
+
+def test_hand_scenes_write_masks_and_labels_avoid_the_hand(tmp_path):
+    import cv2
+    from qfaap.grasp import rects_to_corners
+    out = tmp_path / "hands"
+    stats = make_dataset(DatasetSpec(kind="single", n=2, seed=5, hand_prob=1.0), out, progress=False)
+    for s in stats:
+        mask = cv2.imread(str(out / "00" / f"pcd{s.index:04d}hand.png"), cv2.IMREAD_UNCHANGED) > 0
+        assert mask.any()
+        rects = read_corner_rects(out / "00" / f"pcd{s.index:04d}cpos.txt", round_vertices=False)
+        for cs in rects_to_corners(rects):
+            for a, b in ((1, 2), (3, 0)):
+                mid = np.round((cs[a] + cs[b]) / 2).astype(int)
+                assert not mask[mid[1], mid[0]]

@@ -88,11 +88,12 @@ def test_hand_mask_matches_hand_pixels(clutter_with_hand):
     assert len(np.unique(with_hand.seg_link[mask])) >= 3        # several segments are visible
     np.testing.assert_array_equal(create_segmenter("sim", hand_bodies=hand.body).segment(with_hand.rgb, seg=with_hand.seg), mask)
     # the pixels that change when the hand is hidden are exactly the mask
+    pose = sc.client.getBasePositionAndOrientation(hand.body)
     sc.client.resetBasePositionAndOrientation(hand.body, [0, 0, -3], [0, 0, 0, 1])
     without = sc.render()
+    sc.client.resetBasePositionAndOrientation(hand.body, *pose)
     changed = (without.seg != with_hand.seg)
     assert (changed == mask).mean() > 0.999
-    hand_pose_back = hand.body
 
 
 def test_robot_hand_contact_is_detected_and_hand_is_a_ghost():
@@ -129,3 +130,42 @@ def test_onnx_segmenter_needs_onnxruntime_or_a_model(tmp_path):
     else:
         with pytest.raises(SimError, match="ONNX model not found"):
             create_segmenter("onnx", model_path=tmp_path / "m.onnx")
+
+
+def test_hand_enters_from_the_image_border(clutter_with_hand):
+    sc, _, hand = clutter_with_hand
+    m = hand.mask(sc.render())
+    assert m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any()
+
+
+def test_named_objects_load_and_settle():
+    from qfaap.sim.scene import TABLE_TOP, catalogue
+    named = [i for i in catalogue() if not i.startswith("rnd")]
+    with Scene(size=32) as sc:
+        for k, oid in enumerate(named):
+            sc.build("single", 0, k, split="all", object_ids=[oid])
+            (obj,) = sc.objects
+            assert obj.object_id == oid
+            lo, hi = (np.array(v) for v in sc.client.getAABB(obj.body))
+            assert 0.03 < max(hi - lo) < 0.11 and lo[2] > TABLE_TOP - 0.015   # AABBs carry a margin
+
+
+def test_grasp_through_the_hand_reports_contacts():
+    from qfaap.sim.scene import TABLE_TOP
+    with Scene(size=32, with_robot=True) as sc:
+        sc.build("single", 4, 0)
+        target = sc.objects[0]
+        hand = place_hand(sc, target, np.random.default_rng(11), posture="open")
+        c = sc.client
+        hand_pos = np.array(c.getBasePositionAndOrientation(hand.body)[0])
+        before = c.getBasePositionAndOrientation(hand.body)
+        # aim the grasp at the palm: the gripper must pass through the hand
+        res = sc.robot.execute_grasp([hand_pos[0], hand_pos[1], TABLE_TOP + 0.02], 0.0, 0.08, target.body,
+                                     hand_body=hand.body)
+        assert res.reached and res.contacts and res.min_hand_distance < 0
+        assert {k["robot_link"] for k in res.contacts} & {"left_finger", "right_finger", "left_outer_knuckle",
+                                                          "right_outer_knuckle", "left_inner_knuckle",
+                                                          "right_inner_knuckle", "xarm_gripper_base_link"}
+        assert c.getBasePositionAndOrientation(hand.body) == before        # static ghost: never pushed
+        tcp = sc.robot.tcp_pose()[:3, 3]
+        assert abs(tcp[2] - (TABLE_TOP + 0.12)) < 0.01                      # the arm was not blocked
