@@ -234,6 +234,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"unknown --crop {cfg.crop!r}; use center or resize")
     if cfg.every < 1 or cfg.max_frames < 0:
         raise ConfigError("--every must be >= 1 and --max-frames >= 0")
+    if Path(cfg.input).is_dir() and Path(cfg.out).resolve() == Path(cfg.input).resolve():
+        raise ConfigError(f"--out {cfg.out} is the input folder; the annotated images would overwrite the frames")
     depth_dir = Path(cfg.depth) if cfg.depth else None
     if depth_dir is not None and not depth_dir.is_dir():
         raise ConfigError(f"depth folder not found: {depth_dir}")

@@ -120,6 +120,9 @@ def test_bad_inputs_give_one_line(assets, tmp_path, capsys):
         capsys, ["run-frames", "--checkpoint", str(model), "--patch", str(tmp_path / "p.png"), "--input",
                  str(_folder(tmp_path)), "--out", str(tmp_path / "o")])
     assert "unknown method" in _error_line(capsys, base + ["--input", str(empty), "--methods", "qfap"])
+    same = _folder(tmp_path)
+    assert "overwrite" in _error_line(capsys, ["run-frames", "--checkpoint", str(model), "--input", str(same),
+                                               "--out", str(same)])
 
 
 def _folder(tmp_path):
