@@ -120,7 +120,8 @@ def heatmap(values: np.ndarray, row_labels: Sequence[str], col_labels: Sequence[
     ch, cw = cell
     left = 12 + max((cv2.getTextSize(s, FONT, 0.45, 1)[0][0] for s in row_labels), default=0)
     top, bottom = 34, 30
-    img = np.full((top + rows * ch + bottom, left + cols * cw + 12, 3), 255, np.uint8)
+    title_w = cv2.getTextSize(title, FONT, 0.5, 1)[0][0] + 20
+    img = np.full((top + rows * ch + bottom, max(left + cols * cw + 12, title_w), 3), 255, np.uint8)
     finite = values[np.isfinite(values)]
     lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
     norm = np.zeros_like(values) if hi <= lo else (values - lo) / (hi - lo)
