@@ -44,6 +44,7 @@ class LabelConfig:
     min_pixels: int = 40
     max_normal_angle: float = math.radians(30)
     free_below_top: float = FREE_BELOW_TOP
+    min_jaw_free: float = 1.0     # share of each jaw footprint's samples that must be free
 
 
 def tcp_height(top_height: float) -> float:
@@ -141,7 +142,7 @@ def label_object(frame: Frame, body: int, table_depth: float, rng: np.random.Gen
         uu = cx[..., None, None] + sgn * du[None, :, None, None] * a + nu[None, :, None, None] * across[None, None, :, None]
         vv = cy[..., None, None] + sgn * dv[None, :, None, None] * a + nv[None, :, None, None] * across[None, None, :, None]
         f, inside = _sample(free, uu, vv, False)
-        jaw_free &= (f & inside).all(axis=(2, 3))
+        jaw_free &= inside.all(axis=(2, 3)) & ((f & inside).mean(axis=(2, 3)) >= cfg.min_jaw_free - 1e-9)
     ok &= jaw_free
     if not ok.any():
         return np.zeros((0, 5))
@@ -189,16 +190,22 @@ def label_frame(frame: Frame, bodies: list[int], table_depth: float, rng: np.ran
     """Rectangles per object body for every body in ``bodies``.
 
     An object that gets none under ``cfg`` is labelled again with relaxed
-    limits (normals within 45 degrees, jaws 8 mm below its top), since a
-    buried or awkward object still has a best grasp.
+    limits (normals within 45 degrees, jaws 8 mm below its top), then, if
+    still none, letting a quarter of each jaw footprint touch a neighbour:
+    a hemmed-in object still has a best grasp.
     """
     cfg = cfg or LabelConfig()
     relaxed = LabelConfig(**{**cfg.__dict__, "max_normal_angle": math.radians(45), "free_below_top": 0.008,
                              "n_angles": 24})
+    # last resort for an object hemmed in by its neighbours: a quarter of each jaw may touch them
+    # (the gripper pushes them aside; --verify-physics decides whether that still lifts)
+    squeezed = LabelConfig(**{**relaxed.__dict__, "min_jaw_free": 0.75, "max_normal_angle": math.radians(50)})
     out = {}
     for b in bodies:
-        rects = label_object(frame, b, table_depth, rng, obstacle, cfg)
-        if len(rects) == 0:
-            rects = label_object(frame, b, table_depth, rng, obstacle, relaxed)
+        rects = np.zeros((0, 5))
+        for c in (cfg, relaxed, squeezed):
+            rects = label_object(frame, b, table_depth, rng, obstacle, c)
+            if len(rects):
+                break
         out[b] = rects
     return out
