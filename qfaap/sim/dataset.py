@@ -18,7 +18,6 @@ holds another dataset is refused instead of being mixed into.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -152,7 +151,7 @@ class SceneSample:
 def render_scene(sc: Scene, spec: DatasetSpec, index: int) -> SceneSample:
     """Lay out, render and label scene ``index`` (and verify its rectangles when asked)."""
     from .hand import place_hand
-    from .labels import label_frame, rect_to_grasp
+    from .labels import label_frame
 
     layout = "single" if spec.kind == "single" else "clutter"
     sc.build(layout, spec.seed, index, split=spec.split)
@@ -243,14 +242,18 @@ def _work(out: str, spec: DatasetSpec, index: int) -> SceneStats:
 
 
 def write_ocid_splits(out: Path, n: int) -> None:
-    """``training_0`` / ``validation_0`` over the finished scenes: every tenth sequence is validation."""
+    """``training_0`` / ``validation_0`` over the finished scenes: every tenth scene is validation.
+
+    Scenes of one sequence are independent layouts (unlike OCID's, which add
+    objects one by one), so a scene-wise split leaks nothing.
+    """
     from ..data.ocid import write_ocid_split
 
     train, val = [], []
     for i in range(n):
         if scene_done(out, "clutter", i):
             seq, name = ocid_location(i)
-            (val if (i // OCID_SEQ_LEN) % 10 == 9 or (n <= 10 * OCID_SEQ_LEN and i % 10 == 9) else train).append((seq, name))
+            (val if i % 10 == 9 else train).append((seq, name))
     write_ocid_split(out, "training_0", train)
     write_ocid_split(out, "validation_0", val)
 

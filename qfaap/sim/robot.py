@@ -21,8 +21,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ._bullet import (GROUP_ROBOT, MASK_ROBOT, UnreachableError, SimError, homogeneous, link_pose,
-                      matrix_from_quat, pybullet_data_path, quat_from_matrix, rpy_matrix, set_group,
+from ._bullet import (GROUP_ROBOT, MASK_ROBOT, SimError, UnreachableError, homogeneous, link_pose,
+                      matrix_from_quat, matrix_rpy, pybullet_data_path, quat_from_matrix, set_group,
                       tool_down_matrix)
 
 PI = math.pi
@@ -101,7 +101,6 @@ def _segment_rpy(a: np.ndarray, b: np.ndarray) -> tuple[tuple[float, float, floa
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     R = np.stack([x, y, z], axis=1)
-    from ._bullet import matrix_rpy
     return matrix_rpy(R), length
 
 
@@ -390,7 +389,7 @@ class Robot:
     # -- joint space
     @staticmethod
     def home_q() -> np.ndarray:
-        """A tool-down, elbow-up configuration near the observation pose (an IK seed)."""
+        """The joints of the observation pose (tool down, elbow up): the default IK seed."""
         return np.array([0.096, -0.305, -2.281, 0.0, -1.977, 0.096])
 
     def joints(self) -> np.ndarray:
@@ -541,6 +540,7 @@ class Robot:
         contacts: list[dict] = []
         closest = [math.inf]
         seen: set[tuple[str, int]] = set()
+        steps = [0]
 
         def monitor() -> None:
             if hand_body is None:
@@ -554,8 +554,6 @@ class Robot:
                         seen.add(key)
                         contacts.append({"robot_link": key[0], "hand_link": key[1], "distance": float(pt[8]),
                                          "step": steps[0]})
-
-        steps = [0]
 
         def on_step() -> None:
             steps[0] += 1

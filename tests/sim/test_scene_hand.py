@@ -1,4 +1,3 @@
-import math
 
 import numpy as np
 import pytest
@@ -169,3 +168,17 @@ def test_grasp_through_the_hand_reports_contacts():
         assert c.getBasePositionAndOrientation(hand.body) == before        # static ghost: never pushed
         tcp = sc.robot.tcp_pose()[:3, 3]
         assert abs(tcp[2] - (TABLE_TOP + 0.12)) < 0.01                      # the arm was not blocked
+
+
+def test_skin_segmenter_finds_the_sim_hand():
+    skin = create_segmenter("skin")
+    ious = []
+    with Scene(size=224) as sc:
+        for idx in range(4):
+            sc.build("pair", 0, idx)
+            hand = place_hand(sc, sc.objects[0], rng_for(0, idx, STREAM_HAND))
+            frame = sc.render()
+            gt, m = hand.mask(frame), skin.segment(frame.rgb)
+            ious.append((gt & m).sum() / max(1, (gt | m).sum()))
+            hand.remove()
+    assert np.median(ious) > 0.6
