@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -92,3 +93,14 @@ def test_killed_run_resumes_without_repeating_or_losing(assets, tmp_path, capsys
     assert sorted(keys) == [f"nd-acc/0/{t}" for t in range(4)]   # each trial exactly once
     table = (out / "table.csv").read_text().splitlines()
     assert table[1].startswith("Original ND-ACC,") and table[1].split(",")[1].endswith("/4")
+
+
+@pytest.mark.parametrize("name", ["nd-acc", "ch-rate"])
+def test_shipped_configs_load(name):
+    from qfaap.config import load_config
+    from qfaap.trials.config import SimTrialsConfig
+
+    root = Path(__file__).resolve().parents[2]
+    cfg = load_config(SimTrialsConfig, root / "configs" / "sim" / f"{name}.yaml")
+    assert cfg.protocol == name and cfg.trials == 10 and cfg.pqgd_iters == 5
+    assert "qfaap" in cfg.methods and "noise-sz" in cfg.methods
