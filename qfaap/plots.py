@@ -56,6 +56,9 @@ def line_plot(series: Mapping[str, tuple[Sequence[float], Sequence[float]]], *, 
     y0, y1 = y_range if y_range else (min(ys_all), max(ys_all))
     if y1 == y0:
         y0, y1 = y0 - 0.5, y1 + 0.5
+    if not y_range:  # headroom for the max labels and the legend
+        pad = 0.1 * (y1 - y0)
+        y0, y1 = y0 - pad, y1 + pad
 
     def px(x: float, y: float) -> tuple[int, int]:
         return (int(round(left + (x - x0) / (x1 - x0) * (w - left - right))),
