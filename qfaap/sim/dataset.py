@@ -29,7 +29,7 @@ import numpy as np
 
 from ..fileio import atomic_imwrite, atomic_write_text
 from ._bullet import SimError, min_distance
-from .scene import OBJECT_MASS, STREAM_HAND, STREAM_TRIAL, TABLE_TOP, Scene, rng_for
+from .scene import OBJECT_MASS, STREAM_HAND, STREAM_LABELS, TABLE_TOP, Scene, rng_for
 
 MANIFEST = "qfaap_sim_dataset.json"
 FORMAT = "qfaap-sim-dataset"
@@ -168,7 +168,7 @@ def render_scene(sc: Scene, spec: DatasetSpec, index: int) -> SceneSample:
     table_px = frame.seg == sc.table
     table_depth = float(np.median(frame.depth[table_px])) if table_px.any() else float(frame.depth.max())
     bodies = [b for b in sc.object_bodies() if (frame.seg == b).any()]
-    rects = label_frame(frame, bodies, table_depth, rng_for(spec.seed, index, STREAM_TRIAL), obstacle=hand_mask)
+    rects = label_frame(frame, bodies, table_depth, rng_for(spec.seed, index, STREAM_LABELS), obstacle=hand_mask)
     sample = SceneSample(frame.rgb, frame.depth, rects, bodies, frame.seg, hand_mask)
     if spec.verify_physics:
         verify_rects(sc, frame, sample)
@@ -306,7 +306,7 @@ def write_preview(spec: DatasetSpec, path: str | Path, index: int = 0) -> Path:
         mask = hand.mask(frame)
         table_depth = float(np.median(frame.depth[frame.seg == sc.table]))
         bodies = [b for b in sc.object_bodies() if (frame.seg == b).any()]
-        rects = label_frame(frame, bodies, table_depth, rng_for(spec.seed, index, STREAM_TRIAL), obstacle=mask)
+        rects = label_frame(frame, bodies, table_depth, rng_for(spec.seed, index, STREAM_LABELS), obstacle=mask)
     img = frame.rgb.copy()
     for r in rects.values():
         for cs in rects_to_corners(r):

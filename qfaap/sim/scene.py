@@ -33,7 +33,7 @@ TABLE_THICKNESS = 0.04
 OBJECT_MASS = 0.1   # kg, every object (random_urdfs' own value)
 
 _LAYOUT_CAMERA = Camera(224)
-STREAM_LAYOUT, STREAM_APPEARANCE, STREAM_HAND, STREAM_TRIAL = 0, 1, 2, 3
+STREAM_LAYOUT, STREAM_APPEARANCE, STREAM_HAND, STREAM_TRIAL, STREAM_LABELS = 0, 1, 2, 3, 4
 Layout = Literal["single", "pair", "clutter"]
 Split = Literal["train", "novel", "all"]
 
