@@ -173,6 +173,8 @@ def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
         save_frames=cfg.save_frames, threads=cfg.threads)
     # Loading here first turns a bad checkpoint, patch or segmenter into one error line before any worker starts.
     context = TrialContext(settings)
+    if cfg.workers > 0:
+        context = None   # the workers load their own; do not hold a second copy (or a CUDA context) here
     atomic_write_text(run_dir / "run.json", json.dumps(identity, indent=1) + "\n")
     save_resolved_config(run_dir, cfg)
     store = TrialStore(run_dir / "trials.jsonl")
@@ -200,7 +202,7 @@ def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
     t0 = time.perf_counter()
     try:
         ran = run_tasks(todo, settings, store, workers=cfg.workers, trial_timeout=cfg.trial_timeout,
-                        on_record=on_record, context=context if cfg.workers == 0 else None)
+                        on_record=on_record, context=context)
     finally:
         torch.set_num_threads(threads)
     elapsed = time.perf_counter() - t0
