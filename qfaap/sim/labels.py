@@ -30,7 +30,7 @@ from .robot import GRIPPER_MAX_OPENING
 JAW_SIZE = 0.020          # m, finger pad width of the xArm gripper (the rectangle's jaw side)
 JAW_THICKNESS = 0.010     # m, finger thickness along the closing axis
 CLEARANCE = 0.006         # m, gap left between each jaw and the object
-MIN_TCP_HEIGHT = 0.012    # m above the table: closed fingertips stay clear of it
+MIN_TCP_HEIGHT = 0.007    # m above the table: closed fingertips (6 mm below the TCP) just clear it
 GRASP_DEPTH = 0.020       # m, how far below the object's top the TCP goes (when the object is tall enough)
 FREE_BELOW_TOP = 0.015    # m, a jaw lands on free space when the surface there is this much below the top
 
@@ -190,20 +190,19 @@ def label_frame(frame: Frame, bodies: list[int], table_depth: float, rng: np.ran
     """Rectangles per object body for every body in ``bodies``.
 
     An object that gets none under ``cfg`` is labelled again with relaxed
-    limits (normals within 45 degrees, jaws 8 mm below its top), then, if
-    still none, letting a quarter of each jaw footprint touch a neighbour:
-    a hemmed-in object still has a best grasp.
+    limits (normals within 45 degrees, jaws 8 mm below its top). An object
+    hemmed in by taller neighbours or cut by the image border can still end
+    with none.
     """
     cfg = cfg or LabelConfig()
     relaxed = LabelConfig(**{**cfg.__dict__, "max_normal_angle": math.radians(45), "free_below_top": 0.008,
                              "n_angles": 24})
-    # last resort for an object hemmed in by its neighbours: a quarter of each jaw may touch them
-    # (the gripper pushes them aside; --verify-physics decides whether that still lifts)
-    squeezed = LabelConfig(**{**relaxed.__dict__, "min_jaw_free": 0.75, "max_normal_angle": math.radians(50)})
+    # No pass lets the jaws touch a neighbour: measured with the free gripper, such grasps on
+    # hemmed-in objects lifted 0 of 12 times, so those objects stay unlabelled.
     out = {}
     for b in bodies:
         rects = np.zeros((0, 5))
-        for c in (cfg, relaxed, squeezed):
+        for c in (cfg, relaxed):
             rects = label_object(frame, b, table_depth, rng, obstacle, c)
             if len(rects):
                 break

@@ -56,7 +56,7 @@ def test_clutter_scenes_load_as_ocid(clutter_root):
         assert len(rects) == sum(s.rects_per_object)
         # every object has a rectangle centred on it (an object buried under others may have none)
         labelled = sum(c >= 1 for c in s.rects_per_object)
-        assert labelled >= 0.8 * s.objects
+        assert labelled >= 0.7 * s.objects
         centres = np.round(rects[:, :2]).astype(int)
         near = cv2.dilate((inst > 0).astype(np.uint8), np.ones((3, 3), np.uint8))   # vertices are rounded
         assert near[centres[:, 1], centres[:, 0]].all()
