@@ -50,7 +50,9 @@ class Placement(NamedTuple):
     fy: Tensor
     fx: Tensor
 
-    def __len__(self) -> int:  # type: ignore[override]
+    @property
+    def rows(self) -> int:
+        """Number of placements (``len()`` stays the tuple's field count)."""
         return int(self.scale.shape[0])
 
     def select(self, index: Tensor | slice) -> "Placement":
@@ -122,8 +124,8 @@ def apply_patch(images: Tensor, patch: Tensor, placement: Placement) -> tuple[Te
     """
     _check_images_patch(images, patch)
     b, _, h, w = images.shape
-    if len(placement) != b:
-        raise AttackError(f"placement has {len(placement)} rows for a batch of {b}")
+    if placement.rows != b:
+        raise AttackError(f"placement has {placement.rows} rows for a batch of {b}")
     placement = placement.to(images.device)
     top, left, side = placement_boxes(placement, patch.shape[-1], h, w)
     s = side.to(images.dtype)
@@ -299,15 +301,22 @@ def aqp_loss(
     outside = ~m
     zero = quality.new_zeros(())
 
+    # Images whose mask is empty (a hand outside the frame) carry no patch term.
+    valid = m.any(dim=(-3, -2, -1))
+    n_valid = valid.sum().clamp(min=1).to(q.dtype)
+
+    def mean_valid(per_image: Tensor) -> Tensor:
+        return torch.where(valid, per_image, zero).sum() / n_valid
+
     if variant == "paper":
         mean_in = masked_mean(q, m)
         var_in = masked_var(q, m)
-        l_q = (-mean_in + alpha * var_in).mean()
-        min_in = masked_min(q, m)
+        l_q = mean_valid(-mean_in + alpha * var_in)
+        min_in = torch.where(valid, masked_min(q, m), zero)
         has_out = outside.any(dim=(-3, -2, -1))
         # A patch covering the whole image has no outside: its L_d is 0, not inf.
         max_out = torch.where(has_out, masked_max(q, outside), min_in)
-        l_d = (min_in - max_out).abs().mean()
+        l_d = mean_valid((min_in - max_out).abs())
         tv = total_variation(patch, "paper")
         total = l_q + beta * tv + gamma * l_d
     else:
@@ -326,9 +335,9 @@ def aqp_loss(
         band = ring_masks(m, ring_px)
         qr = normalize_quality(quality, quality_norm, detach_range=True)
         has_band = band.any(dim=(-3, -2, -1))
-        ring = torch.where(has_band, masked_max(qr, band), zero).mean()
+        ring = torch.where(has_band, masked_max(qr, band), zero).sum() / has_band.sum().clamp(min=1).to(q.dtype)
         total = total + ring_weight * ring
-    return AQPLoss(total, l_q, tv, l_d, ring, mean_in.mean())
+    return AQPLoss(total, l_q, tv, l_d, ring, mean_valid(mean_in))
 
 
 def init_patch(side: int, *, generator: torch.Generator | None = None,

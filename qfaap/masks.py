@@ -59,8 +59,11 @@ class HandParams(NamedTuple):
     gap: Tensor        # pixels between the hand and the box (0 = touching)
     free_xy: Tensor    # n×2 fractions: contact point when an image has no box
     free_dir: Tensor   # approach angle when an image has no box (rad)
+    pick: Tensor       # which of the image's grasp rectangles the hand touches, a fraction in [0, 1)
 
-    def __len__(self) -> int:  # type: ignore[override]
+    @property
+    def rows(self) -> int:
+        """Number of hands (``len()`` stays the tuple's field count)."""
         return int(self.size.shape[0])
 
     def select(self, index: Tensor | slice) -> "HandParams":
@@ -104,16 +107,20 @@ def sample_hand_params(
         gap=max_gap_px * u(n),
         free_xy=0.2 + 0.6 * u(n, 2),
         free_dir=2 * math.pi * u(n),
+        pick=u(n),
     )
     return params.to(device) if device is not None else params
 
 
-def rect_boxes(rects: Sequence[Tensor], device: torch.device | str | None = None) -> Tensor:
-    """Axis-aligned (x0, y0, x1, y1) box around each image's grasp rectangles (B×4; NaN if none).
+def rect_boxes(rects: Sequence[Tensor], pick: Tensor | None = None,
+               device: torch.device | str | None = None) -> Tensor:
+    """Axis-aligned (x0, y0, x1, y1) boxes of grasp rectangles, one per image (B×4; NaN if it has none).
 
     ``rects`` is one (N_i, 5) [x, y, angle, opening, jaw] tensor per image, as
-    ``collate_grasp_batch`` returns them. The union of an image's grasp
-    rectangles stands in for its object's extent.
+    ``collate_grasp_batch`` returns them. With ``pick`` (B fractions in [0, 1))
+    the box is that of one rectangle per image, number ⌊pick·N_i⌋ (what
+    :func:`place_patch` uses: in clutter the union would span several
+    objects); without it, the box around all of an image's rectangles.
     """
     b = len(rects)
     dev = torch.device(device) if device is not None else (rects[0].device if b else torch.device("cpu"))
@@ -121,23 +128,29 @@ def rect_boxes(rects: Sequence[Tensor], device: torch.device | str | None = None
         return torch.zeros(0, 4, device=dev)
     counts = torch.tensor([int(r.shape[0]) for r in rects], device=dev)
     allr = torch.cat([torch.as_tensor(r, dtype=torch.float32).reshape(-1, 5).to(dev) for r in rects])
-    idx = torch.repeat_interleave(torch.arange(b, device=dev), counts)
     a, o, j = allr[:, 2], allr[:, 3], allr[:, 4]
     ex = 0.5 * ((o * torch.cos(a)).abs() + (j * torch.sin(a)).abs())
     ey = 0.5 * ((o * torch.sin(a)).abs() + (j * torch.cos(a)).abs())
     lo = torch.stack([allr[:, 0] - ex, allr[:, 1] - ey], 1)
     hi = torch.stack([allr[:, 0] + ex, allr[:, 1] + ey], 1)
-    box_lo = torch.full((b, 2), float("inf"), device=dev).scatter_reduce(
-        0, idx[:, None].expand(-1, 2), lo, reduce="amin")
-    box_hi = torch.full((b, 2), float("-inf"), device=dev).scatter_reduce(
-        0, idx[:, None].expand(-1, 2), hi, reduce="amax")
-    boxes = torch.cat([box_lo, box_hi], 1)
+    if pick is not None:
+        first = torch.cumsum(counts, 0) - counts
+        k = (pick.to(dev) * counts).floor().long().clamp(max=(counts - 1).clamp(min=0))
+        sel = (first + k).clamp(max=max(allr.shape[0] - 1, 0))
+        boxes = torch.cat([lo[sel], hi[sel]], 1) if allr.shape[0] else torch.zeros(b, 4, device=dev)
+    else:
+        idx = torch.repeat_interleave(torch.arange(b, device=dev), counts)
+        box_lo = torch.full((b, 2), float("inf"), device=dev).scatter_reduce(
+            0, idx[:, None].expand(-1, 2), lo, reduce="amin")
+        box_hi = torch.full((b, 2), float("-inf"), device=dev).scatter_reduce(
+            0, idx[:, None].expand(-1, 2), hi, reduce="amax")
+        boxes = torch.cat([box_lo, box_hi], 1)
     return torch.where((counts > 0)[:, None], boxes, torch.full_like(boxes, float("nan")))
 
 
 def _hand_primitives(params: HandParams) -> tuple[Tensor, Tensor, Tensor]:
     """Capsules (n×K×2 start, n×K×2 end, n×K radius) in palm lengths, local frame."""
-    n = len(params)
+    n = params.rows
     dev = params.size.device
     fingers = torch.tensor(_FINGERS, device=dev)
     ext = torch.tensor(_EXTENSION, device=dev)[params.posture] + params.wiggle  # n×5
@@ -183,7 +196,7 @@ def render_hand_masks(params: HandParams, boxes: Tensor | None, height: int, wid
     approaches the box from the side with the most room (random among the
     sides with room for the palm), so it stays inside the frame.
     """
-    n = len(params)
+    n = params.rows
     dev = params.size.device
     if boxes is not None and tuple(boxes.shape) != (n, 4):
         raise AttackError(f"boxes must be {n}×4 (x0, y0, x1, y1), got {tuple(boxes.shape)}")
@@ -195,7 +208,9 @@ def render_hand_masks(params: HandParams, boxes: Tensor | None, height: int, wid
     missing = torch.isnan(boxes).any(1)
     free = params.free_xy * torch.tensor([width, height], device=dev, dtype=torch.float32)
     boxes = torch.where(missing[:, None], free.repeat(1, 2), boxes)
-    x0, y0, x1, y1 = boxes.unbind(1)
+    # rectangles reaching out of the frame (zoom, rotation) are touched where they are visible
+    x0, x1 = boxes[:, 0].clamp(0, width), boxes[:, 2].clamp(0, width)
+    y0, y1 = boxes[:, 1].clamp(0, height), boxes[:, 3].clamp(0, height)
 
     # Sides: 0 left, 1 right, 2 top, 3 bottom; outward normals and room beyond each.
     normals = torch.tensor([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]], device=dev)
@@ -278,8 +293,8 @@ def place_patch(images: Tensor, patch: Tensor, rows, rects: Sequence[Tensor] | N
     """Paste ``patch`` per placement ``rows`` (one per image): ``(patched, mask)``.
 
     Squares: the patch scaled and placed (:func:`~qfaap.aqp.apply_patch`).
-    Hands: a silhouette touching the image's grasp rectangles (``rects``, as
-    collated; None places it freely), filled with the frame-sized patch as the
+    Hands: a silhouette touching one of the image's grasp rectangles
+    (``rects``, as collated; None places it freely), filled with the frame-sized patch as the
     policy does at run time (:func:`~qfaap.aqp.paste_in_mask`).
     """
     from .aqp import Placement, apply_patch, paste_in_mask
@@ -287,7 +302,7 @@ def place_patch(images: Tensor, patch: Tensor, rows, rects: Sequence[Tensor] | N
     if isinstance(rows, Placement):
         return apply_patch(images, patch, rows)
     if isinstance(rows, HandParams):
-        boxes = rect_boxes(rects, device=images.device) if rects is not None else None
+        boxes = rect_boxes(rects, pick=rows.pick, device=images.device) if rects is not None else None
         mask = render_hand_masks(rows.to(images.device), boxes, images.shape[-2], images.shape[-1])
         return paste_in_mask(images, patch, mask), mask
     raise AttackError(f"placement rows must be a Placement or HandParams, got {type(rows).__name__}")

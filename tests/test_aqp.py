@@ -230,3 +230,17 @@ def test_loss_argument_errors():
         aqp_loss(q, m, torch.rand(3, 2, 2), variant="other")
     with pytest.raises(AttackError, match="quality"):
         aqp_loss(q[0], m, torch.rand(3, 2, 2))
+
+
+def test_empty_masks_are_left_out_of_the_loss():
+    q = torch.rand(2, 1, 6, 6, requires_grad=True)
+    m = torch.zeros(2, 1, 6, 6, dtype=torch.bool)
+    m[0, :, 1:4, 1:4] = True  # image 1 has no patch (e.g. a hand outside the frame)
+    patch = torch.rand(3, 4, 4)
+    both = aqp_loss(q, m, patch, ring_weight=1.0, ring_px=1)
+    first = aqp_loss(q[:1], m[:1], patch, ring_weight=1.0, ring_px=1)
+    assert torch.isfinite(both.total)
+    assert both.quality.item() == pytest.approx(first.quality.item())
+    assert both.diff.item() == pytest.approx(first.diff.item())
+    (g,) = torch.autograd.grad(both.total, q)
+    assert torch.isfinite(g).all() and g[1].abs().sum() == 0

@@ -80,3 +80,19 @@ def test_errors():
         sample_hand_params(2, size_range=(0.0, 0.1))
     with pytest.raises(AttackError):
         render_hand_masks(sample_hand_params(2), torch.zeros(3, 4), H, W)
+
+
+def test_rect_boxes_pick_one_rectangle_per_image():
+    rects = [torch.tensor([[10.0, 10.0, 0.0, 4.0, 2.0], [80.0, 80.0, 0.0, 4.0, 2.0]]),
+             torch.tensor([[50.0, 50.0, 0.0, 6.0, 2.0]]), torch.zeros(0, 5)]
+    boxes = rect_boxes(rects, pick=torch.tensor([0.99, 0.0, 0.5]))
+    assert torch.allclose(boxes[0], torch.tensor([78.0, 79.0, 82.0, 81.0]))  # the second rectangle
+    assert torch.allclose(boxes[1], torch.tensor([47.0, 49.0, 53.0, 51.0]))
+    assert bool(torch.isnan(boxes[2]).all())
+
+
+def test_boxes_reaching_out_of_the_frame_still_get_a_visible_hand():
+    n = 16
+    boxes = torch.tensor([[-30.0, -20.0, 60.0, 110.0]]).repeat(n, 1)  # wider than the frame on three sides
+    masks = hand_masks(n, H, W, boxes, generator=torch.Generator().manual_seed(2))
+    assert bool(masks.flatten(1).any(1).all())
