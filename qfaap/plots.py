@@ -164,7 +164,7 @@ def _to_hwc_uint8(rgb) -> np.ndarray:
 
 
 def quality_image(quality, *, lo: float | None = None, hi: float | None = None) -> np.ndarray:
-    """A quality map as a jet-coloured RGB image (range ``lo``..``hi``, default the map's own) with its argmax ringed."""
+    """A quality map as a jet-coloured RGB image (range ``lo``..``hi``, default its own), argmax ringed."""
     q = np.asarray(quality, dtype=np.float32).squeeze()
     lo = float(q.min()) if lo is None else lo
     hi = float(q.max()) if hi is None else hi

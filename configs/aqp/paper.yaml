@@ -20,8 +20,7 @@ pqgd_iters: 1
 pqgd_step: 0.008
 pqgd_eps: 0.03137254901960784   # 8/255
 augment: true
-split_mode: image
-split_ratio: 0.9
-split_seed: 123
+# dataset, root and the split (image-wise 90/10, seed 123 in the paper) default to the
+# checkpoint's own training config, so the patch is scored on the model's held-out images.
 val_seed: 0
 best_metric: q_acc

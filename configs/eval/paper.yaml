@@ -9,8 +9,7 @@ scale_min: 0.1
 scale_max: 1.0
 noise: true
 split: val
-split_mode: image
-split_ratio: 0.9
-split_seed: 123
+# dataset, root and the split (image-wise 90/10, seed 123 in the paper) default to the
+# checkpoint's own training config, so the patch is scored on the model's held-out images.
 seed: 0
 batch_size: 8

@@ -49,12 +49,28 @@ def load_attack_model(checkpoint: str, device: torch.device, *, channels_last: b
     return model, info
 
 
+SPLIT_FALLBACK = {"dataset": "cornell", "root": "", "split_mode": "image", "split_ratio": 0.9, "split_seed": 123}
+
+
+def resolve_split(cfg: Any, info: dict) -> None:
+    """Fill ``cfg``'s unset dataset/root/split fields from the checkpoint's training config.
+
+    So by default the patch is scored on the very images the model was held
+    out from; a value given on the command line or in a YAML file wins.
+    """
+    train_cfg = info.get("train_config") or {}
+    for key, fallback in SPLIT_FALLBACK.items():
+        if getattr(cfg, key) is None:
+            value = train_cfg.get(key)
+            setattr(cfg, key, fallback if value is None else value)
+
+
 def build_split(cfg: Any, model, split: str, *, augment: bool):
     """``cfg.dataset`` at the model's modality and input size (cfg: dataset, root, split_*)."""
     from ..data import build_dataset
 
     if not cfg.root:
-        raise ConfigError("--root DATASET_FOLDER is required")
+        raise ConfigError("--root DATASET_FOLDER is required (the checkpoint does not name one)")
     return build_dataset(cfg.dataset, cfg.root, split=split, modality=model.modality,
                          input_size=model.input_size, augment=augment, split_mode=cfg.split_mode,
                          split_ratio=cfg.split_ratio, seed=cfg.split_seed)

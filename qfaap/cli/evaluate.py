@@ -34,8 +34,9 @@ def _h(text: str) -> dict:
 class EvalConfig:
     checkpoint: str = field(default="", metadata=_h("trained model checkpoint"))
     patch: str = field(default="", metadata=_h("AQP: a .png or .pt file, or an optimize-aqp run folder"))
-    dataset: Literal["cornell", "jacquard", "ocid"] = field(default="cornell", metadata=_h("dataset loader"))
-    root: str = field(default="", metadata=_h("dataset folder"))
+    dataset: Optional[Literal["cornell", "jacquard", "ocid"]] = field(
+        default=None, metadata=_h("dataset loader (default: the checkpoint's training dataset)"))
+    root: Optional[str] = field(default=None, metadata=_h("dataset folder (default: the checkpoint's)"))
     out: Optional[str] = field(default=None, metadata=_h("run folder (default runs/eval/<model>-<dataset>-<time>)"))
     pqgd_iters: list[int] = field(default_factory=lambda: [1], metadata=_h("PQGD iterations N, one or several"))
     pqgd_step: float = field(default=0.008, metadata=_h("PQGD step δ"))
@@ -47,9 +48,12 @@ class EvalConfig:
     noise: bool = field(default=True, metadata=_h("add the uniform-noise control rows"))
     threshold: float = field(default=0.5, metadata=_h("Q-ACC quality threshold"))
     split: Literal["val", "train", "all"] = field(default="val", metadata=_h("which split to score"))
-    split_mode: Literal["image", "object", "official"] = field(default="image", metadata=_h("train/test split"))
-    split_ratio: float = field(default=0.9, metadata=_h("training fraction of the split"))
-    split_seed: int = field(default=123, metadata=_h("seed of the split shuffle"))
+    split_mode: Optional[Literal["image", "object", "official"]] = field(
+        default=None, metadata=_h("train/test split (default: the checkpoint's, else image)"))
+    split_ratio: Optional[float] = field(
+        default=None, metadata=_h("training fraction (default: the checkpoint's, else 0.9)"))
+    split_seed: Optional[int] = field(
+        default=None, metadata=_h("split shuffle seed (default: the checkpoint's, else 123)"))
     limit: Optional[int] = field(default=None, metadata=_h("score only the first N images"))
     batch_size: int = field(default=8, metadata=_h("images per batch (speeds are per image at this batch)"))
     seed: int = field(default=0, metadata=_h("seed of the placement table and the noise patch"))
@@ -126,6 +130,7 @@ def evaluate(cfg: EvalConfig) -> int:
     device = resolve_device(cfg.device)
     patch_path = resolve_patch_path(cfg.patch)
     model, info = common.load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
+    common.resolve_split(cfg, info)
     patch = load_patch(patch_path, device)
     dataset = common.build_split(cfg, model, cfg.split, augment=False)
     loader, n = common.test_loader(dataset, limit=cfg.limit, batch_size=cfg.batch_size,

@@ -35,8 +35,9 @@ def _h(text: str) -> dict:
 @dataclass
 class AQPConfig:
     checkpoint: str = field(default="", metadata=_h("trained model checkpoint (qfaap train-model)"))
-    dataset: Literal["cornell", "jacquard", "ocid"] = field(default="cornell", metadata=_h("dataset loader"))
-    root: str = field(default="", metadata=_h("dataset folder"))
+    dataset: Optional[Literal["cornell", "jacquard", "ocid"]] = field(
+        default=None, metadata=_h("dataset loader (default: the checkpoint's training dataset)"))
+    root: Optional[str] = field(default=None, metadata=_h("dataset folder (default: the checkpoint's)"))
     out: Optional[str] = field(default=None, metadata=_h("run folder (default runs/aqp/<model>-<dataset>-<time>)"))
     epochs: int = field(default=50, metadata=_h("epochs"))
     batch_size: int = field(default=8, metadata=_h("images per step (per process under torchrun)"))
@@ -65,9 +66,12 @@ class AQPConfig:
     val_seed: int = field(default=0, metadata=_h("seed of the fixed validation placements"))
     best_metric: Literal["q_acc", "q_acc_raw", "q_acc_pqgd", "q_acc_pqgd_raw"] = field(
         default="q_acc", metadata=_h("validation metric that picks aqp_best"))
-    split_mode: Literal["image", "object", "official"] = field(default="image", metadata=_h("train/test split"))
-    split_ratio: float = field(default=0.9, metadata=_h("training fraction"))
-    split_seed: int = field(default=123, metadata=_h("seed of the split shuffle"))
+    split_mode: Optional[Literal["image", "object", "official"]] = field(
+        default=None, metadata=_h("train/test split (default: the checkpoint's, else image)"))
+    split_ratio: Optional[float] = field(
+        default=None, metadata=_h("training fraction (default: the checkpoint's, else 0.9)"))
+    split_seed: Optional[int] = field(
+        default=None, metadata=_h("split shuffle seed (default: the checkpoint's, else 123)"))
     seed: int = field(default=0, metadata=_h("seed of the patch init, batch order and placements"))
     num_workers: int = field(default=0, metadata=_h("DataLoader workers"))
     device: str = field(default="auto", metadata=_h("auto, cpu, cuda or cuda:N"))
@@ -134,6 +138,7 @@ def optimize(cfg: AQPConfig) -> int:
     ctx, device = setup_distributed(cfg.device)
     try:
         model, info = common.load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
+        common.resolve_split(cfg, info)
         train_ds = common.build_split(cfg, model, "train", augment=cfg.augment)
         val_ds = common.build_split(cfg, model, "val", augment=False)
         side = cfg.patch_size or model.input_size

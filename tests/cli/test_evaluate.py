@@ -24,7 +24,10 @@ def aqp_run(tmp_path_factory):
     base = tmp_path_factory.mktemp("eval")
     root = write_toy_cornell(base / "toy", 40, size=64, seed=1)
     torch.manual_seed(0)
-    ckpt = save_checkpoint(base / "ggcnn.pt", create_model("ggcnn", 3, channel_size=8, input_size=S))
+    # the training config names the dataset: eval and optimize-aqp default to it (and to its split)
+    ckpt = save_checkpoint(base / "ggcnn.pt", create_model("ggcnn", 3, channel_size=8, input_size=S),
+                           train_config={"dataset": "cornell", "root": str(root), "split_mode": "image",
+                                         "split_ratio": 0.9, "split_seed": 123})
     run = base / "aqp"
     assert main(["optimize-aqp", "--checkpoint", str(ckpt), "--dataset", "cornell", "--root", str(root),
                  "--out", str(run), "--epochs", "2", "--batch-size", "4", "--batches-per-epoch", "2",
@@ -63,9 +66,12 @@ def test_prints_table_and_writes_results(aqp_run, capsys):
 def test_hand_masks_run_folder_patch_and_epoch_sweep(aqp_run, capsys):
     base, root, ckpt, run = aqp_run
     out = base / "ev_hand"
-    assert main(_eval(root, ckpt, run, out, "--mask-shape", "hand", "--no-noise", "--sweep-epochs",
-                      "--pqgd-iters", "2")) == 0
+    args = _eval(root, ckpt, run, out, "--mask-shape", "hand", "--no-noise", "--sweep-epochs", "--pqgd-iters", "2")
+    i = args.index("--dataset")
+    del args[i:i + 4]  # no --dataset / --root: the checkpoint's training data
+    assert main(args) == 0
     text = capsys.readouterr().out
+    assert "on cornell val split (image-wise, seed 123)" in text
     assert "hand masks" in text and "| AQP&PQGD " in text and "noise" not in text.split("\n\n")[1]
     with open(out / "heatmap_epochs.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
