@@ -110,3 +110,14 @@ def test_free_gripper_lifts_box_and_misses_air():
         assert not g.try_grasp([pos[0] + 0.1, pos[1], TABLE_TOP + 0.025], 0.0, 0.06, box)
     finally:
         sc.close()
+
+
+def test_unreachable_grasp_is_reported_not_attempted():
+    sc, box = _box_scene()
+    try:
+        before = sc.robot.joints()
+        res = sc.robot.execute_grasp([1.4, 0.0, TABLE_TOP + 0.02], 0.0, 0.06, box)
+        assert not res.reached and not res.lifted and res.steps == 0
+        np.testing.assert_allclose(sc.robot.joints(), before, atol=1e-9)
+    finally:
+        sc.close()
