@@ -5,9 +5,12 @@ the fingers, with the palm length L as unit: a palm ellipse, four finger
 capsules and a thumb capsule whose lengths follow a posture (open, relaxed,
 pointing, pinch, fist), and a long forearm capsule that runs out of the image.
 Each silhouette gets a random scale, rotation and posture, and is placed so
-that its extreme point towards an object box lies on one side of that box:
-the hand touches the object (or stops ``gap`` pixels short) without covering
-it. Everything is rendered for the whole batch at once from distance tests on
+that its extreme point towards the object lies exactly on a contact point,
+the whole hand on the outer side: at a jaw end of one of the image's grasp
+rectangles (:func:`rect_approaches`: where a gripper finger would close, so
+the hand touches the object at a graspable spot, the hazardous case), or on
+a side of a box (:func:`box_approaches`). It touches (or stops ``gap``
+pixels short) without covering the target. Everything is rendered for the whole batch at once from distance tests on
 the pixel grid (no per-sample Python loop).
 
 Drawing (:func:`sample_hand_params`) and rendering (:func:`render_hand_masks`)
@@ -112,15 +115,13 @@ def sample_hand_params(
     return params.to(device) if device is not None else params
 
 
-def rect_boxes(rects: Sequence[Tensor], pick: Tensor | None = None,
-               device: torch.device | str | None = None) -> Tensor:
-    """Axis-aligned (x0, y0, x1, y1) boxes of grasp rectangles, one per image (B×4; NaN if it has none).
+def rect_boxes(rects: Sequence[Tensor], device: torch.device | str | None = None) -> Tensor:
+    """Axis-aligned (x0, y0, x1, y1) box around each image's grasp rectangles (B×4; NaN if none).
 
     ``rects`` is one (N_i, 5) [x, y, angle, opening, jaw] tensor per image, as
-    ``collate_grasp_batch`` returns them. With ``pick`` (B fractions in [0, 1))
-    the box is that of one rectangle per image, number ⌊pick·N_i⌋ (what
-    :func:`place_patch` uses: in clutter the union would span several
-    objects); without it, the box around all of an image's rectangles.
+    ``collate_grasp_batch`` returns them. For a single-object image the union
+    stands in for the object's extent (in clutter it spans several objects:
+    use :func:`rect_approaches` there).
     """
     b = len(rects)
     dev = torch.device(device) if device is not None else (rects[0].device if b else torch.device("cpu"))
@@ -128,23 +129,17 @@ def rect_boxes(rects: Sequence[Tensor], pick: Tensor | None = None,
         return torch.zeros(0, 4, device=dev)
     counts = torch.tensor([int(r.shape[0]) for r in rects], device=dev)
     allr = torch.cat([torch.as_tensor(r, dtype=torch.float32).reshape(-1, 5).to(dev) for r in rects])
+    idx = torch.repeat_interleave(torch.arange(b, device=dev), counts)
     a, o, j = allr[:, 2], allr[:, 3], allr[:, 4]
     ex = 0.5 * ((o * torch.cos(a)).abs() + (j * torch.sin(a)).abs())
     ey = 0.5 * ((o * torch.sin(a)).abs() + (j * torch.cos(a)).abs())
     lo = torch.stack([allr[:, 0] - ex, allr[:, 1] - ey], 1)
     hi = torch.stack([allr[:, 0] + ex, allr[:, 1] + ey], 1)
-    if pick is not None:
-        first = torch.cumsum(counts, 0) - counts
-        k = (pick.to(dev) * counts).floor().long().clamp(max=(counts - 1).clamp(min=0))
-        sel = (first + k).clamp(max=max(allr.shape[0] - 1, 0))
-        boxes = torch.cat([lo[sel], hi[sel]], 1) if allr.shape[0] else torch.zeros(b, 4, device=dev)
-    else:
-        idx = torch.repeat_interleave(torch.arange(b, device=dev), counts)
-        box_lo = torch.full((b, 2), float("inf"), device=dev).scatter_reduce(
-            0, idx[:, None].expand(-1, 2), lo, reduce="amin")
-        box_hi = torch.full((b, 2), float("-inf"), device=dev).scatter_reduce(
-            0, idx[:, None].expand(-1, 2), hi, reduce="amax")
-        boxes = torch.cat([box_lo, box_hi], 1)
+    box_lo = torch.full((b, 2), float("inf"), device=dev).scatter_reduce(
+        0, idx[:, None].expand(-1, 2), lo, reduce="amin")
+    box_hi = torch.full((b, 2), float("-inf"), device=dev).scatter_reduce(
+        0, idx[:, None].expand(-1, 2), hi, reduce="amax")
+    boxes = torch.cat([box_lo, box_hi], 1)
     return torch.where((counts > 0)[:, None], boxes, torch.full_like(boxes, float("nan")))
 
 
@@ -188,43 +183,100 @@ def _support(starts: Tensor, ends: Tensor, radii: Tensor, w: Tensor) -> Tensor:
     return cand[torch.arange(cand.shape[0], device=w.device), best]
 
 
-def render_hand_masks(params: HandParams, boxes: Tensor | None, height: int, width: int) -> Tensor:
-    """Boolean n×1×H×W hand-and-forearm masks, each touching its image's box.
+class Approaches(NamedTuple):
+    """Candidate contacts per image: points (n×K×2, pixels, x/y) and outward unit normals (n×K×2).
 
-    ``boxes`` is n×4 (x0, y0, x1, y1) in pixels (``rect_boxes``); rows of NaN,
-    or ``boxes=None``, place the hand at a random point instead. The hand
-    approaches the box from the side with the most room (random among the
-    sides with room for the palm), so it stays inside the frame.
+    A hand touches the chosen point from the side its normal points to; NaN
+    rows are unusable candidates.
+    """
+
+    points: Tensor
+    normals: Tensor
+
+
+def box_approaches(boxes: Tensor, along: Tensor, height: int, width: int) -> Approaches:
+    """The four sides of n×4 (x0, y0, x1, y1) boxes, clipped to the frame, at fraction ``along`` of each side."""
+    x0, x1 = boxes[:, 0].clamp(0, width), boxes[:, 2].clamp(0, width)
+    y0, y1 = boxes[:, 1].clamp(0, height), boxes[:, 3].clamp(0, height)
+    ym, xm = y0 + along * (y1 - y0), x0 + along * (x1 - x0)
+    points = torch.stack([torch.stack([x0, ym], 1), torch.stack([x1, ym], 1),
+                          torch.stack([xm, y0], 1), torch.stack([xm, y1], 1)], 1)
+    normals = torch.tensor([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]], device=boxes.device)
+    return Approaches(points, normals.expand(boxes.shape[0], 4, 2))
+
+
+def rect_approaches(rects: Sequence[Tensor], pick: Tensor, device: torch.device | str | None = None) -> Approaches:
+    """The two jaw ends of one grasp rectangle per image (number ⌊pick·N_i⌋): where a gripper finger would go.
+
+    A grasp rectangle spans its object along the opening axis and its jaws
+    close on free space (SPEC §10), so a hand there touches the object at a
+    graspable spot without lying on it. Images without rectangles get NaN.
+    """
+    b = len(rects)
+    dev = torch.device(device) if device is not None else (rects[0].device if b else torch.device("cpu"))
+    counts = torch.tensor([int(r.shape[0]) for r in rects], device=dev, dtype=torch.long)
+    allr = torch.cat([torch.as_tensor(r, dtype=torch.float32).reshape(-1, 5).to(dev) for r in rects]) if b \
+        else torch.zeros(0, 5, device=dev)
+    nan = torch.full((b, 2, 2), float("nan"), device=dev)
+    if allr.shape[0] == 0:
+        return Approaches(nan, nan.clone())
+    first = torch.cumsum(counts, 0) - counts
+    k = (pick.to(dev) * counts).floor().long().clamp(max=(counts - 1).clamp(min=0))
+    r = allr[(first + k).clamp(max=allr.shape[0] - 1)]
+    axis = torch.stack([torch.cos(r[:, 2]), -torch.sin(r[:, 2])], 1)  # opening axis on screen
+    half = 0.5 * r[:, 3:4] * axis
+    points = torch.stack([r[:, :2] + half, r[:, :2] - half], 1)
+    normals = torch.stack([axis, -axis], 1)
+    ok = (counts > 0).view(b, 1, 1)
+    return Approaches(torch.where(ok, points, nan), torch.where(ok, normals, nan))
+
+
+def _room(points: Tensor, normals: Tensor, height: int, width: int) -> Tensor:
+    """Distance from each point along its normal to the frame border (negative outside the frame)."""
+    big = torch.full_like(points[..., 0], float("inf"))
+    px, py, nx, ny = points[..., 0], points[..., 1], normals[..., 0], normals[..., 1]
+    rx = torch.where(nx > 1e-6, (width - px) / nx, torch.where(nx < -1e-6, px / -nx, big))
+    ry = torch.where(ny > 1e-6, (height - py) / ny, torch.where(ny < -1e-6, py / -ny, big))
+    inside = (px >= 0) & (px <= width) & (py >= 0) & (py <= height)
+    return torch.where(inside, torch.minimum(rx, ry), -torch.ones_like(px))
+
+
+def render_hand_masks(params: HandParams, targets: Tensor | Approaches | None, height: int, width: int) -> Tensor:
+    """Boolean n×1×H×W hand-and-forearm masks, each touching its image's target.
+
+    ``targets``: n×4 boxes (x0, y0, x1, y1; ``rect_boxes``), candidate contacts
+    (:class:`Approaches`, e.g. :func:`rect_approaches`), or None. The hand
+    takes a candidate with room for it towards the frame (random among those;
+    else the roomiest) and ends exactly there, on the outer side. Images
+    without a usable target get a hand at a random point from a random
+    direction.
     """
     n = params.rows
     dev = params.size.device
-    if boxes is not None and tuple(boxes.shape) != (n, 4):
-        raise AttackError(f"boxes must be {n}×4 (x0, y0, x1, y1), got {tuple(boxes.shape)}")
     side_px = float(min(height, width))
     L = params.size * side_px  # palm length in pixels
-    if boxes is None:
-        boxes = torch.full((n, 4), float("nan"), device=dev)
-    boxes = boxes.to(dev, torch.float32)
-    missing = torch.isnan(boxes).any(1)
+    if targets is None:
+        targets = torch.full((n, 4), float("nan"), device=dev)
+    if isinstance(targets, Tensor):
+        if tuple(targets.shape) != (n, 4):
+            raise AttackError(f"boxes must be {n}×4 (x0, y0, x1, y1), got {tuple(targets.shape)}")
+        targets = box_approaches(targets.to(dev, torch.float32), params.along, height, width)
+    points, normals = targets.points.to(dev, torch.float32), targets.normals.to(dev, torch.float32)
+    k = points.shape[1]
+    if points.shape[0] != n or k > params.side_score.shape[1]:
+        raise AttackError(f"targets must hold at most {params.side_score.shape[1]} candidates for {n} hands, "
+                          f"got shape {tuple(points.shape)}")
+    usable = ~torch.isnan(points).any(-1) & ~torch.isnan(normals).any(-1)
+    room = torch.nan_to_num(_room(points, normals, height, width), nan=-1.0)
+    score = params.side_score[:, :k] + 2.0 * (room >= L[:, None]).float() + 1e-3 * room.clamp(max=side_px) / side_px
+    score = torch.where(usable, score, torch.full_like(score, float("-inf")))
+    choice = score.argmax(1)
+    rows = torch.arange(n, device=dev)
+    contact, normal = points[rows, choice], normals[rows, choice]
+    missing = ~usable.any(1)
     free = params.free_xy * torch.tensor([width, height], device=dev, dtype=torch.float32)
-    boxes = torch.where(missing[:, None], free.repeat(1, 2), boxes)
-    # rectangles reaching out of the frame (zoom, rotation) are touched where they are visible
-    x0, x1 = boxes[:, 0].clamp(0, width), boxes[:, 2].clamp(0, width)
-    y0, y1 = boxes[:, 1].clamp(0, height), boxes[:, 3].clamp(0, height)
-
-    # Sides: 0 left, 1 right, 2 top, 3 bottom; outward normals and room beyond each.
-    normals = torch.tensor([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]], device=dev)
-    room = torch.stack([x0, width - x1, y0, height - y1], 1)
-    score = params.side_score + 2.0 * (room >= L[:, None]).float() + 1e-3 * room / side_px
-    side = score.argmax(1)
-    normal = normals[side]
-    t = params.along
-    contact = torch.stack([
-        torch.where(side < 2, torch.where(side == 0, x0, x1), x0 + t * (x1 - x0)),
-        torch.where(side < 2, y0 + t * (y1 - y0), torch.where(side == 2, y0, y1)),
-    ], 1)
-    # No box: approach the free point from a random direction.
     free_normal = torch.stack([torch.cos(params.free_dir), torch.sin(params.free_dir)], 1)
+    contact = torch.where(missing[:, None], free, contact)
     normal = torch.where(missing[:, None], free_normal, normal)
 
     # Pointing direction u: into the box (−normal), rotated by the jitter; v ⟂ u.
@@ -293,7 +345,7 @@ def place_patch(images: Tensor, patch: Tensor, rows, rects: Sequence[Tensor] | N
     """Paste ``patch`` per placement ``rows`` (one per image): ``(patched, mask)``.
 
     Squares: the patch scaled and placed (:func:`~qfaap.aqp.apply_patch`).
-    Hands: a silhouette touching one of the image's grasp rectangles
+    Hands: a silhouette at a jaw end of one of the image's grasp rectangles
     (``rects``, as collated; None places it freely), filled with the frame-sized patch as the
     policy does at run time (:func:`~qfaap.aqp.paste_in_mask`).
     """
@@ -302,7 +354,8 @@ def place_patch(images: Tensor, patch: Tensor, rows, rects: Sequence[Tensor] | N
     if isinstance(rows, Placement):
         return apply_patch(images, patch, rows)
     if isinstance(rows, HandParams):
-        boxes = rect_boxes(rects, pick=rows.pick, device=images.device) if rects is not None else None
-        mask = render_hand_masks(rows.to(images.device), boxes, images.shape[-2], images.shape[-1])
+        rows = rows.to(images.device)
+        targets = rect_approaches(rects, rows.pick, device=images.device) if rects is not None else None
+        mask = render_hand_masks(rows, targets, images.shape[-2], images.shape[-1])
         return paste_in_mask(images, patch, mask), mask
     raise AttackError(f"placement rows must be a Placement or HandParams, got {type(rows).__name__}")
