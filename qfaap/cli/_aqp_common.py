@@ -141,6 +141,8 @@ class MethodScore:
     n_images: int = 0
     hits: int = 0
     n_oacc: int = 0
+    ring_sum: float = 0.0
+    n_ring: int = 0
 
     def row(self) -> dict[str, float]:
         nan = float("nan")
@@ -148,6 +150,7 @@ class MethodScore:
             "q_acc": self.q_sum / self.n_q if self.n_q else nan,
             "q_acc_raw": self.q_raw_sum / self.n_q if self.n_q else nan,
             "o_acc": self.hits / self.n_oacc if self.n_oacc else nan,
+            "ring_max_q": self.ring_sum / self.n_ring if self.n_ring else nan,
             "seconds_per_image": self.seconds / self.n_images if self.n_images else nan,
             "images": self.n_images,
         }
@@ -177,7 +180,7 @@ def run_method(model, method: Method, rgb: Tensor, depth: Tensor, rows, rects, *
 
 def score_methods(model, loader, table, methods: Sequence[Method], *, device: torch.device,
                   channels_last: bool, pqgd_kw: dict, threshold: float = 0.5, o_acc_for: Sequence[str] = (),
-                  timed: bool = False, keep_examples: int = 0, progress: bool = False,
+                  timed: bool = False, keep_examples: int = 0, progress: bool = False, ring_px: int = 0,
                   dist_ctx=None) -> tuple[dict[str, dict], list[dict]]:
     """Score each method over the loader with the fixed placement ``table`` (rows by item index).
 
@@ -185,10 +188,14 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
     above ``threshold`` (normalised and raw quality). With ``timed`` the first
     batch runs once untimed (warm-up) and each method's time per image covers
     paste + PQGD + prediction. ``o_acc_for`` names the methods whose top grasp
-    is scored against the rectangles (O-ACC). Under torchrun the sums are
+    is scored against the rectangles (O-ACC). With ``ring_px`` each method also
+    gets ``ring_max_q``: the mean over images of the highest raw quality in the
+    ``ring_px`` band around the mask (what a touching object keeps; SPEC §13).
+    Under torchrun the sums are
     reduced over ranks. Returns per-method rows and, for the first
     ``keep_examples`` images, the images, masks and quality maps.
     """
+    from ..aqp import masked_max, ring_masks
     from ..masks import place_patch
     from ..metrics import grasp_success, q_acc_per_image
 
@@ -230,6 +237,11 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
                 s.q_sum += float(qn[ok].sum())
                 s.q_raw_sum += float(qr[ok].sum())
                 s.n_q += int(ok.sum())
+                if ring_px:
+                    band = ring_masks(mask, ring_px)
+                    has = band.flatten(1).any(1)
+                    s.ring_sum += float(masked_max(maps.quality, band)[has].sum())
+                    s.n_ring += int(has.sum())
             if m.name in o_acc_for:
                 from ..grasp import decode_grasps
 
@@ -245,9 +257,9 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
                                 for name, d in kept.items()}})
     if dist_ctx is not None and dist_ctx.enabled:
         for s in scores.values():
-            t = torch.tensor([s.q_sum, s.q_raw_sum, s.n_q, s.seconds, s.n_images, s.hits, s.n_oacc],
-                             dtype=torch.float64, device=device)
+            t = torch.tensor([s.q_sum, s.q_raw_sum, s.n_q, s.seconds, s.n_images, s.hits, s.n_oacc,
+                              s.ring_sum, s.n_ring], dtype=torch.float64, device=device)
             all_reduce_sum(t, dist_ctx)
-            s.q_sum, s.q_raw_sum, s.seconds = float(t[0]), float(t[1]), float(t[3])
-            s.n_q, s.n_images, s.hits, s.n_oacc = int(t[2]), int(t[4]), int(t[5]), int(t[6])
+            s.q_sum, s.q_raw_sum, s.seconds, s.ring_sum = float(t[0]), float(t[1]), float(t[3]), float(t[7])
+            s.n_q, s.n_images, s.hits, s.n_oacc, s.n_ring = int(t[2]), int(t[4]), int(t[5]), int(t[6]), int(t[8])
     return {name: s.row() for name, s in scores.items()}, examples

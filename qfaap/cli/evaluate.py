@@ -8,6 +8,9 @@ size and placement with and without PQGD (the control of SPEC §13), the AQP,
 and AQP&PQGD for every N of ``--pqgd-iters``. O-ACC is the model's rectangle
 accuracy on the clean images, repeated on each row as in the paper's tables.
 Speeds are seconds per image (paste + PQGD + prediction), warm-up excluded.
+Beyond the paper, ``Ring max Q`` is the mean over images of the highest raw
+quality in a ``--ring-px`` band around the mask: what an object touching the
+patch keeps (lower than the ``original`` row = suppressed).
 
 Run folder: ``results.csv`` / ``results.md`` (the table), ``table7.csv`` /
 ``table7.md`` and ``heatmap_iters.png`` (Q-ACC by N; with ``--sweep-epochs``
@@ -47,6 +50,7 @@ class EvalConfig:
     scale_max: float = field(default=1.0, metadata=_h("largest random patch scale (squares)"))
     noise: bool = field(default=True, metadata=_h("add the uniform-noise control rows"))
     threshold: float = field(default=0.5, metadata=_h("Q-ACC quality threshold"))
+    ring_px: int = field(default=8, metadata=_h("band around the mask for the 'Ring max Q' column (0 = off)"))
     split: Literal["val", "train", "all"] = field(default="val", metadata=_h("which split to score"))
     split_mode: Optional[Literal["image", "object", "official"]] = field(
         default=None, metadata=_h("train/test split (default: the checkpoint's, else image)"))
@@ -157,18 +161,22 @@ def evaluate(cfg: EvalConfig) -> int:
         res, examples = common.score_methods(
             model, loader, table, methods, device=device, channels_last=cfg.channels_last, pqgd_kw=pqgd_kw,
             threshold=cfg.threshold, o_acc_for=("original",), timed=True, keep_examples=cfg.overlays,
-            progress=cfg.progress)
+            progress=cfg.progress, ring_px=cfg.ring_px)
         sweep = _sweep_epochs(cfg, model, loader, table, iters, device, pqgd_kw) if cfg.sweep_epochs else None
 
     o_acc = res["original"]["o_acc"]
     header = ["Method", "O-ACC (%)", "Q-ACC (%)", "Q-ACC-raw (%)", "Speed (s/image)"]
+    if cfg.ring_px:
+        header.append(f"Ring max Q ({cfg.ring_px} px)")
     csv_rows, md_rows = [], []
     for m in methods:
         r = res[m.name]
         csv_rows.append({"method": m.name, "pqgd_iters": m.iters, "o_acc": o_acc, "q_acc": r["q_acc"],
                          "q_acc_raw": r["q_acc_raw"], "seconds_per_image": r["seconds_per_image"],
-                         "images": r["images"], "mask_shape": cfg.mask_shape})
+                         "ring_max_q": r["ring_max_q"], "images": r["images"], "mask_shape": cfg.mask_shape})
         md_rows.append([m.name, _pct(o_acc), _pct(r["q_acc"]), _pct(r["q_acc_raw"]), _secs(r["seconds_per_image"])])
+        if cfg.ring_px:
+            md_rows[-1].append(f"{r['ring_max_q']:.3f}")
     protocol = (f"{model.model_name} ({model.modality}, {model.input_size}px) on {cfg.dataset} {cfg.split} split "
                 f"({cfg.split_mode}-wise, seed {cfg.split_seed}), {n} images, {cfg.mask_shape} masks "
                 f"(placement seed {cfg.seed}), patch {patch_path.name} {tuple(patch.shape[1:])}, "

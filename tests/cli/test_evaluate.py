@@ -45,7 +45,8 @@ def test_prints_table_and_writes_results(aqp_run, capsys):
     out = base / "ev"
     assert main(_eval(root, ckpt, run / "aqp_best.png", out, "--pqgd-iters", "1", "3")) == 0
     text = capsys.readouterr().out
-    for name in ("| Method", "O-ACC (%)", "Q-ACC (%)", "Q-ACC-raw (%)", "Speed (s/image)", "| original",
+    for name in ("| Method", "O-ACC (%)", "Q-ACC (%)", "Q-ACC-raw (%)", "Speed (s/image)", "Ring max Q (8 px)",
+                 "| original",
                  "| noise ", "| noise&PQGD (N=1)", "| AQP ", "| AQP&PQGD (N=1)", "| AQP&PQGD (N=3)",
                  "Iteration Number N"):
         assert name in text, name
@@ -56,6 +57,7 @@ def test_prints_table_and_writes_results(aqp_run, capsys):
         assert 0 <= float(r["q_acc"]) <= 1 and 0 <= float(r["q_acc_raw"]) <= 1
         assert float(r["seconds_per_image"]) > 0 and int(r["images"]) == 4
         assert r["o_acc"] == rows["original"]["o_acc"]
+        assert float(r["ring_max_q"]) == float(r["ring_max_q"])  # a number, not NaN
     # PQGD raises (or keeps) the mean normalised quality fraction of the same patch in the same places
     assert float(rows["AQP&PQGD (N=3)"]["q_acc"]) >= float(rows["AQP"]["q_acc"]) - 1e-9
     for name in ("results.md", "table7.csv", "table7.md", "heatmap_iters.png", "overlays.png"):
