@@ -106,7 +106,9 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, *, help_prefix: 
         default = f.default if f.default is not dataclasses.MISSING else (
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None)  # type: ignore[misc]
         help_text = f.metadata.get("help", "")
-        help_text = f"{help_prefix}{help_text} (default: {default})".strip()
+        if "default" not in help_text:
+            help_text = f"{help_text} (default: {default})"
+        help_text = f"{help_prefix}{help_text}".strip()
         inner, _ = _unwrap_optional(hints[f.name])
         if inner is bool:
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,

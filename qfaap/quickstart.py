@@ -1,0 +1,196 @@
+"""The main job in one call: shipped (or freshly trained) model + AQP -> evaluation -> simulated trials.
+
+``run_quickstart(cfg)`` renders a fresh synthetic test set of *novel*
+objects, prints the AQP / AQP&PQGD table (with the noise control), runs a short
+ND-ACC and CH-Rate trial set, and writes everything into one folder with a
+``report.md``. With ``from_scratch`` it first renders a training set, trains a
+model and optimises its AQP with small budgets. Every stage reuses the
+library's commands (make-dataset, train-model, optimize-aqp, eval,
+sim-trials), so the quickstart shows exactly what a user would run by hand.
+Re-running with the same ``out`` resumes: finished stages are skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from .errors import ConfigError
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+DEFAULT_CHECKPOINT = ASSETS / "default_model.pt"
+DEFAULT_PATCH = ASSETS / "default_aqp.png"
+DEFAULT_CARD = ASSETS / "default.json"
+
+Log = Callable[[str], None]
+
+
+@dataclass
+class QuickstartConfig:
+    out: str | None = field(default=None, metadata={"help": "report folder (default runs/quickstart/<time>)"})
+    from_scratch: bool = field(default=False, metadata={
+        "help": "render a training set, train a model and optimise its AQP first (small budgets)"})
+    checkpoint: str | None = field(default=None, metadata={"help": "model to use (default: the shipped one)"})
+    patch: str | None = field(default=None, metadata={"help": "AQP to use (default: the shipped one)"})
+    test_scenes: int = field(default=16, metadata={"help": "clutter scenes of novel objects in the test set"})
+    pairs: int = field(default=3, metadata={"help": "ND-ACC object pairs"})
+    scenes: int = field(default=3, metadata={"help": "CH-Rate clutter scenes"})
+    trials: int = field(default=3, metadata={"help": "trials per pair / scene"})
+    methods: list[str] = field(default_factory=lambda: ["original", "original-sz", "qfaap", "noise-sz"],
+                               metadata={"help": "policy methods in the trials"})
+    pqgd_iters: int = field(default=5, metadata={"help": "PQGD iterations in the trials (the eval adds N=1)"})
+    save_frames: int = field(default=2, metadata={"help": "trial pictures per protocol"})
+    seed: int = field(default=1000, metadata={"help": "seed of the fresh test set and trials"})
+    workers: int = field(default=1, metadata={"help": "worker processes for rendering and trials"})
+    device: str = field(default="auto", metadata={"help": "auto, cpu, cuda or cuda:N"})
+    # --from-scratch budgets (CPU minutes, not the paper's settings)
+    train_scenes: int = field(default=120, metadata={"help": "--from-scratch: clutter scenes to train on"})
+    train_epochs: int = field(default=6, metadata={"help": "--from-scratch: training epochs"})
+    train_batches: int = field(default=30, metadata={"help": "--from-scratch: batches per training epoch"})
+    aqp_epochs: int = field(default=4, metadata={"help": "--from-scratch: AQP epochs"})
+    aqp_batches: int = field(default=15, metadata={"help": "--from-scratch: batches per AQP epoch"})
+    progress: bool = field(default=True, metadata={"help": "progress bars"})
+
+
+def shipped_card() -> dict:
+    """What the shipped assets are: commands, config and measured metrics (``assets/default.json``)."""
+    if not DEFAULT_CARD.is_file():
+        return {}
+    return json.loads(DEFAULT_CARD.read_text())
+
+
+def _validate(cfg: QuickstartConfig) -> None:
+    for name in ("test_scenes", "pairs", "scenes", "trials", "pqgd_iters", "train_scenes", "train_epochs",
+                 "train_batches", "aqp_epochs", "aqp_batches"):
+        if getattr(cfg, name) < 1:
+            raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
+    if cfg.workers < 0:
+        raise ConfigError(f"--workers must not be negative, got {cfg.workers}")
+
+
+def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Path, Path]:
+    from .cli.optimize_aqp import AQPConfig, optimize
+    from .sim.dataset import DatasetSpec, make_dataset
+    from .train import TrainConfig, train
+
+    model_name, size = "ggcnn", 216
+    data = out / "train-data"
+    log(f"[1/3] rendering {cfg.train_scenes} training clutter scenes -> {data}")
+    make_dataset(DatasetSpec(kind="clutter", n=cfg.train_scenes, seed=cfg.seed + 1, size=size, split="train"),
+                 data, workers=cfg.workers, progress=cfg.progress)
+    train_dir = out / "train"
+    checkpoint = train_dir / "best.pt"
+    if not checkpoint.is_file() or not (train_dir / "done").is_file():
+        log(f"[2/3] training {model_name} for {cfg.train_epochs} x {cfg.train_batches} batches -> {train_dir}")
+        tcfg = TrainConfig(dataset="ocid", root=str(data), model=model_name, modality="rgb", input_size=size,
+                           epochs=cfg.train_epochs, batches_per_epoch=cfg.train_batches, num_workers=0,
+                           device=cfg.device, checkpoint_every=10, max_eval_samples=24,
+                           progress=cfg.progress, out=str(train_dir))
+        train(tcfg, resume=(train_dir / "last.pt").is_file(), log=log)
+        (train_dir / "done").write_text("")
+    aqp_dir = out / "aqp"
+    patch = aqp_dir / "aqp_best.png"
+    if not patch.is_file() or not (aqp_dir / "done").is_file():
+        log(f"[3/3] optimising the AQP for {cfg.aqp_epochs} x {cfg.aqp_batches} batches -> {aqp_dir}")
+        acfg = AQPConfig(checkpoint=str(checkpoint), dataset="ocid", root=str(data), out=str(aqp_dir),
+                         epochs=cfg.aqp_epochs, batches_per_epoch=cfg.aqp_batches,
+                         lr_milestones=[max(1, cfg.aqp_epochs - 1)], val_limit=16, device=cfg.device,
+                         resume=(aqp_dir / "state.pt").is_file())
+        optimize(acfg)
+        (aqp_dir / "done").write_text("")
+    return checkpoint, patch
+
+
+def _read(path: Path) -> str:
+    return path.read_text().strip() if path.is_file() else f"({path.name} missing)"
+
+
+def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
+    """Run the whole demonstration; returns the report folder."""
+    from .cli.evaluate import EvalConfig, evaluate
+    from .fileio import atomic_write_text
+    from .models.checkpoint import read_checkpoint
+    from .runs import make_run_dir, save_resolved_config
+    from .sim.dataset import DatasetSpec, make_dataset
+    from .trials.config import SimTrialsConfig
+    from .trials.session import run_sim_trials
+
+    _validate(cfg)
+    out = make_run_dir(cfg.out, "quickstart", "quickstart")
+    save_resolved_config(out, cfg)
+    start = time.perf_counter()
+    if cfg.from_scratch:
+        checkpoint, patch = _train_from_scratch(cfg, out, log)
+        card = {"source": f"trained from scratch in {out}"}
+    else:
+        checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else DEFAULT_CHECKPOINT
+        patch = Path(cfg.patch) if cfg.patch else DEFAULT_PATCH
+        card = shipped_card() if not (cfg.checkpoint or cfg.patch) else {"source": "user-supplied"}
+    for path, what in ((checkpoint, "checkpoint"), (patch, "patch")):
+        if not Path(path).is_file():
+            raise ConfigError(f"{what} not found: {path}")
+    info = read_checkpoint(checkpoint)
+    size = int(info["input_size"])
+
+    test = out / "test-data"
+    log(f"rendering {cfg.test_scenes} fresh clutter scenes of novel objects at {size}px -> {test}")
+    make_dataset(DatasetSpec(kind="clutter", n=cfg.test_scenes, seed=cfg.seed, size=size, split="novel"),
+                 test, workers=cfg.workers, progress=cfg.progress)
+
+    evals = {}
+    for shape in ("square", "hand"):
+        log(f"\nAQP / AQP&PQGD on the test set, patch pasted in {shape} masks:")
+        ecfg = EvalConfig(checkpoint=str(checkpoint), patch=str(patch), dataset="ocid", root=str(test),
+                          split="all", split_mode="image", pqgd_iters=[1, cfg.pqgd_iters], mask_shape=shape,
+                          out=str(out / f"eval-{shape}"), device=cfg.device, progress=cfg.progress)
+        evaluate(ecfg)
+        evals[shape] = out / f"eval-{shape}"
+
+    trials = {}
+    for protocol in ("nd-acc", "ch-rate"):
+        run_dir = out / protocol
+        log(f"\n{protocol}: {cfg.pairs if protocol == 'nd-acc' else cfg.scenes} x {cfg.trials} trials, "
+            f"methods {', '.join(cfg.methods)}")
+        tcfg = SimTrialsConfig(protocol=protocol, checkpoint=str(checkpoint), patch=str(patch),
+                               methods=list(cfg.methods), pairs=cfg.pairs, scenes=cfg.scenes, trials=cfg.trials,
+                               pqgd_iters=cfg.pqgd_iters, seed=cfg.seed, workers=cfg.workers, device=cfg.device,
+                               save_frames=cfg.save_frames, out=str(run_dir),
+                               resume=(run_dir / "trials.jsonl").is_file())
+        result = run_sim_trials(tcfg, log=log)
+        trials[protocol] = result["run_dir"]
+        log(_read(Path(result["run_dir"]) / "table.md"))
+
+    elapsed = time.perf_counter() - start
+    atomic_write_text(out / "report.md", _report(cfg, card, checkpoint, patch, test, evals, trials, elapsed))
+    log(f"\nreport: {out / 'report.md'} ({elapsed / 60:.1f} min)")
+    return out
+
+
+def _figures(folder: Path, out: Path) -> list[str]:
+    pics = sorted(folder.glob("*.png")) + sorted((folder / "frames").glob("*.png"))
+    return [f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in pics]
+
+
+def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, test: Path, evals: dict,
+            trials: dict, elapsed: float) -> str:
+    out = test.parent
+    lines = ["# qfaap quickstart report", "",
+             f"Model `{checkpoint}`, AQP `{patch}`, {cfg.test_scenes} fresh clutter scenes of novel objects "
+             f"(seed {cfg.seed}); {elapsed / 60:.1f} min in all.", ""]
+    if card.get("metrics"):
+        lines += ["Recorded when the shipped assets were made: " +
+                  ", ".join(f"{k} {v}" for k, v in card["metrics"].items()), ""]
+    for shape, folder in evals.items():
+        lines += [f"## Dataset evaluation, patch in {shape} masks (Tables I-VII layout)", "",
+                  _read(folder / "results.md"), "", *_figures(folder, out), ""]
+    names = {"nd-acc": "ND-ACC (Table VIII layout)", "ch-rate": "CH-Rate (Table IX layout)"}
+    for protocol, folder in trials.items():
+        lines += [f"## {names[protocol]}", "", _read(Path(folder) / "table.md"), "",
+                  *_figures(Path(folder), out), ""]
+    lines += ["The paper's real-robot figures: ND-ACC 13 / 15 / 88 % and CH-Rate 62 / 58 / 16 % for original / "
+              "original-SZ / QFAAP. These runs are a few trials in simulation with a small CPU-trained model; "
+              "see README for what the numbers mean and how to run the full protocols.", ""]
+    return "\n".join(lines)
