@@ -1,0 +1,68 @@
+import json
+
+import pytest
+import torch
+
+from qfaap.aqp import save_patch
+from qfaap.cli import main
+from qfaap.errors import ConfigError
+from qfaap.models import create_model
+from qfaap.models.checkpoint import save_checkpoint
+from qfaap.quickstart import DEFAULT_CARD, DEFAULT_CHECKPOINT, DEFAULT_PATCH, QuickstartConfig, run_quickstart
+
+
+@pytest.fixture
+def tiny_assets(tmp_path):
+    torch.manual_seed(0)
+    model = create_model("ggcnn", in_channels=3, input_size=96)
+    ckpt = save_checkpoint(tmp_path / "model.pt", model, train_config={"dataset": "ocid"})
+    png, _ = save_patch(tmp_path / "aqp", torch.rand(3, 96, 96))
+    return ckpt, png
+
+
+def test_bad_counts_are_one_line_errors(tmp_path):
+    with pytest.raises(ConfigError, match="--trials must be at least 1"):
+        run_quickstart(QuickstartConfig(out=str(tmp_path / "q"), trials=0))
+    with pytest.raises(ConfigError, match="checkpoint not found: .*nope.pt"):
+        run_quickstart(QuickstartConfig(out=str(tmp_path / "q"), checkpoint=str(tmp_path / "nope.pt")))
+
+
+def test_shipped_assets_exist_are_small_and_safe_to_load():
+    from qfaap.aqp import load_patch
+    from qfaap.models.checkpoint import load_checkpoint
+
+    if not DEFAULT_CHECKPOINT.is_file():
+        pytest.skip("no shipped assets in this checkout")
+    total = sum(p.stat().st_size for p in (DEFAULT_CHECKPOINT, DEFAULT_PATCH, DEFAULT_CARD))
+    assert total < 10 * 2**20
+    model, info = load_checkpoint(DEFAULT_CHECKPOINT)  # weights_only=True inside
+    patch = load_patch(DEFAULT_PATCH)
+    assert patch.shape == (3, model.input_size, model.input_size)
+    card = json.loads(DEFAULT_CARD.read_text())
+    assert {"commands", "metrics"} <= set(card)
+
+
+@pytest.mark.slow
+def test_quickstart_end_to_end_on_user_assets(tiny_assets, tmp_path, capsys):
+    ckpt, png = tiny_assets
+    out = tmp_path / "qs"
+    argv = ["quickstart", "--checkpoint", str(ckpt), "--patch", str(png), "--out", str(out),
+            "--test-scenes", "2", "--pairs", "1", "--scenes", "1", "--trials", "1",
+            "--methods", "original", "qfaap", "--pqgd-iters", "1", "--save-frames", "1", "--workers", "0",
+            "--no-progress"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "AQP&PQGD" in printed and "ND-ACC" in printed and "CH-Rate" in printed
+    report = (out / "report.md").read_text()
+    for section in ("square masks", "hand masks", "ND-ACC", "CH-Rate"):
+        assert section in report
+    assert (out / "eval-square" / "results.csv").is_file()
+    assert len((out / "nd-acc" / "trials.jsonl").read_text().splitlines()) == 1
+    assert list((out / "nd-acc" / "frames").glob("*.png"))
+    # Figures referenced by the report exist.
+    for line in report.splitlines():
+        if line.startswith("!["):
+            assert (out / line.split("(")[1].rstrip(")")).is_file()
+    # A second run with the same folder resumes: no trial is repeated.
+    assert main(argv) == 0
+    assert len((out / "nd-acc" / "trials.jsonl").read_text().splitlines()) == 1
