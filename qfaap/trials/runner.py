@@ -54,9 +54,14 @@ class _Worker:
         self.task: TrialTask | None = None
         self.since = 0.0
 
-    def assign(self, task: TrialTask) -> None:
+    def assign(self, task: TrialTask) -> bool:
+        """Hand ``task`` to the worker; False when the worker has already died (the task was not started)."""
+        try:
+            self.conn.send(dataclasses.asdict(task))
+        except (BrokenPipeError, OSError):
+            return False
         self.task, self.since = task, time.monotonic()
-        self.conn.send(dataclasses.asdict(task))
+        return True
 
     def stop(self, timeout: float = 5.0) -> None:
         try:
@@ -106,9 +111,13 @@ def run_tasks(tasks: Sequence[TrialTask], settings: TrialSettings, store: TrialS
     finished = 0
     try:
         while pending or any(w.task is not None for w in pool):
-            for w in pool:
+            for i, w in enumerate(pool):
                 if w.ready and w.task is None and pending:
-                    w.assign(pending.popleft())
+                    if w.assign(pending[0]):
+                        pending.popleft()
+                    else:   # died while idle: no trial was lost; keep the task queued for a fresh worker
+                        w.conn.close()
+                        pool[i] = _Worker(mpctx, settings)
             wait_s = 1.0
             if trial_timeout is not None:   # wake up in time for the earliest deadline
                 for w in pool:
@@ -141,7 +150,11 @@ def run_tasks(tasks: Sequence[TrialTask], settings: TrialSettings, store: TrialS
                     w.proc.kill()
                 w.proc.join(5.0)
                 if w.task is None:
-                    raise TrialsError(f"a trial worker died while starting (exit code {w.proc.exitcode})")
+                    if not w.ready:
+                        raise TrialsError(f"a trial worker died while starting (exit code {w.proc.exitcode})")
+                    w.conn.close()   # died between trials: no trial to record
+                    pool[i] = _Worker(mpctx, settings)
+                    continue
                 why = (f"timed out after {trial_timeout:g} s" if timed_out
                        else f"worker process died (exit code {w.proc.exitcode}) during this trial")
                 done(_error_record(w.task, why, time.monotonic() - w.since))

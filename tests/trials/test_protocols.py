@@ -153,12 +153,37 @@ def test_a_worker_that_dies_mid_trial_is_an_error_and_the_run_goes_on(tiny_asset
                 for p in mp.active_children():
                     os.kill(p.pid, signal.SIGKILL)
                     killed.append(p.pid)
-            threading.Timer(0.3, kill).start()
+            # Soon enough to land inside trial 1 even on an idle machine (a trial takes well over 50 ms).
+            threading.Timer(0.05, kill).start()
 
     tasks = [TrialTask("nd-acc", 0, t, 0) for t in range(3)]
     assert run_tasks(tasks, settings, store, workers=1, on_record=kill_soon) == 3
     assert killed
     recs = {r["key"]: r for r in store.records()}
-    assert recs["nd-acc/0/0"]["status"] == "ok" and recs["nd-acc/0/2"]["status"] == "ok"
-    assert recs["nd-acc/0/1"]["status"] == "error"
-    assert "worker process died (exit code -9)" in recs["nd-acc/0/1"]["error"]
+    assert set(recs) == {"nd-acc/0/0", "nd-acc/0/1", "nd-acc/0/2"}
+    errors = [r for r in recs.values() if r["status"] == "error"]
+    assert recs["nd-acc/0/0"]["status"] == "ok" and len(errors) == 1
+    assert "worker process died (exit code -9)" in errors[0]["error"]
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_between_trials_loses_nothing(tiny_assets, tmp_path):
+    import multiprocessing as mp
+    import os
+    import signal
+    import time
+
+    model, patch = tiny_assets
+    settings = TrialSettings(str(model), str(patch), ["original"], policy={"min_quality": NEG_INF})
+    store = TrialStore(tmp_path / "t.jsonl")
+
+    def kill_now(rec):
+        if rec["key"] == "nd-acc/0/0":   # the worker is idle now: its next task must go to a fresh worker
+            for p in mp.active_children():
+                os.kill(p.pid, signal.SIGKILL)
+                while p.is_alive():
+                    time.sleep(0.01)
+
+    tasks = [TrialTask("nd-acc", 0, t, 0) for t in range(3)]
+    assert run_tasks(tasks, settings, store, workers=1, on_record=kill_now) == 3
+    assert [r["status"] for r in store.records()] == ["ok", "ok", "ok"]
