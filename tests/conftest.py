@@ -38,3 +38,4 @@ def toy_cornell_root(tmp_path) -> Path:
     from qfaap.data.synthetic import write_toy_cornell
 
     return write_toy_cornell(tmp_path / "toy", 20, size=64, seed=0)
+

@@ -1,23 +1,16 @@
 import json
 
 import pytest
-import torch
 
-from qfaap.aqp import save_patch
 from qfaap.cli import main
 from qfaap.errors import ConfigError
-from qfaap.models import create_model
-from qfaap.models.checkpoint import save_checkpoint
 from qfaap.quickstart import DEFAULT_CARD, DEFAULT_CHECKPOINT, DEFAULT_PATCH, QuickstartConfig, run_quickstart
+from helpers import write_tiny_assets
 
 
 @pytest.fixture
 def tiny_assets(tmp_path):
-    torch.manual_seed(0)
-    model = create_model("ggcnn", in_channels=3, input_size=96)
-    ckpt = save_checkpoint(tmp_path / "model.pt", model, train_config={"dataset": "ocid"})
-    png, _ = save_patch(tmp_path / "aqp", torch.rand(3, 96, 96))
-    return ckpt, png
+    return write_tiny_assets(tmp_path, input_size=96, channel_size=None)
 
 
 def test_bad_counts_are_one_line_errors(tmp_path):

@@ -13,22 +13,14 @@ from pathlib import Path
 import pytest
 
 from qfaap.cli import main
+from helpers import write_tiny_assets
 
 pytest.importorskip("pybullet")
 
 
 @pytest.fixture(scope="module")
 def assets(tmp_path_factory):
-    import torch
-
-    from qfaap.aqp import save_patch
-    from qfaap.models import create_model, save_checkpoint
-
-    d = tmp_path_factory.mktemp("cli_assets")
-    torch.manual_seed(0)
-    save_checkpoint(d / "model.pt", create_model("ggcnn", in_channels=3, channel_size=4, input_size=228))
-    save_patch(d / "aqp", torch.rand(3, 16, 16))
-    return d / "model.pt", d / "aqp.png"
+    return write_tiny_assets(tmp_path_factory.mktemp("cli_assets"), input_size=228)
 
 
 def _error_line(capsys, argv) -> str:

@@ -1,6 +1,5 @@
 import shutil
 
-import numpy as np
 import pytest
 
 from qfaap.data import build_dataset

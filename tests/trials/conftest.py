@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from helpers import write_tiny_assets
 
 pytest.importorskip("pybullet")
 pytest.importorskip("pybullet_data")
@@ -13,13 +14,4 @@ SIZE = 228
 
 @pytest.fixture(scope="session")
 def tiny_assets(tmp_path_factory):
-    import torch
-
-    from qfaap.aqp import save_patch
-    from qfaap.models import create_model, save_checkpoint
-
-    d = tmp_path_factory.mktemp("assets")
-    torch.manual_seed(0)
-    save_checkpoint(d / "model.pt", create_model("ggcnn", in_channels=3, channel_size=4, input_size=SIZE))
-    save_patch(d / "aqp", torch.rand(3, 32, 32, generator=torch.Generator().manual_seed(0)))
-    return d / "model.pt", d / "aqp.png"
+    return write_tiny_assets(tmp_path_factory.mktemp("assets"), input_size=SIZE, patch_side=32)
