@@ -25,9 +25,9 @@ import math
 import os
 import random
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator, Literal
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import torch
@@ -39,68 +39,7 @@ from .config import config_to_yaml
 from .errors import CheckpointError, ConfigError
 from .fileio import atomic_write_text, write_csv
 
-LossKind = Literal["smooth_l1", "mse"]
-
-
-def _f(default: Any, help: str, **kw: Any) -> Any:
-    return field(default=default, metadata={"help": help, **kw})
-
-
-@dataclass
-class TrainConfig:
-    """Everything ``qfaap train-model`` needs; every field is a YAML key and a ``--flag``."""
-
-    dataset: Literal["cornell", "jacquard", "ocid"] = _f("cornell", "dataset format")
-    root: str | None = _f(None, "dataset root folder")
-    model: str = _f("grconvnet", "network of the zoo (qfaap.models.list_models())")
-    modality: Literal["rgb", "depth", "rgbd"] = _f("rgb", "network input")
-    input_size: int | None = _f(None, "crop side in pixels (default: 300 for ggcnn/ggcnn2, 224 otherwise)")
-    channel_size: int | None = _f(None, "base width of the configurable CNNs (default 32)")
-    dropout: float | None = _f(None, "per-head dropout probability (grconvnet, fcgnet, se_resunet)")
-    loss: LossKind = _f("smooth_l1", "smooth_l1 (paper, all models) or mse (the reference's TF-Grasp)")
-    epochs: int = _f(50, "number of epochs")
-    batch_size: int = _f(8, "batch size per process")
-    batches_per_epoch: int | None = _f(None, "optimiser steps per epoch (default: one pass over the training split)")
-    lr: float = _f(1e-3, "Adam learning rate (fixed)")
-    weight_decay: float = _f(0.0, "Adam weight decay")
-    augment: bool | None = _f(None, "random zoom and rotation (default: on, off for jacquard)")
-    split_mode: Literal["image", "object", "official"] = _f("image", "held-out split: image-wise, object-wise, official")
-    split_ratio: float = _f(0.9, "training fraction of the split")
-    split_seed: int = _f(123, "seed of the split shuffle (123 as the reference)")
-    seed: int = _f(0, "seed of weights, sampling order and augmentation")
-    num_workers: int = _f(2, "data-loading worker processes")
-    device: str = _f("auto", "auto, cpu, cuda or cuda:N")
-    channels_last: bool = _f(True, "channels_last memory format for the CNNs")
-    checkpoint_every: int = _f(100, "write last.pt every N optimiser steps (0: at epoch ends only)")
-    eval_batch_size: int | None = _f(None, "batch size of the O-ACC pass (default: batch_size)")
-    max_eval_samples: int | None = _f(None, "score at most N held-out images per epoch (default: all)")
-    progress: bool = _f(True, "show a progress bar")
-    out: str | None = _f(None, "run folder (default: runs/train/<model>_<dataset>-<time>)")
-
-
-def resolved_augment(cfg: TrainConfig) -> bool:
-    """The paper augments every dataset but Jacquard."""
-    return cfg.dataset != "jacquard" if cfg.augment is None else cfg.augment
-
-
-def validate_config(cfg: TrainConfig) -> None:
-    from .models import is_model, list_models
-
-    if not is_model(cfg.model):
-        raise ConfigError(f"unknown model {cfg.model!r}; known models: {', '.join(list_models())}")
-    if cfg.root is None:
-        raise ConfigError("no dataset root: set root in the config or pass --root PATH")
-    for name in ("epochs", "batch_size"):
-        if getattr(cfg, name) < 1:
-            raise ConfigError(f"{name} must be at least 1, got {getattr(cfg, name)}")
-    for name in ("batches_per_epoch", "eval_batch_size", "max_eval_samples"):
-        value = getattr(cfg, name)
-        if value is not None and value < 1:
-            raise ConfigError(f"{name} must be at least 1 when set, got {value}")
-    if cfg.num_workers < 0 or cfg.checkpoint_every < 0:
-        raise ConfigError("num_workers and checkpoint_every must not be negative")
-    if not cfg.lr > 0:
-        raise ConfigError(f"lr must be positive, got {cfg.lr}")
+from .train_config import TrainConfig, resolved_augment, validate_config
 
 
 # --------------------------------------------------------------------------- distributed

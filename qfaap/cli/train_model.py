@@ -18,7 +18,7 @@ import sys
 
 def register(subparsers, name: str, help_text: str) -> None:
     from ..config import add_config_args
-    from ..train import TrainConfig
+    from ..train_config import TrainConfig
 
     p = subparsers.add_parser(
         name, help=help_text,
