@@ -148,6 +148,10 @@ class SceneSample:
         return inst
 
 
+#: how many times unlabelled objects are removed and the scene re-labelled
+MAX_PRUNE_ROUNDS = 3
+
+
 def render_scene(sc: Scene, spec: DatasetSpec, index: int) -> SceneSample:
     """Lay out, render and label scene ``index`` (and verify its rectangles when asked)."""
     from .hand import place_hand
@@ -163,12 +167,24 @@ def render_scene(sc: Scene, spec: DatasetSpec, index: int) -> SceneSample:
             hand = place_hand(sc, target, hrng)
         except SimError:
             hand = None
-    frame = sc.render()
-    hand_mask = hand.mask(frame) if hand is not None else None
-    table_px = frame.seg == sc.table
-    table_depth = float(np.median(frame.depth[table_px])) if table_px.any() else float(frame.depth.max())
-    bodies = [b for b in sc.object_bodies() if (frame.seg == b).any()]
-    rects = label_frame(frame, bodies, table_depth, rng_for(spec.seed, index, STREAM_LABELS), obstacle=hand_mask)
+    label_rng = rng_for(spec.seed, index, STREAM_LABELS)
+    for _ in range(MAX_PRUNE_ROUNDS + 1):
+        frame = sc.render()
+        hand_mask = hand.mask(frame) if hand is not None else None
+        table_px = frame.seg == sc.table
+        table_depth = float(np.median(frame.depth[table_px])) if table_px.any() else float(frame.depth.max())
+        bodies = [b for b in sc.object_bodies() if (frame.seg == b).any()]
+        rects = label_frame(frame, bodies, table_depth, label_rng, obstacle=hand_mask)
+        # A grasp dataset labels every object it shows: objects that no antipodal grasp can reach in this
+        # arrangement (hemmed in by taller neighbours, cut by the border) are taken out, the rest settle
+        # again and are labelled anew. The hand's object stays (the hand rests against it).
+        keep = {hand.target_body} if hand is not None else set()
+        unlabelled = [o for o in sc.objects if o.body in rects and not len(rects[o.body]) and o.body not in keep]
+        if not unlabelled:
+            break
+        for o in unlabelled:
+            sc.remove_object(o)
+        sc.settle()
     sample = SceneSample(frame.rgb, frame.depth, rects, bodies, frame.seg, hand_mask)
     if spec.verify_physics:
         verify_rects(sc, frame, sample)

@@ -52,14 +52,16 @@ def test_clutter_scenes_load_as_ocid(clutter_root):
         seq, name = ocid_location(s.index)
         inst = cv2.imread(str(root / seq / "seg_mask_instances_combi" / name), cv2.IMREAD_UNCHANGED)
         rects = read_corner_rects(root / seq / "Annotations" / (name[:-4] + ".txt"))
-        assert inst.max() == s.objects >= 8
+        # objects no grasp can reach are taken out of the scene, so fewer than 10 may remain
+        assert inst.max() == s.objects >= 5
         assert len(rects) == sum(s.rects_per_object)
-        # every object has a rectangle centred on it (an object buried under others may have none)
-        labelled = sum(c >= 1 for c in s.rects_per_object)
-        assert labelled >= 0.7 * s.objects
+        # every object in the image has a rectangle centred on it
+        assert all(c >= 1 for c in s.rects_per_object)
         centres = np.round(rects[:, :2]).astype(int)
         near = cv2.dilate((inst > 0).astype(np.uint8), np.ones((3, 3), np.uint8))   # vertices are rounded
         assert near[centres[:, 1], centres[:, 0]].all()
+        on = cv2.dilate(inst, np.ones((3, 3), np.uint8))[centres[:, 1], centres[:, 0]]
+        assert set(range(1, s.objects + 1)) <= set(on.tolist())
     train = (root / "data_split" / "training_0.txt").read_text().split()
     val = (root / "data_split" / "validation_0.txt").read_text().split()
     assert len(train) + len(val) == N and val
