@@ -373,8 +373,46 @@ def save_patch(stem, patch: Tensor, **meta) -> tuple:
     return png, pt
 
 
-def load_patch(path, device: torch.device | str | None = None) -> Tensor:
-    """Read a patch from a PNG/JPEG (8-bit RGB; alpha dropped) or a ``save_patch`` ``.pt`` file: 3×S×S."""
+def _image_to_patch(img, path) -> Tensor:
+    """A decoded PNG/JPEG (OpenCV order) as 3×H×W RGB in [0, 1]; gray, alpha and 16-bit converted with a warning."""
+    import warnings
+
+    import numpy as np
+
+    notes = []
+    if img.dtype == np.uint16:
+        img = img.astype(np.float32) / 65535.0
+        notes.append("16-bit scaled to [0, 1]")
+    elif img.dtype == np.uint8:
+        img = img.astype(np.float32) / 255.0
+    else:
+        raise AttackError(f"{path}: unsupported patch image dtype {img.dtype} (use 8-bit RGB)")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+        notes.append("grayscale replicated to RGB")
+    elif img.ndim == 3 and img.shape[2] == 4:
+        img = img[:, :, :3]  # the alpha channel carries no meaning for a patch: dropped, not composited
+        notes.append("alpha channel dropped")
+    elif not (img.ndim == 3 and img.shape[2] == 3):
+        raise AttackError(f"{path}: a patch image must be gray, RGB or RGBA, got shape {img.shape}")
+    if notes:
+        warnings.warn(f"{path}: {', '.join(notes)} (a patch is 8-bit RGB)", UserWarning, stacklevel=3)
+    rgb = img[:, :, ::-1].copy()  # OpenCV stores BGR(A)
+    return torch.from_numpy(rgb).permute(2, 0, 1).contiguous()
+
+
+def load_patch(path, device: torch.device | str | None = None, *, size: int | None = None) -> Tensor:
+    """Read a patch from an image (PNG/JPEG) or a ``save_patch`` ``.pt`` file: 3×S×S in [0, 1].
+
+    Conversions, each with a ``UserWarning`` naming the file (the CLI shows it
+    on stderr): a grayscale image is replicated to RGB, an alpha channel is
+    dropped, a 16-bit image is scaled to [0, 1], and with ``size`` a patch of
+    another side (or a non-square one) is resized (bilinear) to ``size``×``size``.
+    Anything else that is not a patch raises :class:`AttackError`.
+    """
+    import warnings
     from pathlib import Path
 
     path = Path(path)
@@ -388,13 +426,23 @@ def load_patch(path, device: torch.device | str | None = None) -> Tensor:
         patch = obj.get("patch") if isinstance(obj, dict) else obj
         if not isinstance(patch, Tensor):
             raise AttackError(f"{path} holds no patch tensor")
+        if patch.dim() != 3 or patch.shape[0] != 3:
+            raise AttackError(f"{path}: a patch tensor must be 3×S×S RGB, got shape {tuple(patch.shape)}")
     else:
         import cv2
 
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise AttackError(f"cannot read patch image {path}")
-        patch = torch.from_numpy(cv2.cvtColor(img, cv2.COLOR_BGR2RGB)).permute(2, 0, 1).float() / 255.0
-    if patch.dim() != 3 or patch.shape[0] != 3 or patch.shape[1] != patch.shape[2]:
-        raise AttackError(f"{path}: a patch must be square RGB, got shape {tuple(patch.shape)}")
-    return patch.float().clamp(0, 1).to(device) if device is not None else patch.float().clamp(0, 1)
+        patch = _image_to_patch(img, path)
+    patch = patch.float()
+    if not bool(torch.isfinite(patch).all()):
+        raise AttackError(f"{path}: the patch holds non-finite values")
+    h, w = patch.shape[1:]
+    if size is not None and (h, w) != (size, size):
+        warnings.warn(f"{path}: patch {h}×{w} resized to {size}×{size} (bilinear)", UserWarning, stacklevel=2)
+        patch = F.interpolate(patch.unsqueeze(0), size=(size, size), mode="bilinear", align_corners=False)[0]
+    elif h != w:
+        raise AttackError(f"{path}: a patch must be square, got {h}×{w}")
+    patch = patch.clamp(0, 1)
+    return patch.to(device) if device is not None else patch

@@ -110,12 +110,21 @@ def q_acc_per_image(quality, mask, *, threshold: float = 0.5, quality_norm: str 
     and the paper's published numbers: ``Q-ACC``) or ``"none"`` (raw quality:
     ``Q-ACC-raw``). Images with an empty mask give NaN. Torch tensors in and
     out; no gradient is kept.
+
+    A constant map normalises to 0 (the min–max denominator has an ε), so
+    its Q-ACC is 0, not NaN. A map holding NaN or ±inf raises
+    :class:`qfaap.aqp.AttackError` rather than being scored: NaN compares
+    False with the threshold and would silently count as 0 %.
     """
     import torch
 
-    from .aqp import as_mask, masked_mean, normalize_quality
+    from .aqp import AttackError, as_mask, masked_mean, normalize_quality
 
     with torch.no_grad():
+        bad = int((~torch.isfinite(quality)).sum())
+        if bad:
+            raise AttackError(f"quality map holds {bad} non-finite values (NaN/inf): "
+                              "the model output is broken, Q-ACC is not defined")
         m = as_mask(mask, quality)
         q = normalize_quality(quality, quality_norm)
         frac = masked_mean((q > threshold).to(quality.dtype), m)

@@ -81,7 +81,8 @@ def pqgd(
     restored afterwards), so no ``.grad`` is written. The model runs in eval
     mode for the attack and is put back in its previous mode. Depth, when the
     model uses it, passes through unchanged. An empty mask (or ``iters=0``)
-    returns a copy of ``rgb``.
+    returns a copy of ``rgb``. Where the gradient is NaN (a non-finite quality
+    map) the pixel does not move, so the result stays in the ε-ball and [0, 1].
     """
     _validate(model, rgb, depth, iters, step, eps, quality_norm)
     m = as_mask(mask, rgb)
@@ -100,7 +101,8 @@ def pqgd(
             loss = -masked_mean(q, m).sum()
             (grad,) = torch.autograd.grad(loss, x)
             with torch.no_grad():
-                cand = x - step * grad.sign()
+                # a NaN gradient (a broken model output) leaves its pixel where it is
+                cand = x - step * torch.nan_to_num(grad.sign(), nan=0.0)
                 cand = torch.minimum(torch.maximum(cand, x0 - eps), x0 + eps).clamp_(0.0, 1.0)
                 x = torch.where(m, cand, x0)
     return x.detach()

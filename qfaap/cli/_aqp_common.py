@@ -71,9 +71,19 @@ def build_split(cfg: Any, model, split: str, *, augment: bool):
 
     if not cfg.root:
         raise ConfigError("--root DATASET_FOLDER is required (the checkpoint does not name one)")
-    return build_dataset(cfg.dataset, cfg.root, split=split, modality=model.modality,
-                         input_size=model.input_size, augment=augment, split_mode=cfg.split_mode,
-                         split_ratio=cfg.split_ratio, seed=cfg.split_seed)
+    from ..errors import DatasetError
+
+    ds = build_dataset(cfg.dataset, cfg.root, split=split, modality=model.modality,
+                       input_size=model.input_size, augment=augment, split_mode=cfg.split_mode,
+                       split_ratio=cfg.split_ratio, seed=cfg.split_seed)
+    # Images are resized to the model's input size, so any size fits; a modality the data
+    # cannot feed (an RGB-D model on samples without depth) fails here, before any run folder.
+    try:
+        ds[0]
+    except DatasetError as exc:
+        raise DatasetError(f"checkpoint {cfg.checkpoint} ({model.model_name}, {model.modality}, "
+                           f"{model.input_size} px) does not fit {cfg.dataset} at {cfg.root}: {exc}") from None
+    return ds
 
 
 class IndexedSubset(torch.utils.data.Dataset):

@@ -125,8 +125,8 @@ def evaluate(cfg: EvalConfig) -> int:
     from ..runs import make_run_dir
     from . import _aqp_common as common
 
-    if not cfg.pqgd_iters or any(n < 1 for n in cfg.pqgd_iters):
-        raise ConfigError(f"--pqgd-iters takes integers >= 1, got {cfg.pqgd_iters}")
+    if not cfg.pqgd_iters or any(n < 0 for n in cfg.pqgd_iters):
+        raise ConfigError(f"--pqgd-iters takes integers >= 0 (0: the patch alone), got {cfg.pqgd_iters}")
     if cfg.batch_size < 1:
         raise ConfigError(f"--batch-size must be >= 1, got {cfg.batch_size}")
     if cfg.threads:
@@ -135,7 +135,8 @@ def evaluate(cfg: EvalConfig) -> int:
     patch_path = resolve_patch_path(cfg.patch)
     model, info = common.load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
     common.resolve_split(cfg, info)
-    patch = load_patch(patch_path, device)
+    # a gray/RGBA image or a patch of another side is converted with a warning (SPEC §3: S = input size)
+    patch = load_patch(patch_path, device, size=model.input_size)
     dataset = common.build_split(cfg, model, cfg.split, augment=False)
     loader, n = common.test_loader(dataset, limit=cfg.limit, batch_size=cfg.batch_size,
                                    num_workers=cfg.num_workers)
@@ -230,7 +231,7 @@ def _sweep_epochs(cfg: EvalConfig, model, loader, table, iters, device, pqgd_kw)
         raise ConfigError(f"--sweep-epochs needs an optimize-aqp run folder as --patch (no {folder}/epoch_*.pt)")
     epochs, cols = [], []
     for f in files:
-        p = load_patch(f, device)
+        p = load_patch(f, device, size=model.input_size)
         ms = [common.Method(f"N={k}", p, k) for k in iters]
         res, _ = common.score_methods(model, loader, table, ms, device=device, channels_last=cfg.channels_last,
                                       pqgd_kw=pqgd_kw, threshold=cfg.threshold)
