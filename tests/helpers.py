@@ -17,3 +17,31 @@ def write_tiny_assets(folder: Path, *, input_size: int, patch_side: int = 16, ch
     save_checkpoint(folder / "model.pt", create_model("ggcnn", in_channels=3, input_size=input_size, **kw))
     save_patch(folder / "aqp", torch.rand(3, patch_side, patch_side, generator=torch.Generator().manual_seed(0)))
     return folder / "model.pt", folder / "aqp.png"
+
+
+def train_tiny_ggcnn(root: Path, *, input_size: int = 48, steps: int = 60, seed: int = 0):
+    """A small RGB GG-CNN trained a few seconds on the toy Cornell scenes in ``root`` (eval mode).
+
+    Trained, so its quality map responds to image content the way a real grasp
+    network's does (an untrained one is nearly flat), which attack tests need.
+    """
+    from qfaap.data import build_dataset, collate_grasp_batch
+    from qfaap.models import create_model
+    from qfaap.models.base import compute_loss
+
+    torch.manual_seed(seed)
+    ds = build_dataset("cornell", root, split="train", modality="rgb", input_size=input_size, augment=False)
+    loader = torch.utils.data.DataLoader(ds, batch_size=8, shuffle=True, collate_fn=collate_grasp_batch,
+                                         generator=torch.Generator().manual_seed(seed))
+    model = create_model("ggcnn", in_channels=3, channel_size=8, input_size=input_size)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    batches = [b for b in loader]
+    model.train()
+    for i in range(steps):
+        b = batches[i % len(batches)]
+        loss = compute_loss(model(b["rgb"]), b["target"])["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.zero_grad(set_to_none=True)
+    return model.eval()

@@ -244,3 +244,114 @@ def test_empty_masks_are_left_out_of_the_loss():
     assert both.diff.item() == pytest.approx(first.diff.item())
     (g,) = torch.autograd.grad(both.total, q)
     assert torch.isfinite(g).all() and g[1].abs().sum() == 0
+
+
+# ---------------------------------------------------------------------------- gradients of each term
+
+
+def _stand_in_model():
+    torch.manual_seed(3)
+    return torch.nn.Sequential(torch.nn.Conv2d(3, 4, 3, padding=1), torch.nn.Tanh(),
+                               torch.nn.Conv2d(4, 1, 3, padding=1), torch.nn.Sigmoid()).requires_grad_(False)
+
+
+def _patch_terms(variant="paper", patch=None, **kw):
+    """Every loss piece of one batch, as a function of a leaf patch: ``(terms, patch)``."""
+    net = _stand_in_model()
+    g = torch.Generator().manual_seed(4)
+    patch = (torch.rand(3, 10, 10, generator=g) if patch is None else patch).clone().requires_grad_(True)
+    images = torch.rand(3, 3, 16, 16, generator=g)
+    pl = Placement(torch.tensor([0.6, 0.8, 1.0]), torch.tensor([0.1, 0.5, 0.9]), torch.tensor([0.7, 0.2, 0.4]))
+    patched, mask = apply_patch(images, patch, pl)
+    return aqp_loss(net(patched), mask, patch, variant=variant, **kw), patch
+
+
+def _grad(value, patch):
+    (g,) = torch.autograd.grad(value, patch, retain_graph=True, allow_unused=True)
+    return torch.zeros_like(patch) if g is None else g
+
+
+@pytest.mark.parametrize("quality_norm", ["minmax", "none"])
+def test_every_paper_term_sends_a_gradient_to_the_patch(quality_norm):
+    # mean, variance (as the α-part of L_q), TV and L_d: a detached term would give exactly 0
+    terms, patch = _patch_terms(quality_norm=quality_norm, alpha=0.0)
+    terms_a, patch_a = _patch_terms(quality_norm=quality_norm, alpha=1.0)
+    g_mean = _grad(terms.quality, patch)
+    g_var = _grad(terms_a.quality, patch_a) - g_mean  # the α·Var part alone
+    for name, g in (("mean", g_mean), ("variance", g_var), ("tv", _grad(terms.tv, patch)),
+                    ("diff", _grad(terms.diff, patch))):
+        assert torch.isfinite(g).all() and float(g.abs().sum()) > 1e-6, f"{name} term sends no gradient"
+    # and the total really contains each with its weight: total = L_q + 0.1·TV + 0.5·L_d
+    assert terms.total.item() == pytest.approx(terms.quality.item() + 0.1 * terms.tv.item() + 0.5 * terms.diff.item())
+
+
+def test_reference_quirks_zero_min_detached_variance_swapped_weights_tv_floor():
+    rough = torch.rand(3, 10, 10, generator=torch.Generator().manual_seed(5))  # TV ≈ 2/3 > 0.1
+    ref, patch = _patch_terms("reference", patch=rough, quality_norm="none")
+    # zero-valued min: the min over the zero-filled map is 0, so L_d = mean(max outside)
+    g = torch.Generator().manual_seed(4)  # the same images and placements as _patch_terms
+    images = torch.rand(3, 3, 16, 16, generator=g)
+    pl = Placement(torch.tensor([0.6, 0.8, 1.0]), torch.tensor([0.1, 0.5, 0.9]), torch.tensor([0.7, 0.2, 0.4]))
+    patched, mask = apply_patch(images, rough, pl)
+    net_q = _stand_in_model()(patched)
+    out_max = torch.where(~mask, net_q, torch.zeros(())).amax(dim=(1, 2, 3))
+    assert ref.diff.item() == pytest.approx(out_max.mean().item(), abs=1e-6)
+    assert float(net_q[mask].min()) > 0  # (so a true minimum inside would not be 0)
+    # swapped weights: total = L_q + 0.1·L_d + 0.5·max(TV, 0.1); α, β, γ are ignored
+    assert ref.tv.item() > 0.1
+    assert ref.total.item() == pytest.approx(ref.quality.item() + 0.1 * ref.diff.item() + 0.5 * ref.tv.item(),
+                                             abs=1e-6)
+    other, _ = _patch_terms("reference", patch=rough, quality_norm="none", alpha=5.0, beta=3.0, gamma=2.0)
+    assert other.total.item() == pytest.approx(ref.total.item())
+    # detached variance: the gradient of L_q is that of the full-map mean alone
+    zq_mean = lambda p: -torch.where(mask, _stand_in_model()(apply_patch(images, p, pl)[0]),  # noqa: E731
+                                     torch.zeros(())).mean()
+    p2 = rough.clone().requires_grad_(True)
+    assert torch.allclose(_grad(ref.quality, patch), _grad(zq_mean(p2), p2), atol=1e-7)
+    # TV floor: a smooth patch (TV < 0.1) gets no TV gradient and contributes 0.5·0.1 exactly
+    smooth = torch.full((3, 10, 10), 0.5) + 0.001 * rough
+    ref_s, patch_s = _patch_terms("reference", patch=smooth, quality_norm="none")
+    assert ref_s.tv.item() < 0.1
+    assert ref_s.total.item() == pytest.approx(ref_s.quality.item() + 0.1 * ref_s.diff.item() + 0.05, abs=1e-6)
+    g_total = _grad(ref_s.total, patch_s)
+    g_no_tv = _grad(ref_s.quality + 0.1 * ref_s.diff, patch_s)
+    assert torch.allclose(g_total, g_no_tv, atol=1e-9)
+    assert not torch.allclose(_grad(ref.total, patch), _grad(ref.quality + 0.1 * ref.diff, patch))  # above it: a TV gradient
+
+
+# ---------------------------------------------------------------------------- patch files
+
+
+def test_load_patch_converts_gray_rgba_and_size_with_a_warning(tmp_path):
+    import cv2
+    import numpy as np
+
+    from qfaap.aqp import load_patch
+
+    rgb = np.random.default_rng(0).integers(0, 256, (12, 12, 3), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "rgb.png"), rgb[:, :, ::-1])
+    ref = load_patch(tmp_path / "rgb.png")
+    assert ref.shape == (3, 12, 12)
+    assert torch.equal(ref, torch.from_numpy(rgb).permute(2, 0, 1).float() / 255)
+
+    cv2.imwrite(str(tmp_path / "gray.png"), rgb[:, :, 0])
+    with pytest.warns(UserWarning, match="grayscale"):
+        gray = load_patch(tmp_path / "gray.png")
+    assert gray.shape == (3, 12, 12) and torch.equal(gray[0], gray[2])
+
+    rgba = np.concatenate([rgb[:, :, ::-1], np.full((12, 12, 1), 7, np.uint8)], axis=2)
+    cv2.imwrite(str(tmp_path / "rgba.png"), rgba)
+    with pytest.warns(UserWarning, match="alpha"):
+        assert torch.equal(load_patch(tmp_path / "rgba.png"), ref)
+
+    with pytest.warns(UserWarning, match="resized to 20"):
+        big = load_patch(tmp_path / "rgb.png", size=20)
+    assert big.shape == (3, 20, 20) and float(big.min()) >= 0 and float(big.max()) <= 1
+    cv2.imwrite(str(tmp_path / "wide.png"), np.zeros((8, 12, 3), np.uint8))
+    with pytest.raises(AttackError, match="square"):
+        load_patch(tmp_path / "wide.png")
+    with pytest.warns(UserWarning, match="resized"):
+        assert load_patch(tmp_path / "wide.png", size=12).shape == (3, 12, 12)
+    (tmp_path / "junk.png").write_bytes(b"not an image")
+    with pytest.raises(AttackError, match="junk.png"):
+        load_patch(tmp_path / "junk.png")

@@ -54,3 +54,27 @@ def test_threshold_and_errors():
         q_acc(q[2:], m[2:])
     with pytest.raises(ValueError):
         q_acc(q, m, quality_norm="sigmoid")
+
+
+def test_quality_one_inside_zero_outside_is_100_percent():
+    m = torch.zeros(2, 1, 8, 8, dtype=torch.bool)
+    m[0, 0, 2:5, 1:7] = True
+    m[1, 0, 4:, 4:] = True
+    q = m.float()
+    assert q_acc(q, m) == 1.0
+    assert q_acc(q, m, quality_norm="none") == 1.0
+    assert q_acc(1 - q, m) == 0.0
+
+
+def test_constant_map_scores_zero_and_non_finite_map_raises():
+    from qfaap.aqp import AttackError
+
+    m = torch.zeros(1, 1, 4, 4, dtype=torch.bool)
+    m[..., :2, :2] = True
+    assert q_acc(torch.full((1, 1, 4, 4), 0.7), m) == 0.0   # min–max has an ε: 0, not NaN
+    assert q_acc(torch.full((1, 1, 4, 4), 0.7), m, quality_norm="none") == 1.0
+    for bad in (float("nan"), float("inf")):
+        q = torch.rand(1, 1, 4, 4)
+        q[0, 0, 3, 3] = bad
+        with pytest.raises(AttackError, match="non-finite"):
+            q_acc_per_image(q, m)

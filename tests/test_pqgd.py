@@ -180,3 +180,73 @@ def test_every_zoo_model(name):
     single = torch.cat([pqgd(m, rgb[i:i + 1], mask[i:i + 1], depth[i:i + 1], iters=2) for i in range(2)])
     # sign steps may flip where a gradient is ~0 and batched kernels round differently
     assert (single - out).abs().le(1e-6).float().mean() > 0.99
+
+
+# ---------------------------------------------------------------------------- a trained model
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A GG-CNN trained a few seconds on toy scenes, and held-out images from them."""
+    from helpers import train_tiny_ggcnn
+
+    from qfaap.data import build_dataset
+    from qfaap.data.synthetic import write_toy_cornell
+
+    root = write_toy_cornell(tmp_path_factory.mktemp("pqgd") / "toy", 40, size=64, seed=0)
+    model = train_tiny_ggcnn(root, input_size=48, steps=60)
+    ds = build_dataset("cornell", root, split="val", modality="rgb", input_size=48, augment=False)
+    rgb = torch.stack([ds[i]["rgb"] for i in range(len(ds))])
+    return model, rgb
+
+
+def test_trained_model_invariants_and_quality_rises(trained):
+    from qfaap.aqp import apply_patch, sample_placements
+
+    model, rgb = trained
+    g = torch.Generator().manual_seed(0)
+    x1, mask = apply_patch(rgb, torch.rand(3, 48, 48, generator=g),
+                           sample_placements(rgb.shape[0], scale_range=(0.3, 0.6), generator=g))
+    params = list(model.parameters())
+    params[1].requires_grad_(False)  # a mix of flags: each must come back as it was
+    flags = [p.requires_grad for p in params]
+    eps = 8 / 255
+    out = pqgd(model, x1, mask, iters=5)
+    m = mask.expand_as(x1)
+    assert torch.equal(out[~m], x1[~m])                        # nothing moves outside the mask
+    assert float((out - x1).abs().max()) <= eps + 1e-6         # the ε-ball around x'
+    assert float(out.min()) >= 0.0 and float(out.max()) <= 1.0
+    assert all(p.grad is None for p in params)
+    assert [p.requires_grad for p in params] == flags
+    params[1].requires_grad_(True)
+    with torch.no_grad():
+        for norm in ("minmax", "none"):
+            before = masked_mean(normalize_quality(model(x1).quality, norm), mask)
+            after = masked_mean(normalize_quality(model(out).quality, norm), mask)
+            assert float(after.mean()) > float(before.mean()) + 0.01, norm
+            assert float((after > before).float().mean()) >= 0.75, norm
+    # iters=0 is the patched image itself, untouched
+    zero = pqgd(model, x1, mask, iters=0)
+    assert torch.equal(zero, x1) and zero is not x1
+
+
+class _NaNQuality(torch.nn.Module):
+    modality = "rgb"
+
+    def __init__(self):
+        super().__init__()
+        self.conv = torch.nn.Conv2d(3, 1, 3, padding=1)
+
+    def forward(self, rgb, depth=None):
+        q = self.conv(rgb)
+        q = torch.where(q > 0, q, q / 0.0 * 0.0)  # NaN on part of the map
+        return (q, q, q, q)
+
+
+def test_non_finite_quality_leaves_pixels_in_place():
+    torch.manual_seed(0)
+    rgb, mask = _inputs(2)
+    out = pqgd(_NaNQuality(), rgb, mask, iters=3)
+    assert torch.isfinite(out).all()
+    assert float((out - rgb).abs().max()) <= 8 / 255 + 1e-6
+    assert torch.equal(out[~mask.expand_as(rgb)], rgb[~mask.expand_as(rgb)])

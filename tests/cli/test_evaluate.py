@@ -84,6 +84,41 @@ def test_hand_masks_run_folder_patch_and_epoch_sweep(aqp_run, capsys):
 def test_eval_bad_inputs(aqp_run, tmp_path, capsys):
     base, root, ckpt, run = aqp_run
     assert main(_eval(root, ckpt, tmp_path / "nope.png", tmp_path / "o")) == 2
-    assert main(_eval(root, ckpt, run / "aqp_best.png", tmp_path / "o", "--pqgd-iters", "0")) == 2
+    assert main(_eval(root, ckpt, run / "aqp_best.png", tmp_path / "o", "--pqgd-iters", "-1")) == 2
     err = capsys.readouterr().err
     assert "nope.png" in err and "--pqgd-iters" in err
+    assert len(err.strip().splitlines()) == 2  # one line each
+
+
+def test_eval_converts_an_rgba_patch_of_another_size_with_a_warning(aqp_run, tmp_path, capsys):
+    import numpy as np
+
+    base, root, ckpt, run = aqp_run
+    rgba = np.random.default_rng(0).integers(0, 256, (20, 20, 4), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "rgba.png"), rgba)
+    with pytest.warns(UserWarning) as rec:
+        assert main(_eval(root, ckpt, tmp_path / "rgba.png", tmp_path / "o", "--limit", "2", "--no-noise",
+                          "--overlays", "0", "--pqgd-iters", "0")) == 0
+    text = " ".join(str(w.message) for w in rec)
+    assert "alpha channel dropped" in text and f"resized to {S}×{S}" in text
+    assert f"({S}, {S})" in capsys.readouterr().out  # the table names the converted patch side
+
+
+def test_rgbd_checkpoint_on_data_without_depth_is_one_line(tmp_path, capsys):
+    from qfaap.data.synthetic import write_toy_cornell
+    from qfaap.models import create_model
+    from qfaap.models.checkpoint import save_checkpoint
+
+    root = write_toy_cornell(tmp_path / "toy", 10, size=64, seed=0)
+    for f in root.rglob("*d.tiff"):
+        f.unlink()
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "rgbd.pt", create_model("ggcnn", 4, channel_size=8, input_size=S))
+    from helpers import write_tiny_assets
+
+    _, patch = write_tiny_assets(tmp_path, input_size=S, patch_side=S)
+    assert main(_eval(root, ckpt, patch, tmp_path / "o")) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and len(err.splitlines()) == 1
+    assert "rgbd.pt" in err and "depth" in err
+    assert not (tmp_path / "o").exists()  # refused before any run folder
