@@ -281,9 +281,11 @@ def optimize(cfg: AQPConfig) -> int:
                                        "scheduler": sched.state_dict(), "epoch": epoch + 1,
                                        "best": best, "best_epoch": best_epoch}, state_path)
                     _plot_epochs(run_dir, log.rows)
+                    pq = (f"Q-ACC&PQGD {100 * row['q_acc_pqgd']:.1f}%  " if cfg.pqgd_iters else "")
+                    pq_raw = f" / {100 * row['q_acc_pqgd_raw']:.1f}%" if cfg.pqgd_iters else ""
                     print(f"epoch {epoch + 1}/{cfg.epochs}  loss {row['loss']:.4f}  "
-                          f"Q-ACC {100 * row['q_acc']:.1f}%  Q-ACC&PQGD {100 * row['q_acc_pqgd']:.1f}%  "
-                          f"raw {100 * row['q_acc_raw']:.1f}% / {100 * row['q_acc_pqgd_raw']:.1f}%  "
+                          f"Q-ACC {100 * row['q_acc']:.1f}%  {pq}"
+                          f"raw {100 * row['q_acc_raw']:.1f}%{pq_raw}  "
                           f"({row['epoch_seconds']:.1f} s)", flush=True)
         if ctx.is_main:
             print(f"best {cfg.best_metric} {100 * best:.1f}% at epoch {best_epoch}: {run_dir / 'aqp_best.png'}")

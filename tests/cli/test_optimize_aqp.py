@@ -154,6 +154,7 @@ def test_short_run_on_a_trained_model_beats_a_noise_patch(tmp_path, capsys):
     assert main(["optimize-aqp", "--checkpoint", str(ckpt), "--dataset", "cornell", "--root", str(root),
                  "--out", str(run), "--epochs", "8", "--batch-size", "8", "--batches-per-epoch", "4",
                  "--val-limit", "4", "--pqgd-iters", "0", "--best-metric", "q_acc", "--device", "cpu"]) == 0
+    assert "nan" not in capsys.readouterr().out  # no AQP&PQGD column to print with --pqgd-iters 0
     ev = tmp_path / "ev"
     assert main(["eval", "--checkpoint", str(ckpt), "--patch", str(run), "--dataset", "cornell", "--root", str(root),
                  "--out", str(ev), "--pqgd-iters", "1", "--device", "cpu", "--overlays", "0", "--no-progress"]) == 0
