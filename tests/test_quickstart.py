@@ -10,7 +10,7 @@ from helpers import write_tiny_assets
 
 @pytest.fixture
 def tiny_assets(tmp_path):
-    return write_tiny_assets(tmp_path, input_size=96, channel_size=None)
+    return write_tiny_assets(tmp_path, input_size=96, patch_side=96, channel_size=None)
 
 
 def test_bad_counts_are_one_line_errors(tmp_path):
