@@ -180,6 +180,8 @@ def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, te
     lines = ["# qfaap quickstart report", "",
              f"Model `{checkpoint}`, AQP `{patch}`, {cfg.test_scenes} fresh clutter scenes of novel objects "
              f"(seed {cfg.seed}); {elapsed / 60:.1f} min in all.", ""]
+    if card.get("source"):
+        lines += [f"Assets: {card['source']}.", ""]
     if card.get("metrics"):
         lines += ["Recorded when the shipped assets were made: " +
                   ", ".join(f"{k} {v}" for k, v in card["metrics"].items()), ""]

@@ -123,3 +123,12 @@ def test_gaussian_blur_preserves_mass_and_constant():
     assert y[0, 0, 15, 15] == y.max()
     c = torch.full((1, 1, 9, 9), 3.0)
     assert torch.allclose(gaussian_blur(c, 1.0), c)
+
+
+def test_offset_and_scale():
+    from qfaap.grasp import offset_rects, scale_rects
+
+    r = np.array([[10.0, 20.0, 0.3, 8.0, 4.0]])
+    assert offset_rects(r, -2, 5)[0].tolist() == pytest.approx([8, 25, 0.3, 8, 4])
+    assert scale_rects(r, 0.5)[0].tolist() == pytest.approx([5, 10, 0.3, 4, 2])
+    assert r[0, 0] == 10.0  # inputs are not modified

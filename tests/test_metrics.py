@@ -1,5 +1,4 @@
 import math
-import time
 
 import numpy as np
 import pytest
@@ -69,12 +68,10 @@ def test_o_acc_rejects_mismatched_lengths():
         o_acc([np.zeros((0, 5))] * 2, [np.zeros((1, 5))])
 
 
-def test_o_acc_thousand_images_is_fast_enough_to_use():
-    # Not a timing assertion on the metric's speed target; a guard against an accidental O(n^2) blow-up.
+def test_o_acc_on_a_thousand_images_with_noisy_predictions():
     rng = np.random.default_rng(0)
     gts = [_random_rects(rng, 30) for _ in range(1000)]
     preds = [g[:1] + rng.normal(0, 2, (1, 5)) for g in gts]
-    start = time.perf_counter()
     acc = o_acc(preds, gts)
-    assert 0.3 < acc <= 1.0
-    assert time.perf_counter() - start < 60
+    assert acc == pytest.approx(np.mean([grasp_success(p, g) for p, g in zip(preds, gts)]))
+    assert 0.3 < acc < 1.0

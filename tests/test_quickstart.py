@@ -59,3 +59,21 @@ def test_quickstart_end_to_end_on_user_assets(tiny_assets, tmp_path, capsys):
     # A second run with the same folder resumes: no trial is repeated.
     assert main(argv) == 0
     assert len((out / "nd-acc" / "trials.jsonl").read_text().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_quickstart_from_scratch_runs_the_whole_chain_and_resumes(tmp_path, capsys):
+    out = tmp_path / "scratch"
+    argv = ["quickstart", "--from-scratch", "--out", str(out), "--train-scenes", "6", "--train-epochs", "1",
+            "--train-batches", "2", "--aqp-epochs", "1", "--aqp-batches", "2", "--test-scenes", "2",
+            "--pairs", "1", "--scenes", "1", "--trials", "1", "--methods", "original", "qfaap",
+            "--pqgd-iters", "1", "--workers", "0", "--no-progress"]
+    assert main(argv) == 0
+    for path in ("train/best.pt", "train/done", "aqp/aqp_best.png", "aqp/done", "report.md"):
+        assert (out / path).is_file(), path
+    assert f"Assets: trained from scratch in {out}" in (out / "report.md").read_text()
+    stamp = (out / "train" / "best.pt").stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(argv) == 0           # finished stages are skipped, not redone
+    assert (out / "train" / "best.pt").stat().st_mtime_ns == stamp
+    assert "training ggcnn" not in capsys.readouterr().out

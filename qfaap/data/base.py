@@ -20,7 +20,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ..errors import ConfigError, DatasetError
-from ..grasp import draw_label_maps, rects_to_corners, rotate_rects
+from ..grasp import draw_label_maps, offset_rects, rects_to_corners, rotate_rects, scale_rects
 from . import splits
 from .io import inpaint_depth, read_depth
 
@@ -179,11 +179,8 @@ class GraspDataset(Dataset):
             if self.needs_depth:
                 raise DatasetError(f"sample {raw.id} has no depth but modality is {self.modality}")
             depth = np.zeros((s, s), np.float32)
-        rects = raw.rects.copy()
-        # cv2.resize maps pixel centres as x' = (x + 0.5) * k - 0.5.
-        rects[:, 0] = (rects[:, 0] - left + 0.5) * k - 0.5
-        rects[:, 1] = (rects[:, 1] - top + 0.5) * k - 0.5
-        rects[:, 3:5] *= k
+        # Crop, then resize: cv2.resize maps pixel centres as x' = (x + 0.5) * k - 0.5.
+        rects = offset_rects(scale_rects(offset_rects(raw.rects, 0.5 - left, 0.5 - top), k), -0.5, -0.5)
         if rotations % 4:
             rgb = np.rot90(rgb, rotations)
             depth = np.rot90(depth, rotations)
