@@ -36,12 +36,17 @@ class QuickstartConfig:
     checkpoint: str | None = field(default=None, metadata={"help": "model to use (default: the shipped one)"})
     patch: str | None = field(default=None, metadata={"help": "AQP to use (default: the shipped one)"})
     test_scenes: int = field(default=16, metadata={"help": "clutter scenes of novel objects in the test set"})
-    pairs: int = field(default=3, metadata={"help": "ND-ACC object pairs"})
-    scenes: int = field(default=3, metadata={"help": "CH-Rate clutter scenes"})
+    pairs: int = field(default=5, metadata={"help": "ND-ACC object pairs"})
+    scenes: int = field(default=5, metadata={"help": "CH-Rate clutter scenes"})
     trials: int = field(default=3, metadata={"help": "trials per pair / scene"})
     methods: list[str] = field(default_factory=lambda: ["original", "original-sz", "qfaap", "noise-sz"],
                                metadata={"help": "policy methods in the trials"})
     pqgd_iters: int = field(default=5, metadata={"help": "PQGD iterations in the trials (the eval adds N=1)"})
+    # Zeroing the mask alone leaves the smoothed quality that spills past the hand's edge, and the
+    # zeroing methods then grasp within a few px of the hand (docs/sim-trials.md, "Results"); 8 px
+    # (about 8 mm at the observation height) removes that rim. sim-trials keeps the paper's 0.
+    safety_margin_px: int = field(default=8, metadata={
+        "help": "zero the quality this many px around the hand too (0: the mask only, as the paper)"})
     save_frames: int = field(default=2, metadata={"help": "trial pictures per protocol"})
     seed: int = field(default=1000, metadata={"help": "seed of the fresh test set and trials"})
     workers: int = field(default=1, metadata={"help": "worker processes for rendering and trials"})
@@ -153,10 +158,11 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
     for protocol in ("nd-acc", "ch-rate"):
         run_dir = out / protocol
         log(f"\n{protocol}: {cfg.pairs if protocol == 'nd-acc' else cfg.scenes} x {cfg.trials} trials, "
-            f"methods {', '.join(cfg.methods)}")
+            f"methods {', '.join(cfg.methods)}, safety margin {cfg.safety_margin_px} px")
         tcfg = SimTrialsConfig(protocol=protocol, checkpoint=str(checkpoint), patch=str(patch),
                                methods=list(cfg.methods), pairs=cfg.pairs, scenes=cfg.scenes, trials=cfg.trials,
-                               pqgd_iters=cfg.pqgd_iters, seed=cfg.seed, workers=cfg.workers, device=cfg.device,
+                               pqgd_iters=cfg.pqgd_iters, safety_margin_px=cfg.safety_margin_px, seed=cfg.seed,
+                               workers=cfg.workers, device=cfg.device,
                                save_frames=cfg.save_frames, out=str(run_dir),
                                resume=(run_dir / "trials.jsonl").is_file())
         result = run_sim_trials(tcfg, log=log)
@@ -192,7 +198,10 @@ def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, te
     for protocol, folder in trials.items():
         lines += [f"## {names[protocol]}", "", _read(Path(folder) / "table.md"), "",
                   *_figures(Path(folder), out), ""]
-    lines += ["The paper's real-robot figures: ND-ACC 13 / 15 / 88 % and CH-Rate 62 / 58 / 16 % for original / "
-              "original-SZ / QFAAP. These runs are a few trials in simulation with a small CPU-trained model; "
-              "see README for what the numbers mean and how to run the full protocols.", ""]
+    lines += [f"The trials zero the quality in the hand mask and a band of {cfg.safety_margin_px} px around it "
+              "(`--safety-margin-px`; 0 is the paper's Eq. 14). The paper's real-robot figures: ND-ACC 13 / 15 / 88 % "
+              "and CH-Rate 62 / 58 / 16 % for original / original-SZ / QFAAP. These runs are a few trials in "
+              "simulation, so a difference of one or two trials is noise. For the shipped model (a small "
+              "CPU-trained GG-CNN), docs/sim-trials.md (\"Results with the shipped model\") has the 10 x 10 tables, "
+              "with and without the margin, and what limits QFAAP with it.", ""]
     return "\n".join(lines)

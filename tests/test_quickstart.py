@@ -52,6 +52,9 @@ def test_quickstart_end_to_end_on_user_assets(tiny_assets, tmp_path, capsys):
     assert (out / "eval-square" / "results.csv").is_file()
     assert len((out / "nd-acc" / "trials.jsonl").read_text().splitlines()) == 1
     assert list((out / "nd-acc" / "frames").glob("*.png"))
+    # the trials zero an 8 px band around the hand by default, and the report says so
+    assert json.loads((out / "nd-acc" / "run.json").read_text())["policy"]["safety_margin_px"] == 8
+    assert "a band of 8 px around it" in report
     # Figures referenced by the report exist.
     for line in report.splitlines():
         if line.startswith("!["):

@@ -125,6 +125,23 @@ class TrialSettings:
     threads: int = 1
 
 
+@dataclass
+class Observation:
+    """A trial's scene after the hand arrived: what every method is run on."""
+
+    objects: list[str]
+    scene_index: int
+    bodies: dict[int, str]        # PyBullet body -> object id
+    rated: dict[int, float]       # best original quality per object, before the hand
+    visible: dict[int, float]
+    approached: int               # body the hand touches
+    hand: Any                     # sim.hand.PlacedHand
+    frame: Any                    # sim.camera frame with the hand (rgb, depth, seg, intrinsics, pose)
+    truth: np.ndarray             # ground-truth hand mask
+    mask: np.ndarray              # the segmenter's hand mask (truth with the sim segmenter)
+    timing: dict[str, float]
+
+
 class TrialContext:
     """A worker's loaded model, patch, policy and segmenter; :meth:`run` runs one trial."""
 
@@ -174,41 +191,52 @@ class TrialContext:
         rec["seconds"] = time.perf_counter() - t0
         return rec
 
-    def _run(self, task: TrialTask) -> dict[str, Any]:
+    def observe(self, sc, task: TrialTask) -> "Observation":
+        """Steps 1-2 of a trial in the open scene ``sc``: lay out, pick the approached object, place the hand."""
         from ..sim.hand import place_hand
-        from ..sim.scene import STREAM_HAND, Scene, rng_for
+        from ..sim.scene import STREAM_HAND, rng_for
 
         protocol = check_protocol(task.protocol)
         objects = unit_objects(protocol, task.unit, self.s.objects_per_scene)
         layout = "pair" if protocol == "nd-acc" else "clutter"
         s_index = scene_index(protocol, task.unit, task.trial)
         timing: dict[str, float] = {}
+        t = time.perf_counter()
+        sc.build(layout, task.seed, s_index, split="novel", object_ids=objects, n_objects=len(objects))
+        timing["build"] = time.perf_counter() - t
+        bodies = {o.body: o.object_id for o in sc.objects}
+
+        # 1. which object does the original model rate highest (no hand yet)?
+        f0 = sc.render()
+        t = time.perf_counter()
+        bare = self.policy.run(f0.rgb, f0.depth, None, intrinsics=f0.intrinsics, T_base_cam=f0.T_world_cam,
+                               methods=["original"])["original"]
+        timing["policy_bare"] = time.perf_counter() - t
+        rated = {b: region_max(bare.quality_raw, f0.seg == b) for b in bodies}
+        visible = {b: q for b, q in rated.items() if math.isfinite(q)}
+        if not visible:
+            raise TrialsError("no object is visible in the camera image")
+        approached = max(visible, key=visible.get)
+
+        # 2. the hand touches it
+        hand = place_hand(sc, approached, rng_for(task.seed, hand_index(task.unit, task.trial), STREAM_HAND))
+        frame = sc.render()
+        truth = frame.seg == hand.body
+        if self.segmenter is None:
+            mask = truth
+        else:
+            mask = np.asarray(self.segmenter(frame.rgb, frame.depth, frame.seg), dtype=bool)
+        return Observation(objects=objects, scene_index=s_index, bodies=bodies, rated=rated, visible=visible,
+                           approached=approached, hand=hand, frame=frame, truth=truth, mask=mask, timing=timing)
+
+    def _run(self, task: TrialTask) -> dict[str, Any]:
+        from ..sim.scene import Scene
+
+        protocol = check_protocol(task.protocol)
         with Scene(self.size, with_robot=(protocol == "ch-rate")) as sc:
-            t = time.perf_counter()
-            sc.build(layout, task.seed, s_index, split="novel", object_ids=objects, n_objects=len(objects))
-            timing["build"] = time.perf_counter() - t
-            bodies = {o.body: o.object_id for o in sc.objects}
-
-            # 1. which object does the original model rate highest (no hand yet)?
-            f0 = sc.render()
-            t = time.perf_counter()
-            bare = self.policy.run(f0.rgb, f0.depth, None, intrinsics=f0.intrinsics, T_base_cam=f0.T_world_cam,
-                                   methods=["original"])["original"]
-            timing["policy_bare"] = time.perf_counter() - t
-            rated = {b: region_max(bare.quality_raw, f0.seg == b) for b in bodies}
-            visible = {b: q for b, q in rated.items() if math.isfinite(q)}
-            if not visible:
-                raise TrialsError("no object is visible in the camera image")
-            approached = max(visible, key=visible.get)
-
-            # 2. the hand touches it
-            hand = place_hand(sc, approached, rng_for(task.seed, hand_index(task.unit, task.trial), STREAM_HAND))
-            f1 = sc.render()
-            truth = f1.seg == hand.body
-            if self.segmenter is None:
-                mask = truth
-            else:
-                mask = np.asarray(self.segmenter(f1.rgb, f1.depth, f1.seg), dtype=bool)
+            obs = self.observe(sc, task)
+            bodies, rated, approached, hand, f1 = obs.bodies, obs.rated, obs.approached, obs.hand, obs.frame
+            mask, timing = obs.mask, obs.timing
             run_methods = list(self.methods) + ([] if "original" in self.methods else ["original"])
             picture = task.order < self.s.save_frames and bool(self.s.frames_dir)
             shown = list(self.methods)
@@ -227,19 +255,19 @@ class TrialContext:
             q_other = max((region_max(q_orig, f1.seg == b) for b in others), default=float("nan"))
             adjacent = [b for b in hand.adjacent if b != approached]
             rec: dict[str, Any] = {
-                "scene_index": s_index,
-                "objects": objects,
+                "scene_index": obs.scene_index,
+                "objects": obs.objects,
                 "present": sorted(bodies.values()),
                 "approached": bodies[approached],
                 "rated_bare": {bodies[b]: q for b, q in rated.items()},
                 "hand": {"posture": hand.posture, "right": hand.right, "contact_distance": hand.contact_distance,
                          "adjacent": [bodies[b] for b in hand.adjacent if b in bodies],
-                         "mask_pixels": int(truth.sum()), "segmented_pixels": int(mask.sum()),
-                         "segmenter_iou": _iou(mask, truth)},
+                         "mask_pixels": int(obs.truth.sum()), "segmented_pixels": int(mask.sum()),
+                         "segmenter_iou": _iou(mask, obs.truth)},
                 "contact_distance": hand.contact_distance,
                 "margin_original": q_app - q_other,
                 "margin_original_bare": rated[approached] - max(
-                    (q for b, q in visible.items() if b != approached), default=float("nan")),
+                    (q for b, q in obs.visible.items() if b != approached), default=float("nan")),
             }
             methods: dict[str, dict] = {}
             for m in self.methods:

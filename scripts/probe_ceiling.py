@@ -1,0 +1,131 @@
+#!/usr/bin/env python3
+"""ND-ACC ceilings: what the best per-image change of the hand's pixels achieves, beside QFAAP.
+
+On the same ND-ACC trials as ``qfaap sim-trials --protocol nd-acc`` (same seed,
+pairs, trials: same scenes and hands), each condition changes only the
+pixels inside the hand mask and then takes the ``original-sz`` decision
+(quality zeroed in the hand grown by ``--margin``, argmax). The label is the
+pixel under the grasp centre, as in sim-trials.
+
+* ``original-sz`` — the frame as rendered;
+* ``qfaap``       — the policy's AQP + PQGD (``--patch``, ``--pqgd-iters``);
+* ``band``        — hand pixels optimised to lower the best quality in a ``--band``-px ring
+                    around the zeroed region: the best a neighbourhood-term patch could do
+                    on that frame (no knowledge of which object is which);
+* ``oracle-suppress`` — lower the best quality everywhere except on the other object
+                    (knows the object masks: an upper bound for any suppressing patch);
+* ``oracle-promote``  — the same and raise the other object's best quality.
+
+    OMP_NUM_THREADS=1 python scripts/probe_ceiling.py --pairs 10 --trials 5 --margin 8 --out runs/ceiling
+
+Prints the outcome table (and median best quality on the approached and the
+other object per condition) and writes ``trials.jsonl`` and ``table.md`` to
+``--out``. Several minutes per 10 trials on one CPU thread (the white-box
+conditions run ``--steps`` forward+backward passes each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+from qfaap.aqp import ring_masks
+from qfaap.diagnostics import hand_pixel_attack
+from qfaap.fileio import atomic_write_text
+from qfaap.policy import dilate_mask, region_max
+from qfaap.quickstart import DEFAULT_CHECKPOINT, DEFAULT_PATCH
+from qfaap.sim.scene import Scene
+from qfaap.trials.protocols import TrialContext, TrialSettings, make_tasks
+
+CONDITIONS = ("original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote")
+LABELS = ("other", "approached", "table", "hand", "none")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
+    ap.add_argument("--patch", default=str(DEFAULT_PATCH), help="the AQP (only the qfaap condition reads it)")
+    ap.add_argument("--pairs", type=int, default=10)
+    ap.add_argument("--trials", type=int, default=5)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--margin", type=int, default=8, help="safety margin (px) of the zeroed region")
+    ap.add_argument("--band", type=int, default=24, help="ring width (px) of the 'band' condition")
+    ap.add_argument("--steps", type=int, default=40, help="Adam steps of each white-box condition")
+    ap.add_argument("--pqgd-iters", type=int, default=5)
+    ap.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=CONDITIONS)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    with_patch = "qfaap" in args.conditions
+    settings = TrialSettings(checkpoint=args.checkpoint, patch=args.patch if with_patch else None,
+                             methods=["original-sz", "qfaap"] if with_patch else ["original-sz"],
+                             policy={"pqgd_iters": args.pqgd_iters, "safety_margin_px": args.margin})
+    ctx = TrialContext(settings)
+    policy, model = ctx.policy, ctx.policy.model
+    records = []
+    for task in make_tasks("nd-acc", args.pairs, args.trials, args.seed):
+        with Scene(ctx.size, with_robot=False) as sc:
+            obs = ctx.observe(sc, task)
+        f, seg = obs.frame, obs.frame.seg
+        other = np.isin(seg, [b for b in obs.bodies if b != obs.approached])
+        app = seg == obs.approached
+        x = torch.from_numpy(f.rgb).float().permute(2, 0, 1).unsqueeze(0).div(255).to(policy.device)
+        hand = torch.from_numpy(obs.mask).to(policy.device).view(1, 1, *obs.mask.shape)
+        zero = dilate_mask(hand, args.margin)
+        outside = ~zero
+        other_t = torch.from_numpy(other).to(policy.device).view_as(hand)
+        regions = {"band": (ring_masks(zero, args.band), None),
+                   "oracle-suppress": (outside & ~other_t, None),
+                   "oracle-promote": (outside & ~other_t, outside & other_t)}
+        rec = {"key": task.key, "approached": obs.bodies[obs.approached],
+               "contact_distance": obs.hand.contact_distance, "conditions": {}}
+        for cond in args.conditions:
+            if cond in ("original-sz", "qfaap"):
+                o = policy.run(f.rgb, f.depth, obs.mask, methods=[cond])[cond]
+            else:
+                suppress, promote = regions[cond]
+                xa = hand_pixel_attack(model, x, hand, suppress, promote, steps=args.steps,
+                                       generator=torch.Generator().manual_seed(task.seed * 7919 + task.order))
+                o = policy.run(xa, f.depth, obs.mask, methods=["original-sz"])["original-sz"]
+            lab = TrialContext._label(o, seg, obs.hand.body, obs.approached, obs.bodies, [], "nd-acc")["label"]
+            rec["conditions"][cond] = {"label": lab, "q_approached": region_max(o.quality_raw, app),
+                                       "q_other": region_max(o.quality_raw, other) if other.any() else math.nan}
+        records.append(rec)
+        print(task.key, "  ".join(f"{c}:{r['label']}" for c, r in rec["conditions"].items()), flush=True)
+    atomic_write_text(out / "trials.jsonl", "".join(json.dumps(r) + "\n" for r in records))
+    table = summarise(records, args)
+    atomic_write_text(out / "table.md", table)
+    print(table)
+    return 0
+
+
+def summarise(records: list[dict], args) -> str:
+    n = len(records)
+    lines = [f"ND-ACC ceilings, {n} trials (seed {args.seed}), safety margin {args.margin} px, "
+             f"band {args.band} px, {args.steps} steps", "",
+             "| Condition | " + " | ".join(LABELS) + " | median Q approached | median Q other |",
+             "|---" * (len(LABELS) + 3) + "|"]
+    for cond in args.conditions:
+        rs = [r["conditions"][cond] for r in records]
+        counts = [sum(r["label"] == lab for r in rs) for lab in LABELS]
+        qa = statistics.median(r["q_approached"] for r in rs)
+        qo = statistics.median(r["q_other"] for r in rs if math.isfinite(r["q_other"]))
+        lines.append(f"| {cond} | " + " | ".join(f"{c} ({100 * c / n:.0f}%)" for c in counts)
+                     + f" | {qa:.3f} | {qo:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
