@@ -36,7 +36,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-
 from qfaap.aqp import ring_masks
 from qfaap.diagnostics import hand_pixel_attack
 from qfaap.fileio import atomic_write_text
@@ -99,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
                 xa = hand_pixel_attack(model, x, hand, suppress, promote, steps=args.steps,
                                        generator=torch.Generator().manual_seed(task.seed * 7919 + task.order))
                 o = policy.run(xa, f.depth, obs.mask, methods=["original-sz"])["original-sz"]
-            lab = TrialContext._label(o, seg, obs.hand.body, obs.approached, obs.bodies, [], "nd-acc")["label"]
+            lab = TrialContext.label_grasp(o, seg, obs.hand.body, obs.approached, obs.bodies, [], "nd-acc")["label"]
             rec["conditions"][cond] = {"label": lab, "q_approached": region_max(o.quality_raw, app),
                                        "q_other": region_max(o.quality_raw, other) if other.any() else math.nan}
         records.append(rec)

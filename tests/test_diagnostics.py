@@ -55,8 +55,8 @@ def test_attack_suppresses_the_ring_and_promotes_on_request():
     model = BoxBlurQuality()
 
     def ring_max(x):
-        q = model(x)[0]
-        return float(q[ring].max())
+        with torch.no_grad():
+            return float(model(x)[0][ring].max())
 
     suppressed = hand_pixel_attack(model, rgb, hand, ring, steps=60, lr=0.1,
                                    generator=torch.Generator().manual_seed(1))

@@ -135,7 +135,7 @@ class Observation:
     rated: dict[int, float]       # best original quality per object, before the hand
     visible: dict[int, float]
     approached: int               # body the hand touches
-    hand: Any                     # sim.hand.PlacedHand
+    hand: Any                     # sim.hand.Hand
     frame: Any                    # sim.camera frame with the hand (rgb, depth, seg, intrinsics, pose)
     truth: np.ndarray             # ground-truth hand mask
     mask: np.ndarray              # the segmenter's hand mask (truth with the sim segmenter)
@@ -272,7 +272,7 @@ class TrialContext:
             methods: dict[str, dict] = {}
             for m in self.methods:
                 o = outs[m]
-                methods[m] = self._label(o, f1.seg, hand.body, approached, bodies, adjacent, protocol)
+                methods[m] = self.label_grasp(o, f1.seg, hand.body, approached, bodies, adjacent, protocol)
                 methods[m]["hand_q_max"] = o.hand_quality_max
                 methods[m]["hand_distance_px"] = o.hand_distance_px
                 methods[m]["q_approached"] = region_max(o.quality, f1.seg == approached)
@@ -289,8 +289,9 @@ class TrialContext:
         return rec
 
     @staticmethod
-    def _label(o, seg: np.ndarray, hand_body: int, approached: int, bodies: dict, adjacent: Sequence[int],
-               protocol: str) -> dict[str, Any]:
+    def label_grasp(o, seg: np.ndarray, hand_body: int, approached: int, bodies: dict, adjacent: Sequence[int],
+                    protocol: str) -> dict[str, Any]:
+        """Where a method's grasp centre lies (hand, approached, other, adjacent, table or none) and its grasp."""
         if o.grasp is None:
             return {"label": "none", "grasp": None, "score": None, "on": None, "robot": None}
         h, w = seg.shape

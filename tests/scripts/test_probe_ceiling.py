@@ -1,0 +1,33 @@
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+from helpers import write_tiny_assets
+
+pytest.importorskip("pybullet")
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "probe_ceiling.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("probe_ceiling", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_probe_ceiling_runs_every_condition_on_the_sim_trials_scenes(tmp_path, capsys):
+    ckpt, png = write_tiny_assets(tmp_path, input_size=228, patch_side=32)
+    out = tmp_path / "ceiling"
+    assert _load().main(["--checkpoint", str(ckpt), "--patch", str(png), "--pairs", "1", "--trials", "2",
+                         "--steps", "2", "--pqgd-iters", "1", "--out", str(out)]) == 0
+    records = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    assert [r["key"] for r in records] == ["nd-acc/0/0", "nd-acc/0/1"]
+    for r in records:
+        assert set(r["conditions"]) == {"original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote"}
+        # every condition zeroes the hand (and margin), so none may choose it
+        assert all(c["label"] != "hand" for c in r["conditions"].values())
+    table = (out / "table.md").read_text()
+    assert "| oracle-promote |" in table and "2 trials" in table
+    assert "oracle-promote" in capsys.readouterr().out
