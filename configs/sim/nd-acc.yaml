@@ -5,6 +5,7 @@ methods: [original, original-sz, qfaap, noise-sz]
 pairs: 10
 trials: 10
 pqgd_iters: 5
+safety_margin_px: 0   # the paper's Eq. 14; 8 removes the rim of grasps next to the hand (docs/sim-trials.md, "Results")
 seed: 0
 workers: 2
 save_frames: 10
