@@ -7,3 +7,4 @@ ring_weight: 1.0
 ring_px: 14          # ~8 px at 128 px, scaled to 224 px
 variant: paper
 quality_norm: minmax
+best_metric: ring_max_q   # keep the epoch that leaves the band darkest, not the most attractive one

@@ -25,7 +25,9 @@ from typing import Literal, Optional
 
 from ..config import add_config_args, config_from_args, config_to_yaml, load_config
 
-BEST_METRICS = ("q_acc", "q_acc_raw", "q_acc_pqgd", "q_acc_pqgd_raw")
+BEST_METRICS = ("q_acc", "q_acc_raw", "q_acc_pqgd", "q_acc_pqgd_raw", "ring_max_q")
+#: metrics where a smaller value is better (the patch should leave its surroundings dull)
+LOWER_IS_BETTER = ("ring_max_q",)
 
 
 def _h(text: str) -> dict:
@@ -64,8 +66,10 @@ class AQPConfig:
     val_limit: Optional[int] = field(default=None, metadata=_h("score only the first N held-out images"))
     val_batch_size: int = field(default=8, metadata=_h("batch size of the validation pass"))
     val_seed: int = field(default=0, metadata=_h("seed of the fixed validation placements"))
-    best_metric: Literal["q_acc", "q_acc_raw", "q_acc_pqgd", "q_acc_pqgd_raw"] = field(
-        default="q_acc", metadata=_h("validation metric that picks aqp_best"))
+    best_metric: Literal["q_acc", "q_acc_raw", "q_acc_pqgd", "q_acc_pqgd_raw", "ring_max_q"] = field(
+        default="q_acc", metadata=_h("validation metric that picks aqp_best; ring_max_q (lowest wins) is the "
+                                     "mean best raw quality in the ring_px band around the patch, what a "
+                                     "neighbourhood-term patch should lower"))
     split_mode: Optional[Literal["image", "object", "official"]] = field(
         default=None, metadata=_h("train/test split (default: the checkpoint's, else image)"))
     split_ratio: Optional[float] = field(
@@ -161,6 +165,7 @@ def optimize(cfg: AQPConfig) -> int:
         opt = torch.optim.Adam([patch], lr=cfg.lr, amsgrad=True)
         sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=list(cfg.lr_milestones), gamma=cfg.lr_gamma)
         start_epoch, best, best_epoch = 0, -math.inf, -1
+        lower_better = cfg.best_metric in LOWER_IS_BETTER
         if cfg.resume:
             if not state_path.is_file():
                 raise ConfigError(f"--resume: no state.pt in {run_dir} (nothing to continue)")
@@ -172,6 +177,9 @@ def optimize(cfg: AQPConfig) -> int:
                 patch.copy_(state["patch"].to(device))
             opt.load_state_dict(state["optimizer"])
             sched.load_state_dict(state["scheduler"])
+            if state.get("best_metric", "q_acc") != cfg.best_metric:
+                raise ConfigError(f"--resume: {state_path} picked aqp_best by {state.get('best_metric', 'q_acc')}, "
+                                  f"this config by {cfg.best_metric}; resume with the same best_metric")
             start_epoch, best, best_epoch = int(state["epoch"]), float(state["best"]), int(state["best_epoch"])
             if ctx.is_main:
                 log.truncate(start_epoch)
@@ -250,7 +258,7 @@ def optimize(cfg: AQPConfig) -> int:
                     methods.append(common.Method("aqp_pqgd", patch.detach(), cfg.pqgd_iters))
                 res, _ = common.score_methods(model, val_loader, val_table, methods, device=device,
                                               channels_last=cfg.channels_last, pqgd_kw=pqgd_kw,
-                                              dist_ctx=ctx)
+                                              ring_px=cfg.ring_px, dist_ctx=ctx)
                 means = (sums / n_steps.clamp(min=1)).tolist()
                 row = {
                     "epoch": epoch + 1, "lr": lr_now, "steps": int(n_steps.item()),
@@ -259,10 +267,12 @@ def optimize(cfg: AQPConfig) -> int:
                     "q_acc": res["aqp"]["q_acc"], "q_acc_raw": res["aqp"]["q_acc_raw"],
                     "q_acc_pqgd": res.get("aqp_pqgd", {}).get("q_acc", float("nan")),
                     "q_acc_pqgd_raw": res.get("aqp_pqgd", {}).get("q_acc_raw", float("nan")),
+                    "ring_max_q": res["aqp"]["ring_max_q"],
                     "val_images": n_val, "train_seconds": round(train_s, 3),
                     "epoch_seconds": round(time.perf_counter() - t_epoch, 3),
                 }
-                score = row[cfg.best_metric]
+                # ``best`` holds the signed score, so "higher is better" serves every metric
+                score = -row[cfg.best_metric] if lower_better else row[cfg.best_metric]
                 improved = not math.isnan(score) and score > best
                 if improved:
                     best, best_epoch = score, epoch + 1
@@ -279,7 +289,8 @@ def optimize(cfg: AQPConfig) -> int:
                     # the state is written last: a kill before it replays this epoch on resume
                     atomic_torch_save({"patch": p.cpu(), "optimizer": opt.state_dict(),
                                        "scheduler": sched.state_dict(), "epoch": epoch + 1,
-                                       "best": best, "best_epoch": best_epoch}, state_path)
+                                       "best": best, "best_epoch": best_epoch, "best_metric": cfg.best_metric},
+                                      state_path)
                     _plot_epochs(run_dir, log.rows)
                     pq = (f"Q-ACC&PQGD {100 * row['q_acc_pqgd']:.1f}%  " if cfg.pqgd_iters else "")
                     pq_raw = f" / {100 * row['q_acc_pqgd_raw']:.1f}%" if cfg.pqgd_iters else ""
@@ -288,7 +299,8 @@ def optimize(cfg: AQPConfig) -> int:
                           f"raw {100 * row['q_acc_raw']:.1f}%{pq_raw}  "
                           f"({row['epoch_seconds']:.1f} s)", flush=True)
         if ctx.is_main:
-            print(f"best {cfg.best_metric} {100 * best:.1f}% at epoch {best_epoch}: {run_dir / 'aqp_best.png'}")
+            shown = f"{-best:.3f}" if lower_better else f"{100 * best:.1f}%"
+            print(f"best {cfg.best_metric} {shown} at epoch {best_epoch}: {run_dir / 'aqp_best.png'}")
     finally:
         cleanup_distributed()
     return 0

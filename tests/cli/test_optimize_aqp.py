@@ -88,6 +88,25 @@ def test_hand_placement_ring_and_reference_variant(fixture_run):
     assert np.isfinite(float(row["loss"]))
 
 
+def test_best_by_ring_max_q_keeps_the_dullest_surroundings(fixture_run, capsys):
+    base, root, ckpt = fixture_run
+    out = base / "ring_best"
+    assert main(_args(root, ckpt, out, "--epochs", "3", "--placement", "hand", "--ring-weight", "3",
+                      "--ring-px", "4", "--best-metric", "ring_max_q")) == 0
+    rows = _rows(out / "metrics.csv")
+    ring = [float(r["ring_max_q"]) for r in rows]
+    assert all(np.isfinite(ring))
+    best = torch.load(out / "aqp_best.pt", weights_only=True)
+    # the lowest ring quality wins (not the highest, as for the Q-ACC metrics)
+    assert best["epoch"] == 1 + int(np.argmin(ring)) == int(rows[-1]["best_epoch"])
+    assert best["metrics"]["ring_max_q"] == pytest.approx(min(ring))
+    assert f"best ring_max_q {min(ring):.3f}" in capsys.readouterr().out
+    # resuming under another selection metric would compare unlike scores: refused
+    assert main(_args(root, ckpt, out, "--epochs", "4", "--placement", "hand", "--ring-weight", "3",
+                      "--ring-px", "4", "--resume")) == 2
+    assert "best_metric" in capsys.readouterr().err
+
+
 def test_bad_inputs_exit_2(fixture_run, tmp_path, capsys):
     base, root, ckpt = fixture_run
     assert main(["optimize-aqp", "--checkpoint", str(ckpt), "--root", str(root), "--resume"]) == 2
