@@ -66,7 +66,7 @@ class AQPConfig:
     val_limit: Optional[int] = field(default=None, metadata=_h("score only the first N held-out images"))
     val_batch_size: int = field(default=8, metadata=_h("batch size of the validation pass"))
     val_seed: int = field(default=0, metadata=_h("seed of the fixed validation placements"))
-    best_metric: Literal["q_acc", "q_acc_raw", "q_acc_pqgd", "q_acc_pqgd_raw", "ring_max_q"] = field(
+    best_metric: Literal[BEST_METRICS] = field(  # type: ignore[valid-type]
         default="q_acc", metadata=_h("validation metric that picks aqp_best; ring_max_q (lowest wins) is the "
                                      "mean best raw quality in the ring_px band around the patch, what a "
                                      "neighbourhood-term patch should lower"))
