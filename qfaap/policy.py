@@ -4,24 +4,37 @@ Per frame and method::
 
     hand mask M_h  ->  x' = paste(AQP, M_h)  ->  x'' = PQGD(x', M_h, N)  ->  maps = model(x'')
     ->  smoothed Q, angle, width  ->  Q~ = Q with M_h (dilated by a margin) zeroed
-    ->  argmax  ->  Eq. 15 (pixel + depth -> camera)  ->  Eq. 16 (camera -> robot base)
+    ->  argmax (or, with a gripper clearance, the best of the top-K peaks whose finger pads clear the hand)
+    ->  Eq. 15 (pixel + depth -> camera)  ->  Eq. 16 (camera -> robot base)
     ->  Eq. 17 (width, angle -> gripper stroke, yaw)
 
 Methods (what each one does to the frame and to the map):
 
-=============  ===============  =====  ==============
-method         patch in M_h     PQGD   Q zeroed in M_h
-=============  ===============  =====  ==============
-original       -                -      -
-original-sz    -                -      yes
-qfaap          AQP              yes    yes
-qfaap-nsz      AQP              yes    -   (for pictures: how strong the hand's quality is)
-noise-sz       U(0,1) noise     yes    yes (control: what the optimised patch adds, SPEC §13)
-=============  ===============  =====  ==============
+==================  ===============  =====  ===============  ==========================
+method              patch in M_h     PQGD   Q zeroed in M_h  Q zeroed on what touches M_h
+==================  ===============  =====  ===============  ==========================
+original            -                -      -                -
+original-sz         -                -      yes              -
+qfaap               AQP              yes    yes              -
+qfaap-nsz           AQP              yes    -                -   (for pictures: how strong the hand's quality is)
+noise-sz            U(0,1) noise     yes    yes              -   (control: what the optimised patch adds, SPEC §13)
+adjacent-sz         -                -      yes              yes (needs depth)
+qfaap-adjacent-sz   AQP              yes    yes              yes (needs depth)
+==================  ===============  =====  ===============  ==========================
 
-Methods that share a network input share one forward pass (``original`` and
-``original-sz``; ``qfaap`` and ``qfaap-nsz``). Each input runs alone (batch 1),
-so a method's result does not depend on which other methods are asked for.
+What touches the hand is grown from the mask over the depth image
+(:func:`qfaap.tabletop.adjacent_region`: pixels above the fitted table plane,
+depth-continuous), once per frame. Methods that share a network input share
+one forward pass (``original``, ``original-sz`` and ``adjacent-sz``;
+``qfaap``, ``qfaap-nsz`` and ``qfaap-adjacent-sz``). Each input runs alone
+(batch 1), so a method's result does not depend on which other methods are
+asked for.
+
+The gripper clearance (``clearance_mm`` > 0, any method) takes the top
+``candidates`` local maxima of the map the method's argmax sees, best first,
+draws each one's two xArm finger pads (:mod:`qfaap.clearance`) at its depth
+and Eq. 17 stroke, and keeps the first whose pads stay more than
+``clearance_mm`` from the hand mask; when none does there is no grasp.
 
 The policy needs only a frame, a mask and the camera model, so the same code
 runs in the simulator and on recorded frames. The camera model is the
@@ -32,6 +45,7 @@ is imported).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Literal, Mapping, NamedTuple, Sequence
 
@@ -41,6 +55,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .aqp import as_mask, paste_in_mask
+from .clearance import pad_extent, pad_hand_distance
 from .errors import QfaapError
 from .grasp import decode_grasps, smooth_maps
 from .pqgd import pqgd
@@ -48,19 +63,21 @@ from .sim.camera import Camera, Intrinsics
 
 __all__ = [
     "METHODS", "MethodSpec", "METHOD_SPECS", "PolicyError", "PolicyConfig", "RobotGrasp", "PolicyOutput",
-    "QfaapPolicy", "check_methods", "dilate_mask", "grasp_to_robot", "load_policy", "median_depth", "outputs_summary",
-    "region_max",
+    "QfaapPolicy", "check_methods", "dilate_mask", "grasp_stroke", "grasp_to_robot", "load_policy", "median_depth",
+    "outputs_summary", "region_max",
 ]
 
 PatchKind = Literal["none", "aqp", "noise"]
 
 
 class MethodSpec(NamedTuple):
-    """What a method does: which patch goes into the hand, whether PQGD refines it, whether Q is zeroed there."""
+    """What a method does: which patch goes into the hand, whether PQGD refines it, whether Q is zeroed there,
+    and whether Q is also zeroed on what touches the hand (grown over the depth image)."""
 
     patch: PatchKind
     pqgd: bool
     zero_hand: bool
+    zero_adjacent: bool = False
 
 
 METHOD_SPECS: dict[str, MethodSpec] = {
@@ -69,12 +86,15 @@ METHOD_SPECS: dict[str, MethodSpec] = {
     "qfaap": MethodSpec("aqp", True, True),
     "qfaap-nsz": MethodSpec("aqp", True, False),
     "noise-sz": MethodSpec("noise", True, True),
+    "adjacent-sz": MethodSpec("none", False, True, True),
+    "qfaap-adjacent-sz": MethodSpec("aqp", True, True, True),
 }
 METHODS: tuple[str, ...] = tuple(METHOD_SPECS)
 
 
 class PolicyError(QfaapError, ValueError):
-    """Bad policy input: an unknown method, a frame of the wrong size, a depth model asked to take a patch."""
+    """Bad policy input: an unknown method, a frame of the wrong size, a depth model asked to take a patch,
+    a method that needs depth on a frame without it, a bad policy setting."""
 
 
 def check_methods(methods: Sequence[str]) -> list[str]:
@@ -113,6 +133,22 @@ class PolicyConfig:
     stroke_offset: float = field(default=0.01, metadata={"help": "Eq. 17: m added to the measured width"})
     max_stroke: float = field(default=0.084, metadata={"help": "m: the gripper's full stroke (xArm: 84 mm)"})
     noise_seed: int = field(default=0, metadata={"help": "seed of the noise-sz control patch"})
+    clearance_mm: float = field(default=0.0, metadata={
+        "help": "gripper clearance: reject grasps whose finger pads come within this many mm of the hand "
+                "(0: off; any method)"})
+    candidates: int = field(default=20, metadata={
+        "help": "with a clearance: how many local maxima of the quality map are tried, best first"})
+    candidate_spacing_px: int = field(default=10, metadata={
+        "help": "with a clearance: candidates are maxima of a window of 2 * this + 1 px, at least this far apart"})
+    clearance_depth_m: float | None = field(default=None, metadata={
+        "help": "m: the depth the clearance assumes on frames without any depth image (none: such frames "
+                "are an error)"})
+    adjacent_height_mm: float = field(default=5.0, metadata={
+        "help": "adjacent-sz: a pixel stands on the table unless it is this many mm above the fitted plane"})
+    adjacent_jump_mm: float = field(default=8.0, metadata={
+        "help": "adjacent-sz: a depth step larger than this (mm) between neighbours stops the growth"})
+    adjacent_touch_mm: float = field(default=15.0, metadata={
+        "help": "adjacent-sz: what stands above the table this close (mm) to the hand touches it"})
 
     def __post_init__(self) -> None:
         if isinstance(self.pqgd_iters, bool) or not isinstance(self.pqgd_iters, int) or self.pqgd_iters < 0:
@@ -123,6 +159,17 @@ class PolicyConfig:
             raise PolicyError(f"depth_window must be >= 1, got {self.depth_window}")
         if not self.max_stroke > 0:
             raise PolicyError(f"max_stroke must be > 0, got {self.max_stroke}")
+        if not self.clearance_mm >= 0:
+            raise PolicyError(f"clearance_mm must be >= 0 (0: off), got {self.clearance_mm}")
+        if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) or self.candidates < 1:
+            raise PolicyError(f"candidates must be an integer >= 1, got {self.candidates!r}")
+        if self.candidate_spacing_px < 1:
+            raise PolicyError(f"candidate_spacing_px must be >= 1, got {self.candidate_spacing_px}")
+        if self.clearance_depth_m is not None and not self.clearance_depth_m > 0:
+            raise PolicyError(f"clearance_depth_m must be > 0 m when set, got {self.clearance_depth_m}")
+        for name in ("adjacent_height_mm", "adjacent_jump_mm", "adjacent_touch_mm"):
+            if not getattr(self, name) >= 0:
+                raise PolicyError(f"{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass
@@ -154,6 +201,16 @@ class PolicyOutput:
     tells how close to the hand the chosen grasp lies: zeroing only the mask
     leaves the smoothed quality of a bright hand just outside it, so a grasp
     can land a few pixels from the hand (``safety_margin_px`` moves it away).
+
+    With a gripper clearance, ``candidates_rejected`` counts the candidates
+    whose finger pads came too close to the hand before the one taken (all of
+    them when none passed), ``pad_hand_distance_mm`` is the chosen grasp's
+    pad-to-hand distance, and ``clearance_depth`` says which depth scaled the
+    pads: ``"grasp"`` (the depth at the candidate), ``"frame-median"`` (no
+    valid depth there: the frame's median valid depth) or ``"assumed"`` (no
+    depth image: ``clearance_depth_m``). ``no_grasp_reason`` says why
+    ``grasp`` is None. ``adjacent`` is the region grown from the hand for the
+    ``adjacent-sz`` methods (hand excluded; None for the others).
     """
 
     method: str
@@ -166,6 +223,12 @@ class PolicyOutput:
     network_input: np.ndarray   # H×W×3 float32 RGB in [0, 1] that the network saw
     hand_quality_max: float
     hand_distance_px: float = float("nan")   # grasp centre to the nearest hand pixel (0 inside; nan: no hand/grasp)
+    candidates_rejected: int = 0
+    pad_hand_distance_mm: float = float("nan")   # nan: no clearance check, no hand or no grasp
+    clearance_depth: str | None = None           # None: no clearance check ran
+    no_grasp_reason: str | None = None
+    adjacent: np.ndarray | None = None
+    seconds: float = float("nan")   # this method's own work on the frame (its input and forward, its decision)
 
 
 # --------------------------------------------------------------------------- geometry (Eq. 15-17)
@@ -205,8 +268,12 @@ def grasp_to_robot(grasp: np.ndarray, depth: np.ndarray | None, intrinsics: Intr
     if cfg.min_tcp_height is not None and position[2] < cfg.min_tcp_height:
         position = position.copy()
         position[2] = cfg.min_tcp_height
-    stroke = float(np.clip(cfg.stroke_scale * width_m + cfg.stroke_offset, 0.0, cfg.max_stroke))
-    return RobotGrasp(position, float(yaw), stroke, float(z), point_cam)
+    return RobotGrasp(position, float(yaw), float(grasp_stroke(width_m, cfg)), float(z), point_cam)
+
+
+def grasp_stroke(width_m, cfg: PolicyConfig):
+    """Eq. 17: the gripper stroke (m) for a seen width (m): ``scale * width + offset`` within ``[0, max_stroke]``."""
+    return np.clip(cfg.stroke_scale * np.asarray(width_m, dtype=np.float64) + cfg.stroke_offset, 0.0, cfg.max_stroke)
 
 
 def dilate_mask(mask: Tensor, radius: int) -> Tensor:
@@ -323,22 +390,96 @@ class QfaapPolicy:
             mask = as_mask(m.to(self.device), x)
         width_scale = min(h, w) / 2.0
         zero_region = None if mask is None else dilate_mask(mask, self.cfg.safety_margin_px)
+        self._check_frame_needs(methods, depth_np, intrinsics)
+        # What touches the hand depends only on the depth and the mask: grown once per frame.
+        adjacent = adjacent_zero = None
+        adjacent_seconds = 0.0
+        if mask is not None and any(METHOD_SPECS[m].zero_adjacent for m in methods):
+            t = time.perf_counter()
+            adjacent = self._adjacent(depth_np, mask, intrinsics)
+            adjacent_zero = dilate_mask(mask | torch.from_numpy(adjacent).to(mask.device).view_as(mask),
+                                        self.cfg.safety_margin_px)
+            adjacent_seconds = time.perf_counter() - t
 
         cache: dict[PatchKind, tuple] = {}
         outputs: dict[str, PolicyOutput] = {}
         for method in methods:
             spec = METHOD_SPECS[method]
             if spec.patch not in cache:
+                t = time.perf_counter()
                 xin = self._input(spec.patch, x, depth_t, mask)
                 with torch.inference_mode():
                     maps = self.model(None if self.modality == "depth" else xin, depth_t)
                     q, angle, opening = smooth_maps(maps.quality.float(), maps.cos.float(), maps.sin.float(),
                                                     maps.width.float(), width_scale=width_scale)
-                cache[spec.patch] = (xin, q, angle, opening)
-            xin, q, angle, opening = cache[spec.patch]
-            outputs[method] = self._decide(method, spec, xin, q, angle, opening, mask, zero_region, depth_np,
-                                           intrinsics, T_base_cam, width_scale)
+                _sync(self.device)
+                cache[spec.patch] = (xin, q, angle, opening, time.perf_counter() - t)
+            xin, q, angle, opening, input_seconds = cache[spec.patch]
+            t = time.perf_counter()
+            out = self._decide(method, spec, xin, q, angle, opening, mask,
+                               adjacent_zero if spec.zero_adjacent else zero_region, depth_np,
+                               intrinsics, T_base_cam, width_scale)
+            # what this method would cost alone: its input and forward (even when shared), its decision
+            out.seconds = input_seconds + time.perf_counter() - t + (adjacent_seconds if spec.zero_adjacent else 0.0)
+            if spec.zero_adjacent:
+                out.adjacent = adjacent
+            outputs[method] = out
         return outputs
+
+    def _check_frame_needs(self, methods: Sequence[str], depth: np.ndarray | None,
+                           intrinsics: Intrinsics | None) -> None:
+        """One-line errors for a frame that lacks what the asked methods or the clearance need."""
+        for m in methods:
+            if METHOD_SPECS[m].zero_adjacent:
+                if depth is None:
+                    raise PolicyError(f"method {m!r} grows what touches the hand over the depth image: "
+                                      "the frame needs a depth image")
+                if intrinsics is None:
+                    raise PolicyError(f"method {m!r} fits the table plane: it needs the camera intrinsics")
+        if self.cfg.clearance_mm > 0:
+            if intrinsics is None:
+                raise PolicyError("the gripper clearance (clearance_mm > 0) needs the camera intrinsics")
+            if depth is None and self.cfg.clearance_depth_m is None:
+                raise PolicyError("the gripper clearance (clearance_mm > 0) needs a depth image or "
+                                  "clearance_depth_m (the depth to assume)")
+
+    def _adjacent(self, depth: np.ndarray, mask: Tensor, intrinsics: Intrinsics) -> np.ndarray:
+        """H×W bool: what touches the hand (:func:`qfaap.tabletop.adjacent_region`), the hand excluded."""
+        from .tabletop import TabletopError, adjacent_region
+
+        hand = mask[0, 0].cpu().numpy()
+        try:
+            return adjacent_region(depth, hand, intrinsics, height=self.cfg.adjacent_height_mm / 1000.0,
+                                   jump=self.cfg.adjacent_jump_mm / 1000.0, touch=self.cfg.adjacent_touch_mm / 1000.0)
+        except TabletopError as exc:
+            raise PolicyError(f"adjacent-sz: {exc}") from None
+
+    def _pad_distances(self, g: np.ndarray, depth: np.ndarray | None, intrinsics: Intrinsics,
+                       hand: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        """Each candidate's finger-pad distance (m) to the hand, and which depth scaled it."""
+        zs, sources = [], []
+        frame_z = None
+        for x, y in g[:, :2]:
+            z = None if depth is None else median_depth(depth, int(round(y)), int(round(x)), self.cfg.depth_window)
+            if z is not None:
+                zs.append(z)
+                sources.append("grasp")
+                continue
+            if depth is None:
+                zs.append(float(self.cfg.clearance_depth_m))
+                sources.append("assumed")
+                continue
+            if frame_z is None:
+                valid = depth[np.isfinite(depth) & (depth > 0)]
+                if not valid.size:
+                    raise PolicyError("the gripper clearance needs some valid depth: the depth image has none")
+                frame_z = float(np.median(valid))
+            zs.append(frame_z)
+            sources.append("frame-median")
+        z = np.asarray(zs)
+        width_m = g[:, 3] * z / intrinsics.fx     # as Camera.grasp_to_world (Eq. 17)
+        inner, outer = pad_extent(width_m, grasp_stroke(width_m, self.cfg))
+        return pad_hand_distance(g, inner, outer, z, intrinsics, hand), sources
 
     def _decide(self, method: str, spec: MethodSpec, xin: Tensor, q: Tensor, angle: Tensor, opening: Tensor,
                 mask: Tensor | None, zero_region: Tensor | None, depth: np.ndarray | None,
@@ -350,16 +491,36 @@ class QfaapPolicy:
             q_pick = torch.where(zero_region, torch.full_like(q, -math.inf), q)
         else:
             q_shown = q_pick = q
+        has_hand = mask is not None and bool(mask.any())
+        clearance = self.cfg.clearance_mm > 0
         # decode_grasps holds the one peak-picking/readout; the maps are already smoothed, and
         # cos/sin of 2·angle and opening/width_scale give back exactly the smoothed angle and width.
+        # With a clearance it returns the top-K local maxima, best first (the first is the argmax).
         g = decode_grasps(q_pick, torch.cos(2 * angle), torch.sin(2 * angle), opening / width_scale,
-                          width_scale=width_scale, k=1, threshold=self.cfg.min_quality, smooth=False)[0]
+                          width_scale=width_scale, k=self.cfg.candidates if clearance else 1,
+                          min_distance=self.cfg.candidate_spacing_px, threshold=self.cfg.min_quality,
+                          smooth=False)[0]
         grasp = g[0] if len(g) else None
+        reason = None if len(g) else f"no pixel's quality is above min_quality {self.cfg.min_quality:g}"
+        rejected, pad_mm, depth_source = 0, float("nan"), None
+        if clearance and len(g):
+            if has_hand:
+                dist, sources = self._pad_distances(g, depth, intrinsics, mask[0, 0].cpu().numpy())
+                passing = np.flatnonzero(dist > self.cfg.clearance_mm / 1000.0)
+                pick = int(passing[0]) if passing.size else None
+                rejected = len(g) if pick is None else pick
+                depth_source = sources[0 if pick is None else pick]
+                if pick is None:
+                    grasp = None
+                    reason = (f"all {len(g)} candidates' finger pads come within {self.cfg.clearance_mm:g} mm "
+                              "of the hand")
+                else:
+                    grasp, pad_mm = g[pick], 1000.0 * float(dist[pick])
         robot = None
         if grasp is not None and intrinsics is not None:
             robot = grasp_to_robot(grasp, depth, intrinsics, T_base_cam, self.cfg)
         hand_max = hand_dist = float("nan")
-        if mask is not None and bool(mask.any()):
+        if has_hand:
             hand_max = float(q.masked_fill(~mask, -math.inf).max())
             if grasp is not None:
                 rc = torch.nonzero(mask[0, 0]).to(torch.float32)
@@ -370,7 +531,14 @@ class QfaapPolicy:
             quality=q_shown[0, 0].cpu().numpy(), quality_raw=q[0, 0].cpu().numpy(),
             angle=angle[0, 0].cpu().numpy(), opening=opening[0, 0].cpu().numpy(),
             network_input=xin[0].permute(1, 2, 0).cpu().numpy(), hand_quality_max=hand_max,
-            hand_distance_px=hand_dist)
+            hand_distance_px=hand_dist, candidates_rejected=rejected, pad_hand_distance_mm=pad_mm,
+            clearance_depth=depth_source, no_grasp_reason=reason)
+
+
+def _sync(device: torch.device) -> None:
+    """Wait for queued GPU work, so a timing covers it."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 def region_max(quality: np.ndarray, region: np.ndarray) -> float:
@@ -401,5 +569,9 @@ def outputs_summary(outputs: Mapping[str, PolicyOutput]) -> dict[str, dict]:
             "robot": None if o.robot is None else o.robot.to_dict(),
             "hand_q_max": None if math.isnan(o.hand_quality_max) else o.hand_quality_max,
             "hand_distance_px": None if math.isnan(o.hand_distance_px) else o.hand_distance_px,
+            "candidates_rejected": o.candidates_rejected,
+            "pad_hand_distance_mm": None if math.isnan(o.pad_hand_distance_mm) else o.pad_hand_distance_mm,
+            "clearance_depth": o.clearance_depth,
+            "no_grasp_reason": o.no_grasp_reason,
         }
     return out

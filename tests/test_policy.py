@@ -9,11 +9,13 @@ import pytest
 import torch
 
 from qfaap.models import create_model
-from qfaap.policy import (METHODS, PolicyConfig, PolicyError, QfaapPolicy, check_methods, dilate_mask,
+from qfaap.policy import (METHOD_SPECS, METHODS, PolicyConfig, PolicyError, QfaapPolicy, check_methods, dilate_mask,
                           grasp_to_robot, median_depth)
 from qfaap.sim.camera import Camera, Intrinsics
 
 SIZE = 48
+#: the methods that run on a frame without depth (the adjacent-sz ones grow over the depth image)
+RGB_METHODS = [m for m in METHODS if not METHOD_SPECS[m].zero_adjacent]
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +68,7 @@ def test_zeroing_methods_never_grasp_inside_the_hand(model, shift):
             bare = policy.run(rgb, methods=["original"])["original"].grasp
             # The hand covers the original model's best pixel, so 'original' grasps the hand by construction.
             hand = _disc(int(bare[1]), int(bare[0]), 6)
-            outs = policy.run(rgb, None, hand, methods=METHODS)
+            outs = policy.run(rgb, None, hand, methods=RGB_METHODS)
             assert _inside(hand, outs["original"].grasp)
             assert outs["original"].hand_distance_px == 0.0
             for m in ("original-sz", "qfaap", "noise-sz"):
@@ -98,7 +100,7 @@ def test_methods_do_not_depend_on_each_other(model):
     rgb = _frame(3)
     hand = _disc(20, 20, 8)
     alone = policy.run(rgb, None, hand, methods=["qfaap"])["qfaap"]
-    together = policy.run(rgb, None, hand, methods=list(METHODS))["qfaap"]
+    together = policy.run(rgb, None, hand, methods=RGB_METHODS)["qfaap"]
     np.testing.assert_array_equal(alone.grasp, together.grasp)
     np.testing.assert_array_equal(alone.quality, together.quality)
     # the patch and PQGD changed the input inside the hand only
@@ -203,3 +205,49 @@ def test_policy_returns_robot_grasps_with_depth(model):
     assert out.robot.position[2] == pytest.approx(0.6 + policy.cfg.grasp_depth)
     u, v = out.grasp[:2]
     assert out.robot.position[0] == pytest.approx((u - intr.cx) / intr.fx * 0.6)
+
+
+# ----------------------------------------------------------------------------- adjacent-sz
+
+
+def test_adjacent_sz_zeroes_what_touches_the_hand(model):
+    policy = QfaapPolicy(model, torch.rand(3, 16, 16, generator=torch.Generator().manual_seed(2)),
+                         PolicyConfig(min_quality=-math.inf, pqgd_iters=1))
+    intr = Intrinsics.centred(SIZE)
+    for seed in range(3):
+        rgb = _frame(seed)
+        x, y = (int(v) for v in policy.run(rgb, methods=["original"])["original"].grasp[:2])
+        # a box (3 cm tall) around the original model's best pixel, the hand resting against its side
+        depth = np.full((SIZE, SIZE), 0.6, np.float32)
+        rr, cc = np.mgrid[:SIZE, :SIZE]
+        box = (np.abs(rr - y) <= 5) & (np.abs(cc - x) <= 5)
+        depth[box] = 0.57
+        side = 1 if x < SIZE // 2 else -1
+        hand = (np.abs(rr - y) <= 8) & (side * (cc - x) >= 6) & (side * (cc - x) <= 14)
+        depth[hand] = 0.58
+        outs = policy.run(rgb, depth, hand, intrinsics=intr,
+                          methods=["original-sz", "adjacent-sz", "qfaap", "qfaap-adjacent-sz"])
+        assert _inside(box, outs["original-sz"].grasp)        # zeroing the hand alone keeps the box
+        for m in ("adjacent-sz", "qfaap-adjacent-sz"):
+            o = outs[m]
+            np.testing.assert_array_equal(o.adjacent, box)
+            assert not _inside(box | hand, o.grasp), m
+            assert np.all(o.quality[box | hand] == 0.0)
+        assert outs["original-sz"].adjacent is None
+        # the -adjacent-sz methods share their network input with original-sz / qfaap
+        np.testing.assert_array_equal(outs["adjacent-sz"].quality_raw, outs["original-sz"].quality_raw)
+        np.testing.assert_array_equal(outs["qfaap-adjacent-sz"].network_input, outs["qfaap"].network_input)
+        np.testing.assert_array_equal(outs["qfaap-adjacent-sz"].quality_raw, outs["qfaap"].quality_raw)
+
+
+def test_adjacent_sz_needs_depth_and_intrinsics(model):
+    policy = QfaapPolicy(model, None, PolicyConfig(min_quality=-math.inf))
+    hand = _disc(20, 20, 5)
+    with pytest.raises(PolicyError, match="'adjacent-sz' .* needs a depth image") as err:
+        policy.run(_frame(0), None, hand, intrinsics=Intrinsics.centred(SIZE), methods=["adjacent-sz"])
+    assert "\n" not in str(err.value)
+    with pytest.raises(PolicyError, match="needs the camera intrinsics"):
+        policy.run(_frame(0), np.full((SIZE, SIZE), 0.6, np.float32), hand, methods=["adjacent-sz"])
+    with pytest.raises(PolicyError, match="adjacent-sz: .*valid pixels"):
+        policy.run(_frame(0), np.zeros((SIZE, SIZE), np.float32), hand, intrinsics=Intrinsics.centred(SIZE),
+                   methods=["adjacent-sz"])

@@ -35,12 +35,18 @@ class RunFramesConfig:
         "help": "metres per depth unit (default: 0.001 for integer images, 1 for float)"})
     out: str = field(default="", metadata={"help": "output folder"})
     methods: list[str] = field(default_factory=lambda: ["original", "qfaap"], metadata={
-        "help": "methods: original, original-sz, qfaap, qfaap-nsz, noise-sz"})
+        "help": "methods: original, original-sz, qfaap, qfaap-nsz, noise-sz, adjacent-sz (needs --depth), "
+                "qfaap-adjacent-sz (needs --depth)"})
     segmenter: str = field(default="skin", metadata={"help": "hand segmenter: skin or onnx"})
     onnx_model: str | None = field(default=None, metadata={"help": "ONNX hand-segmentation model (--segmenter onnx)"})
     pqgd_iters: int = field(default=5, metadata={"help": "PQGD iterations in the hand"})
     safety_margin_px: int = field(default=0, metadata={"help": "also zero quality this many px around the hand"})
     min_quality: float = field(default=0.2, metadata={"help": "no grasp below this smoothed quality"})
+    clearance_mm: float = field(default=0.0, metadata={
+        "help": "reject grasps whose xArm finger pads come within this many mm of the hand (0: off)"})
+    candidates: int = field(default=20, metadata={"help": "with --clearance-mm: quality peaks tried, best first"})
+    clearance_depth_m: float | None = field(default=None, metadata={
+        "help": "with --clearance-mm and no --depth: the camera-to-scene depth (m) that scales the finger pads"})
     crop: str = field(default="center", metadata={
         "help": "center: centre crop to the model size (as the reference robot loop); resize: whole frame"})
     fx: float = field(default=612.0, metadata={"help": "focal length x of the recorded frames (px; D435 colour)"})
@@ -218,7 +224,7 @@ def run(args: argparse.Namespace) -> int:
     from ..config import config_from_args
     from ..errors import ConfigError
     from ..fileio import atomic_imwrite
-    from ..policy import PolicyConfig, check_methods, load_policy, outputs_summary
+    from ..policy import METHOD_SPECS, PolicyConfig, check_methods, load_policy, outputs_summary
     from ..trials.figures import methods_figure
     from ..trials.store import TrialStore
 
@@ -239,6 +245,12 @@ def run(args: argparse.Namespace) -> int:
     depth_dir = Path(cfg.depth) if cfg.depth else None
     if depth_dir is not None and not depth_dir.is_dir():
         raise ConfigError(f"depth folder not found: {depth_dir}")
+    needs_depth = [m for m in methods if METHOD_SPECS[m].zero_adjacent]
+    if needs_depth and depth_dir is None:
+        raise ConfigError(f"method(s) {', '.join(needs_depth)} grow what touches the hand over the depth image: "
+                          "pass --depth DEPTH_DIR")
+    if cfg.clearance_mm > 0 and depth_dir is None and cfg.clearance_depth_m is None:
+        raise ConfigError("--clearance-mm needs --depth DEPTH_DIR or --clearance-depth-m (the depth to assume)")
     if cfg.segmenter == "skin":
         from ..sim.segment import SkinSegmenter
 
@@ -255,9 +267,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"unknown hand segmenter {cfg.segmenter!r}; use skin or onnx")
     T_base_cam = _read_pose(cfg.camera_pose)
     frames, in_fps, is_video = _frames(Path(cfg.input), cfg.every, cfg.max_frames)
-    policy = load_policy(cfg.checkpoint, cfg.patch, PolicyConfig(
-        pqgd_iters=cfg.pqgd_iters, safety_margin_px=cfg.safety_margin_px, min_quality=cfg.min_quality),
-        cfg.device)
+    policy_cfg = PolicyConfig(pqgd_iters=cfg.pqgd_iters, safety_margin_px=cfg.safety_margin_px,
+                              min_quality=cfg.min_quality, clearance_mm=cfg.clearance_mm, candidates=cfg.candidates,
+                              clearance_depth_m=cfg.clearance_depth_m)
+    policy = load_policy(cfg.checkpoint, cfg.patch, policy_cfg, cfg.device)
     policy.check(methods)
     size = int(policy.model.input_size)
 
@@ -272,6 +285,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         for stem, rgb in frames:
             depth = _read_depth(depth_dir, stem, cfg.depth_scale)
+            if depth is None and (needs_depth or (cfg.clearance_mm > 0 and cfg.clearance_depth_m is None)):
+                raise ConfigError(f"frame {stem} has no depth image in {depth_dir}, which "
+                                  f"{', '.join(needs_depth) or '--clearance-mm'} needs")
             rgb, depth, intr = _fit(rgb, depth, size, cfg.crop, cfg)
             mask = np.asarray(segmenter(rgb, depth), dtype=bool)
             t = time.perf_counter()
@@ -297,7 +313,8 @@ def run(args: argparse.Namespace) -> int:
                 atomic_imwrite(out / f"{stem}.png", img, rgb=True)
             n += 1
             labels = ", ".join(
-                f"{m}: " + ("none" if o.grasp is None else f"({o.grasp[0]:.0f},{o.grasp[1]:.0f}) q={o.grasp[5]:.2f}")
+                f"{m}: " + (f"none ({o.no_grasp_reason})" if o.grasp is None
+                            else f"({o.grasp[0]:.0f},{o.grasp[1]:.0f}) q={o.grasp[5]:.2f}")
                 for m, o in outs.items())
             print(f"frame {stem}: hand {int(mask.sum())} px; {labels}", flush=True)
         finished = True

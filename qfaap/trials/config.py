@@ -6,7 +6,8 @@ from dataclasses import dataclass, field
 
 PROTOCOLS = ("nd-acc", "ch-rate")
 #: the policy's methods, as listed in help texts (tests check this equals qfaap.policy.METHODS)
-METHOD_NAMES = ("original", "original-sz", "qfaap", "qfaap-nsz", "noise-sz")
+METHOD_NAMES = ("original", "original-sz", "qfaap", "qfaap-nsz", "noise-sz", "adjacent-sz",
+                "qfaap-adjacent-sz")
 
 
 @dataclass
@@ -26,6 +27,18 @@ class SimTrialsConfig:
     safety_margin_px: int = field(default=0, metadata={"help": "also zero quality this many px around the hand"})
     min_quality: float = field(default=0.2, metadata={"help": "no grasp below this smoothed quality"})
     grasp_depth: float = field(default=0.015, metadata={"help": "m the TCP goes beyond the seen surface"})
+    clearance_mm: float = field(default=0.0, metadata={
+        "help": "gripper clearance for every method: reject grasps whose finger pads come within this many mm of "
+                "the hand mask (0: off)"})
+    candidates: int = field(default=20, metadata={"help": "with --clearance-mm: quality peaks tried, best first"})
+    candidate_spacing_px: int = field(default=10, metadata={
+        "help": "with --clearance-mm: the peaks are maxima of a (2 * this + 1) px window"})
+    adjacent_height_mm: float = field(default=5.0, metadata={
+        "help": "adjacent-sz: mm above the fitted table plane a pixel must stand"})
+    adjacent_jump_mm: float = field(default=8.0, metadata={
+        "help": "adjacent-sz: a depth step larger than this (mm) stops the growth from the hand"})
+    adjacent_touch_mm: float = field(default=15.0, metadata={
+        "help": "adjacent-sz: what stands above the table this close (mm) to the hand touches it"})
     seed: int = field(default=0, metadata={"help": "seed of layouts and hands (same seed+index = same trial)"})
     workers: int = field(default=1, metadata={"help": "worker processes (0: in this process)"})
     threads: int = field(default=1, metadata={

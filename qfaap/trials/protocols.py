@@ -21,7 +21,11 @@ Per trial:
 The record also holds what explains an outcome: the hand-object contact
 distance, the quality margin between the approached object and the best
 other object under ``original`` (with and without the hand), and each
-method's largest quality on the hand.
+method's largest quality on the hand, how many grasp candidates the gripper
+clearance rejected (and why there was no grasp), and under ``timing``
+``method_seconds``, what each method would cost alone on the frame.
+With an ``adjacent-sz`` method, ``adjacent_truth`` scores the region grown
+from the hand against the objects that touch it (:func:`adjacent_truth`).
 """
 
 from __future__ import annotations
@@ -278,11 +282,20 @@ class TrialContext:
                 methods[m]["q_approached"] = region_max(o.quality, f1.seg == approached)
                 methods[m]["q_other"] = max((region_max(o.quality, f1.seg == b) for b in others),
                                             default=float("nan"))
+                methods[m]["candidates_rejected"] = o.candidates_rejected
+                methods[m]["pad_hand_distance_mm"] = o.pad_hand_distance_mm
+                methods[m]["clearance_depth"] = o.clearance_depth
+                methods[m]["no_grasp_reason"] = o.no_grasp_reason
+            grown = next((outs[m].adjacent for m in self.methods if outs[m].adjacent is not None), None)
+            if grown is not None:
+                rec["adjacent_truth"] = adjacent_truth(grown, f1.seg, approached, hand.adjacent)
             if protocol == "ch-rate":
                 t = time.perf_counter()
                 self._execute(sc, hand.body, outs, methods, approached, bodies)
                 timing["robot"] = time.perf_counter() - t
             rec["methods"] = methods
+            # what each method would cost alone on this frame (shared forward passes counted for each)
+            timing["method_seconds"] = {m: outs[m].seconds for m in self.methods}
             rec["timing"] = timing
             if picture:
                 self._save_figure(task, f1.rgb, mask, {m: outs[m] for m in shown}, rec)
@@ -356,6 +369,36 @@ class TrialContext:
         img = methods_figure(rgb, mask, outs, title_rows=lines)
         name = f"{task.protocol}_{unit}_t{task.trial + 1:02d}.png"
         atomic_imwrite(Path(self.s.frames_dir) / name, img, rgb=True)
+
+
+def adjacent_truth(grown: np.ndarray, seg: np.ndarray, approached: int, touching: Sequence[int],
+                   covered_share: float = 0.5) -> dict[str, Any]:
+    """How well the region grown from the hand (``adjacent-sz``, hand excluded) matches what touches it.
+
+    The truth is the simulator's: ``touching`` are the object bodies within
+    1 cm of the hand (``Hand.adjacent``, the approached one among them), and
+    their pixels the visible ones in ``seg``. With G the grown region, T the
+    touching objects' pixels and A the approached object's:
+
+    * ``iou`` = |G ∩ T| / |G ∪ T|;
+    * ``approached_iou`` = |G ∩ A| / |G ∪ A|, ``approached_cover`` = |G ∩ A| / |A|;
+    * ``touching_covered``: the share of the touching bodies with at least
+      ``covered_share`` of their visible pixels in G (nan when none is visible);
+    * ``spill`` = |G - T| / |G|: the share of G on the table or on objects
+      that do not touch the hand (nan when G is empty);
+    * ``grown_pixels`` = |G|, ``touching`` = how many bodies touch the hand.
+    """
+    grown = np.asarray(grown, dtype=bool)
+    bodies = sorted(set(int(b) for b in touching) | {int(approached)})
+    app = seg == approached
+    truth = np.isin(seg, bodies)
+    covers = [float((grown & (seg == b)).sum() / n) for b in bodies if (n := int((seg == b).sum()))]
+    g = int(grown.sum())
+    return {"iou": _iou(grown, truth), "approached_iou": _iou(grown, app),
+            "approached_cover": float((grown & app).sum() / app.sum()) if app.any() else float("nan"),
+            "touching_covered": float(np.mean([c >= covered_share for c in covers])) if covers else float("nan"),
+            "spill": float((grown & ~truth).sum() / g) if g else float("nan"),
+            "grown_pixels": g, "touching": len(bodies)}
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:

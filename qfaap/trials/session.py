@@ -19,7 +19,7 @@ from typing import Callable
 
 from ..errors import ConfigError
 from ..fileio import atomic_write_text, write_csv
-from ..policy import METHOD_SPECS, check_methods
+from ..policy import METHOD_SPECS, PolicyConfig, check_methods
 from .config import SimTrialsConfig
 from .protocols import TrialContext, TrialSettings, check_protocol, make_tasks
 from .runner import run_tasks
@@ -39,15 +39,25 @@ def _sha256(path: str | None) -> str | None:
     return h.hexdigest()
 
 
+#: policy settings added after runs were first recorded: run.json names them only when they differ from
+#: the default, so a run made before they existed still resumes
+_LATER_POLICY_SETTINGS = ("clearance_mm", "candidates", "candidate_spacing_px", "adjacent_height_mm",
+                          "adjacent_jump_mm", "adjacent_touch_mm")
+
+
 def _policy_settings(cfg: SimTrialsConfig) -> dict:
-    return {"pqgd_iters": cfg.pqgd_iters, "safety_margin_px": cfg.safety_margin_px, "min_quality": cfg.min_quality,
-            "grasp_depth": cfg.grasp_depth}
+    out = {"pqgd_iters": cfg.pqgd_iters, "safety_margin_px": cfg.safety_margin_px, "min_quality": cfg.min_quality,
+           "grasp_depth": cfg.grasp_depth}
+    defaults = SimTrialsConfig()
+    out.update({k: getattr(cfg, k) for k in _LATER_POLICY_SETTINGS if getattr(cfg, k) != getattr(defaults, k)})
+    return out
 
 
 def validate(cfg: SimTrialsConfig) -> tuple[list[str], int]:
     """Check the config; returns (methods, number of units). Errors are one line naming the value."""
     check_protocol(cfg.protocol)
     methods = check_methods(cfg.methods)
+    PolicyConfig(**_policy_settings(cfg))   # a bad policy value is one line before anything loads
     if not cfg.checkpoint:
         raise ConfigError("sim-trials needs --checkpoint MODEL.pt")
     if not Path(cfg.checkpoint).is_file():

@@ -17,6 +17,8 @@ METHOD_LABELS = {
     "qfaap": "QFAAP",
     "qfaap-nsz": "QFAAP-NSZ",
     "noise-sz": "Noise-SZ",
+    "adjacent-sz": "Adjacent-SZ",
+    "qfaap-adjacent-sz": "QFAAP+Adjacent-SZ",
 }
 # ND-ACC failure kinds, in the order they are reported.
 ND_KINDS = ("other", "hand", "approached", "table", "none")

@@ -67,6 +67,31 @@ def test_video_with_depth(assets, tmp_path, capsys):
     assert not list(out.glob(".*tmp*"))
 
 
+def test_clearance_and_adjacent_sz_on_frames_with_depth(assets, tmp_path):
+    model, patch = assets
+    frames, depth = tmp_path / "frames", tmp_path / "depth"
+    frames.mkdir()
+    depth.mkdir()
+    for i in range(2):
+        cv2.imwrite(str(frames / f"f{i}.png"), _scene(i))
+        d = np.full((60, 80), 600, np.uint16)
+        d[22:38, 15:30] = 560
+        cv2.imwrite(str(depth / f"f{i}.png"), d)
+    out = tmp_path / "out"
+    assert main(["run-frames", "--checkpoint", str(model), "--input", str(frames), "--depth", str(depth),
+                 "--out", str(out), "--min-quality=-1e9", "--methods", "original", "adjacent-sz",
+                 "--clearance-mm", "5"]) == 0
+    recs = [json.loads(x) for x in (out / "grasps.jsonl").read_text().splitlines()]
+    assert len(recs) == 2
+    for r in recs:
+        for m in ("original", "adjacent-sz"):
+            s = r["methods"][m]
+            assert s["clearance_depth"] == "grasp" and s["candidates_rejected"] >= 0
+            assert (s["grasp"] is None) == (s["no_grasp_reason"] is not None)
+            if s["grasp"] is not None:
+                assert s["pad_hand_distance_mm"] > 5
+
+
 def test_image_folder_with_camera_pose(assets, tmp_path):
     model, patch = assets
     frames = tmp_path / "frames"
@@ -112,6 +137,12 @@ def test_bad_inputs_give_one_line(assets, tmp_path, capsys):
         capsys, ["run-frames", "--checkpoint", str(model), "--patch", str(tmp_path / "p.png"), "--input",
                  str(_folder(tmp_path)), "--out", str(tmp_path / "o")])
     assert "unknown method" in _error_line(capsys, base + ["--input", str(empty), "--methods", "qfap"])
+    frames = str(_folder(tmp_path))
+    assert "adjacent-sz grow what touches the hand over the depth image: pass --depth" in _error_line(
+        capsys, base + ["--input", frames, "--methods", "adjacent-sz"])
+    assert "--clearance-mm needs --depth" in _error_line(capsys, base + ["--input", frames, "--clearance-mm", "10"])
+    assert "clearance_mm must be >= 0" in _error_line(capsys, base + ["--input", frames, "--clearance-mm", "-1",
+                                                                      "--clearance-depth-m", "0.6"])
     same = _folder(tmp_path)
     assert "overwrite" in _error_line(capsys, ["run-frames", "--checkpoint", str(model), "--input", str(same),
                                                "--out", str(same)])

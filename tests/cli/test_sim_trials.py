@@ -50,6 +50,9 @@ def test_bad_inputs_give_one_line(assets, tmp_path, capsys):
     assert "bad.pt" in _error_line(capsys, base + ["--checkpoint", str(bad_ckpt), "--patch", str(patch)])
     assert "--resume needs --out" in _error_line(capsys, ["sim-trials", "--checkpoint", str(model), "--patch",
                                                           str(patch), "--resume"])
+    ok = base + ["--checkpoint", str(model), "--patch", str(patch)]
+    assert "clearance_mm must be >= 0" in _error_line(capsys, ok + ["--clearance-mm", "-1"])
+    assert "candidates must be an integer >= 1" in _error_line(capsys, ok + ["--candidates", "0"])
 
 
 @pytest.mark.slow

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from qfaap.trials.config import SimTrialsConfig
@@ -187,3 +188,49 @@ def test_a_worker_that_dies_between_trials_loses_nothing(tiny_assets, tmp_path):
     tasks = [TrialTask("nd-acc", 0, t, 0) for t in range(3)]
     assert run_tasks(tasks, settings, store, workers=1, on_record=kill_now) == 3
     assert [r["status"] for r in store.records()] == ["ok", "ok", "ok"]
+
+
+def test_adjacent_truth_by_hand():
+    from qfaap.trials.protocols import adjacent_truth
+
+    seg = np.full((10, 10), -1)
+    seg[0:4, 0:4] = 1          # approached, 16 px
+    seg[0:4, 6:8] = 2          # touches the hand too, 8 px
+    seg[6:9, 0:3] = 3          # does not touch it, 9 px
+    grown = np.zeros((10, 10), bool)
+    grown[0:4, 0:2] = True     # half of body 1 (8 px)
+    grown[6:9, 0:3] = True     # all of body 3 (9 px)
+    t = adjacent_truth(grown, seg, approached=1, touching=[1, 2])
+    assert t["iou"] == pytest.approx(8 / (17 + 24 - 8))
+    assert t["approached_iou"] == pytest.approx(8 / (17 + 16 - 8))
+    assert t["approached_cover"] == pytest.approx(0.5)
+    assert t["touching_covered"] == pytest.approx(0.5)     # body 1 at 50 %, body 2 at 0 %
+    assert t["spill"] == pytest.approx(9 / 17)
+    assert (t["grown_pixels"], t["touching"]) == (17, 2)
+
+
+@pytest.mark.slow
+def test_adjacent_sz_in_a_sim_trial_leaves_the_touched_object(tiny_assets):
+    model, patch = tiny_assets
+    methods = ["original-sz", "adjacent-sz", "qfaap-adjacent-sz"]
+    ctx = TrialContext(TrialSettings(str(model), str(patch), methods, policy={"min_quality": NEG_INF,
+                                                                              "pqgd_iters": 1}))
+    from qfaap.sim.scene import Scene
+
+    for trial in range(2):
+        task = TrialTask("nd-acc", 0, trial, 0)
+        rec = ctx.run(task)
+        assert rec["status"] == "ok", rec.get("error")
+        truth = rec["adjacent_truth"]
+        assert truth["approached_cover"] > 0.9 and truth["spill"] < 0.5
+        for m in ("adjacent-sz", "qfaap-adjacent-sz"):
+            assert rec["methods"][m]["label"] not in ("approached", "hand"), (trial, m)
+            assert rec["timing"]["method_seconds"][m] > 0
+        # the same frame again: the grown region holds every pixel of the approached object the map zeroed
+        with Scene(ctx.size) as sc:
+            obs = ctx.observe(sc, task)
+            o = ctx.policy.run(obs.frame.rgb, obs.frame.depth, obs.mask, intrinsics=obs.frame.intrinsics,
+                               methods=["adjacent-sz"])["adjacent-sz"]
+        app = obs.frame.seg == obs.approached
+        assert np.all(o.quality[o.adjacent] == 0.0) and (o.adjacent & app).sum() > 0.9 * app.sum()
+        assert not app[int(round(o.grasp[1])), int(round(o.grasp[0]))]
