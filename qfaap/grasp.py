@@ -155,6 +155,26 @@ def zoom_rects(rects, factor: float, center: tuple[float, float]) -> np.ndarray:
     return r
 
 
+def rect_footprint(rect, shape: tuple[int, int], *, grow: float = 0.0) -> np.ndarray:
+    """H x W bool: the pixels whose centres lie in one rectangle ``[x, y, angle, opening, jaw]``, its
+    sides moved out by ``grow`` px (a square-cornered growth)."""
+    h, w = shape
+    x, y, a, opening, jaw = (float(v) for v in as_rects(rect)[0])
+    half_s, half_t = opening / 2.0 + grow, jaw / 2.0 + grow
+    out = np.zeros((h, w), dtype=bool)
+    reach = math.hypot(half_s, half_t) + 1
+    x0, x1 = max(int(math.floor(x - reach)), 0), min(int(math.ceil(x + reach)) + 1, w)
+    y0, y1 = max(int(math.floor(y - reach)), 0), min(int(math.ceil(y + reach)) + 1, h)
+    if x0 >= x1 or y0 >= y1:
+        return out
+    u, v = (ax[0] for ax in _axes(np.array([a])))
+    xs, ys = np.meshgrid(np.arange(x0, x1) - x, np.arange(y0, y1) - y)
+    s = xs * u[0] + ys * u[1]
+    t = xs * v[0] + ys * v[1]
+    out[y0:y1, x0:x1] = (np.abs(s) <= half_s) & (np.abs(t) <= half_t)
+    return out
+
+
 # --------------------------------------------------------------------------- label maps
 
 

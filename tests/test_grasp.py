@@ -132,3 +132,22 @@ def test_offset_and_scale():
     assert offset_rects(r, -2, 5)[0].tolist() == pytest.approx([8, 25, 0.3, 8, 4])
     assert scale_rects(r, 0.5)[0].tolist() == pytest.approx([5, 10, 0.3, 4, 2])
     assert r[0, 0] == 10.0  # inputs are not modified
+
+
+def test_rect_footprint_matches_the_polygon():
+    import cv2
+
+    from qfaap.grasp import rect_footprint
+
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        rect = [rng.uniform(10, 30), rng.uniform(10, 30), rng.uniform(-1.5, 1.5), rng.uniform(5, 20),
+                rng.uniform(3, 10)]
+        got = rect_footprint(rect, (40, 40))
+        poly = rects_to_corners(np.array([rect]))[0].astype(np.float32)
+        dist = np.array([[cv2.pointPolygonTest(poly, (float(c), float(r)), True) for c in range(40)]
+                         for r in range(40)])
+        clear = np.abs(dist) > 1e-4
+        np.testing.assert_array_equal(got[clear], dist[clear] > 0)
+        grown = rect_footprint(rect, (40, 40), grow=1.0)
+        assert (grown >= got).all() and grown[(dist > -0.999) & clear].all()

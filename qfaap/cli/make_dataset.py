@@ -10,6 +10,7 @@ from pathlib import Path
 EXAMPLES = """examples:
   qfaap make-dataset --kind single --n 500 --out data/sim-cornell --seed 0 --workers 2
   qfaap make-dataset --kind clutter --n 200 --out data/sim-ocid --seed 0 --verify-physics --preview
+  qfaap make-dataset --kind clutter --n 400 --out data/sim-hands --seed 2 --hands 0.5   (hand-aware training data)
 then train with --dataset cornell --root data/sim-cornell or --dataset ocid --root data/sim-ocid
 """
 
@@ -27,9 +28,13 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--workers", type=int, default=1, help="parallel processes")
     p.add_argument("--size", type=int, default=224, help="image size in px (the model's input size)")
     p.add_argument("--objects", default="train", help="object split: train (default), novel or all")
+    p.add_argument("--hands", type=float, default=0.0, metavar="P",
+                   help="share of scenes with a hand resting beside an object (0-1): only the objects the hand "
+                        "does not touch are labelled, so the hand and what it touches carry no rectangle "
+                        "(the data for a hand-aware model); the hand mask is written beside the image")
     p.add_argument("--hand-prob", type=float, default=0.0,
-                   help="probability that a scene has a hand touching an object (labels avoid it; "
-                        "its mask is written beside the image)")
+                   help="like --hands, but the object the hand touches keeps its labels (they only avoid the "
+                        "hand's pixels); for pictures and hand masks, not for teaching a model about hands")
     p.add_argument("--verify-physics", action="store_true",
                    help="keep only rectangles whose free-gripper close-and-lift succeeds")
     p.add_argument("--preview", action="store_true",
@@ -45,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise SimError(f"--workers must be at least 1, got {args.workers}")
     spec = DatasetSpec(kind=args.kind, n=args.n, seed=args.seed, size=args.size, split=args.objects,
-                       verify_physics=args.verify_physics, hand_prob=args.hand_prob)
+                       verify_physics=args.verify_physics, hand_prob=args.hand_prob, hands=args.hands)
     spec.validate()
     t0 = time.perf_counter()
     stats = make_dataset(spec, args.out, workers=args.workers, progress=not args.no_progress)

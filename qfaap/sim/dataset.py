@@ -46,6 +46,7 @@ class DatasetSpec:
     split: Literal["train", "novel", "all"] = "train"
     verify_physics: bool = False
     hand_prob: float = 0.0
+    hands: float = 0.0
 
     def validate(self) -> None:
         if self.kind not in ("single", "clutter"):
@@ -60,10 +61,22 @@ class DatasetSpec:
             raise SimError(f"unknown --objects split {self.split!r}: use train, novel or all")
         if not 0.0 <= float(self.hand_prob) <= 1.0:
             raise SimError(f"--hand-prob must be within 0-1, got {self.hand_prob}")
+        if not 0.0 <= float(self.hands) <= 1.0:
+            raise SimError(f"--hands must be within 0-1 (the share of scenes with a hand), got {self.hands}")
+        if self.hands > 0 and self.hand_prob > 0:
+            raise SimError(f"--hands {self.hands} and --hand-prob {self.hand_prob} both place hands: use one "
+                           "(--hands leaves the touched objects unlabelled, --hand-prob labels them)")
+
+    @property
+    def hand_share(self) -> float:
+        """The share of scenes with a hand, whichever option asked for it."""
+        return float(self.hands or self.hand_prob)
 
     def manifest(self) -> dict:
         d = asdict(self)
         d.pop("n")   # more scenes may be added later to the same dataset
+        if not self.hands:
+            d.pop("hands")   # datasets made before --hands existed keep their manifest
         return {"format": FORMAT, "version": VERSION, **d}
 
 
@@ -136,6 +149,7 @@ class SceneSample:
     hand_mask: np.ndarray | None
     verify_tried: int = 0
     verify_passed: int = 0
+    touched: list[int] = field(default_factory=list)   # --hands: the object bodies the hand touches (unlabelled)
 
     def all_rects(self) -> np.ndarray:
         parts = [self.rects[b] for b in self.bodies if len(self.rects[b])]
@@ -153,7 +167,14 @@ MAX_PRUNE_ROUNDS = 3
 
 
 def render_scene(sc: Scene, spec: DatasetSpec, index: int) -> SceneSample:
-    """Lay out, render and label scene ``index`` (and verify its rectangles when asked)."""
+    """Lay out, render and label scene ``index`` (and verify its rectangles when asked).
+
+    With a hand (``hand_prob`` or ``hands``, the same draw), labels avoid the
+    hand. ``hand_prob`` still labels the object the hand touches; ``hands``
+    labels only the objects the hand does not touch (within 1 cm, as the
+    trials' ``Hand.adjacent``): the hand and what it touches carry no
+    rectangle, and no rectangle's footprint reaches onto them.
+    """
     from .hand import place_hand
     from .labels import label_frame
 
@@ -161,34 +182,61 @@ def render_scene(sc: Scene, spec: DatasetSpec, index: int) -> SceneSample:
     sc.build(layout, spec.seed, index, split=spec.split)
     hand = None
     hrng = rng_for(spec.seed, index, STREAM_HAND)
-    if spec.hand_prob > 0 and hrng.random() < spec.hand_prob:
+    if spec.hand_share > 0 and hrng.random() < spec.hand_share:
         target = sc.objects[int(hrng.integers(len(sc.objects)))]
         try:
             hand = place_hand(sc, target, hrng)
         except SimError:
             hand = None
+    exclude_touched = hand is not None and spec.hands > 0
     label_rng = rng_for(spec.seed, index, STREAM_LABELS)
+    touched: list[int] = []
     for _ in range(MAX_PRUNE_ROUNDS + 1):
         frame = sc.render()
         hand_mask = hand.mask(frame) if hand is not None else None
         table_px = frame.seg == sc.table
         table_depth = float(np.median(frame.depth[table_px])) if table_px.any() else float(frame.depth.max())
         bodies = [b for b in sc.object_bodies() if (frame.seg == b).any()]
-        rects = label_frame(frame, bodies, table_depth, label_rng, obstacle=hand_mask)
+        if exclude_touched:
+            # objects settle again after a pruning round, so what the hand touches is measured each time
+            touched = [b for b in sc.object_bodies() if hand.distance_to(b, 0.011) <= TOUCH_DISTANCE]
+        keep_out = hand_mask
+        if touched:
+            keep_out = hand_mask | np.isin(frame.seg, touched)
+        rects = label_frame(frame, [b for b in bodies if b not in touched], table_depth, label_rng,
+                            obstacle=keep_out)
+        if touched:
+            rects = {b: _off_region(r, keep_out) for b, r in rects.items()}
+            rects.update({b: np.zeros((0, 5)) for b in bodies if b in touched})
         # A grasp dataset labels every object it shows: objects that no antipodal grasp can reach in this
         # arrangement (hemmed in by taller neighbours, cut by the border) are taken out, the rest settle
-        # again and are labelled anew. The hand's object stays (the hand rests against it).
-        keep = {hand.target_body} if hand is not None else set()
+        # again and are labelled anew. The hand's object stays (the hand rests against it), and so does
+        # every object it touches under --hands (unlabelled on purpose).
+        keep = ({hand.target_body} if hand is not None else set()) | set(touched)
         unlabelled = [o for o in sc.objects if o.body in rects and not len(rects[o.body]) and o.body not in keep]
         if not unlabelled:
             break
         for o in unlabelled:
             sc.remove_object(o)
         sc.settle()
-    sample = SceneSample(frame.rgb, frame.depth, rects, bodies, frame.seg, hand_mask)
+    sample = SceneSample(frame.rgb, frame.depth, rects, bodies, frame.seg, hand_mask, touched=touched)
     if spec.verify_physics:
         verify_rects(sc, frame, sample)
     return sample
+
+
+#: m: an object this close to the hand touches it (as ``Hand.adjacent``, the trials' hand-object gap)
+TOUCH_DISTANCE = 0.01
+
+
+def _off_region(rects: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """The rectangles whose footprint (grown by a pixel) holds no pixel of ``region``."""
+    from ..grasp import rect_footprint
+
+    if not len(rects):
+        return rects
+    keep = [not (rect_footprint(r, region.shape, grow=1.0) & region).any() for r in rects]
+    return rects[np.asarray(keep, dtype=bool)]
 
 
 def verify_rects(sc: Scene, frame, sample: SceneSample) -> None:

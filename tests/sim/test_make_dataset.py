@@ -100,6 +100,9 @@ def test_bad_input_one_line_errors(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("")
     assert "not a folder" in err(["--kind", "single", "--n", "1", "--out", str(f), "--no-progress"])
+    assert "--hands must be within 0-1" in err(["--kind", "clutter", "--n", "1", "--out", out, "--hands", "1.5"])
+    assert "--hands must be within 0-1" in err(["--kind", "clutter", "--n", "1", "--out", out, "--hands", "-0.1"])
+    assert "use one" in err(["--kind", "clutter", "--n", "1", "--out", out, "--hands", "0.5", "--hand-prob", "0.5"])
 
 
 def test_not_writable_folder_is_an_error(tmp_path, monkeypatch):
@@ -151,3 +154,53 @@ def test_hand_scenes_write_masks_and_labels_avoid_the_hand(tmp_path):
             for a, b in ((1, 2), (3, 0)):
                 mid = np.round((cs[a] + cs[b]) / 2).astype(int)
                 assert not mask[mid[1], mid[0]]
+
+
+def _footprint(rect, shape) -> np.ndarray:
+    """The pixels a rectangle covers, drawn by OpenCV from its corners (independent of qfaap.grasp)."""
+    import cv2
+    from qfaap.grasp import rects_to_corners
+
+    img = np.zeros(shape, np.uint8)
+    cv2.fillPoly(img, [np.round(rects_to_corners(rect)[0] * 16).astype(np.int32)], 1, cv2.LINE_8, shift=4)
+    return img.astype(bool)
+
+
+@pytest.mark.slow
+def test_hands_scenes_label_only_what_the_hand_does_not_touch(tmp_path):
+    from qfaap.sim._bullet import min_distance
+    from qfaap.sim.dataset import prepare_out_dir, render_scene, write_scene
+    from qfaap.sim.scene import Scene
+
+    spec = DatasetSpec(kind="clutter", n=3, seed=4, hands=1.0)
+    out = prepare_out_dir(tmp_path / "hands", spec)
+    touched_seen = labelled = 0
+    for i in range(spec.n):
+        with Scene(size=spec.size) as sc:
+            sample = render_scene(sc, spec, i)
+            assert sample.hand_mask is not None and sample.hand_mask.any()
+            (hand_body,) = np.unique(sample.seg[sample.hand_mask])
+            # the simulator's own answer: every object within 1 cm of the hand body
+            touched = [b for b in sc.object_bodies() if min_distance(sc.client, int(hand_body), b, 0.02) <= 0.01]
+        assert touched, f"scene {i}: the hand touches nothing"
+        forbidden = sample.hand_mask | np.isin(sample.seg, touched)
+        touched_seen += sum(bool((sample.seg == b).any()) for b in touched)
+        write_scene(out, spec, i, sample)
+        seq, name = ocid_location(i)
+        rects = read_corner_rects(out / seq / "Annotations" / (name[:-4] + ".txt"), round_vertices=False)
+        assert len(rects) == len(sample.all_rects())
+        for r in rects:
+            col, row = int(round(r[0])), int(round(r[1]))
+            assert sample.seg[row, col] not in (*touched, hand_body), (i, r)
+            assert not (_footprint(r, forbidden.shape) & forbidden).any(), (i, r)
+        assert all(not len(sample.rects.get(b, ())) for b in touched)
+        labelled += len(rects)
+    assert touched_seen >= spec.n and labelled > 0
+
+    # --hand-prob: the same hand, but the object it touches keeps labels (only the hand is avoided)
+    with Scene(size=spec.size) as sc:
+        old = render_scene(sc, DatasetSpec(kind="clutter", n=1, seed=4, hand_prob=1.0), 0)
+    with Scene(size=spec.size) as sc:
+        new = render_scene(sc, spec, 0)
+    np.testing.assert_array_equal(old.hand_mask, new.hand_mask)
+    assert any(len(old.rects.get(b, ())) for b in new.touched)
