@@ -266,6 +266,22 @@ def _checkpoint_extra(cfg: TrainConfig, state: TrainState, optimizer: torch.opti
     }
 
 
+def _load_init(model, cfg: TrainConfig, input_size: int, device: torch.device) -> None:
+    """Copy the weights of ``cfg.init`` into ``model``; a checkpoint of another shape is a one-line error."""
+    from .models.checkpoint import read_checkpoint
+
+    data = read_checkpoint(cfg.init, map_location=device)
+    have = (data.get("model_name"), data.get("modality"), data.get("input_size"))
+    if have != (cfg.model, cfg.modality, input_size):
+        raise ConfigError(f"--init {cfg.init} holds {have[0]} ({have[1]}, {have[2]} px), but the config trains "
+                          f"{cfg.model} ({cfg.modality}, {input_size} px)")
+    try:
+        model.load_state_dict(data["state_dict"])
+    except RuntimeError:
+        raise ConfigError(f"--init {cfg.init}: its weights do not fit this {cfg.model} (another channel_size?)"
+                          ) from None
+
+
 def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Train ``cfg.model`` on ``cfg.dataset``; returns a summary (run folder, steps, metrics).
 
@@ -336,8 +352,12 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
                 state.best_o_acc, state.best_epoch = float(best["o_acc"]), int(best.get("epoch", -1))
         say(f"resuming {run_dir} at epoch {state.epoch + 1}, step {state.step_in_epoch}/{steps_per_epoch} "
             f"({state.global_step} optimiser steps done)")
-    elif ctx.enabled:
-        torch.manual_seed(cfg.seed + 10_007 * ctx.rank)  # distinct dropout/augmentation streams per rank
+    else:
+        if cfg.init:
+            _load_init(model, cfg, input_size, device)
+            say(f"fine-tuning from {cfg.init}")
+        if ctx.enabled:
+            torch.manual_seed(cfg.seed + 10_007 * ctx.rank)  # distinct dropout/augmentation streams per rank
 
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -42,6 +42,8 @@ class TrainConfig:
     checkpoint_every: int = _f(100, "write last.pt every N optimiser steps (0: at epoch ends only)")
     eval_batch_size: int | None = _f(None, "batch size of the O-ACC pass (default: batch_size)")
     max_eval_samples: int | None = _f(None, "score at most N held-out images per epoch (default: all)")
+    init: str | None = _f(None, "start from this checkpoint's weights (fine-tuning): the same model, modality and "
+                                "input size; the optimiser starts fresh")
     progress: bool = _f(True, "show a progress bar")
     out: str | None = _f(None, "run folder (default: runs/train/<model>_<dataset>-<time>)")
 

@@ -131,3 +131,30 @@ def test_every_paper_config_exists_and_loads():
     small = load_config(TrainConfig, folder / "cpu_small.yaml", {"root": "."})
     validate_config(small)
     assert small.device == "cpu" and small.batches_per_epoch
+
+
+def test_init_starts_from_a_checkpoint(toy_root, tmp_path, capsys):
+    from qfaap.cli import main
+    from qfaap.models import create_model, load_checkpoint, save_checkpoint
+
+    torch.manual_seed(7)
+    start = create_model("ggcnn", input_size=48, channel_size=8)
+    save_checkpoint(tmp_path / "start.pt", start)
+    args = ["train-model", "--dataset", "cornell", "--root", str(toy_root), "--model", "ggcnn", "--channel-size",
+            "8", "--input-size", "48", "--epochs", "1", "--batches-per-epoch", "1", "--lr", "1e-12",
+            "--no-augment", "--num-workers", "0", "--no-progress", "--max-eval-samples", "4"]
+    assert main(args + ["--init", str(tmp_path / "start.pt"), "--out", str(tmp_path / "ft")]) == 0
+    assert main(args + ["--out", str(tmp_path / "fresh")]) == 0
+    tuned, _ = load_checkpoint(tmp_path / "ft" / "last.pt")
+    fresh, _ = load_checkpoint(tmp_path / "fresh" / "last.pt")
+    for (name, a), b, c in zip(start.state_dict().items(), tuned.state_dict().values(), fresh.state_dict().values()):
+        torch.testing.assert_close(b, a, atol=1e-8, rtol=0, msg=name)    # one step at lr 1e-12 moves nothing
+    assert any(not torch.allclose(a, c) for a, c in zip(start.state_dict().values(), fresh.state_dict().values()))
+    capsys.readouterr()
+    save_checkpoint(tmp_path / "narrow.pt", create_model("ggcnn", input_size=48, channel_size=4))
+    assert main(args + ["--init", str(tmp_path / "narrow.pt"), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --init") and "do not fit" in err and "\n" not in err
+    save_checkpoint(tmp_path / "gr.pt", create_model("grconvnet", input_size=48, channel_size=8))
+    assert main(args + ["--init", str(tmp_path / "gr.pt"), "--out", str(tmp_path / "y")]) == 2
+    assert "holds grconvnet" in capsys.readouterr().err
