@@ -72,15 +72,16 @@ def _plane_through(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _refit(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares plane (total least squares: the smallest singular vector) through ``points``."""
+    """Least-squares plane (total least squares: the scatter matrix's smallest eigenvector) through ``points``."""
     centre = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
-    n = vt[-1]
+    d = points - centre
+    _, vecs = np.linalg.eigh(d.T @ d)
+    n = vecs[:, 0]
     return n, -float(n @ centre)
 
 
 def fit_table_plane(depth: np.ndarray, intr: Intrinsics, *, exclude: np.ndarray | None = None,
-                    tol: float = 0.003, iters: int = 256, sample: int = 4000, min_inliers: float = 0.2,
+                    tol: float = 0.003, iters: int = 256, sample: int = 2000, min_inliers: float = 0.2,
                     seed: int = 0) -> Plane:
     """The dominant plane of a z-depth image (m), by RANSAC with a fixed seed, refit on its inliers.
 
