@@ -14,14 +14,20 @@ pixel under the grasp centre, as in sim-trials.
                     on that frame (no knowledge of which object is which);
 * ``oracle-suppress`` — lower the best quality everywhere except on the other object
                     (knows the object masks: an upper bound for any suppressing patch);
-* ``oracle-promote``  — the same and raise the other object's best quality.
+* ``oracle-promote``  — the same and raise the other object's best quality;
+* ``repel``       — lower the best quality in the ``--band`` ring and raise the best quality
+                    farther than ``--repel-distance`` px from the hand: needs no object
+                    knowledge either, so a patch or a PQGD objective could do the same.
 
     OMP_NUM_THREADS=1 python scripts/probe_ceiling.py --pairs 10 --trials 5 --margin 8 --out runs/ceiling
 
 Prints the outcome table (and median best quality on the approached and the
 other object per condition) and writes ``trials.jsonl`` and ``table.md`` to
 ``--out``. Several minutes per 10 trials on one CPU thread (the white-box
-conditions run ``--steps`` forward+backward passes each).
+conditions run ``--steps`` forward+backward passes each). Each trial is
+appended to ``trials.jsonl`` as it finishes, so a killed probe run again with
+the same arguments and ``--out`` continues where it stopped (``run.json``
+holds the arguments; a different set is refused).
 """
 
 from __future__ import annotations
@@ -43,8 +49,11 @@ from qfaap.policy import dilate_mask, region_max
 from qfaap.quickstart import DEFAULT_CHECKPOINT, DEFAULT_PATCH
 from qfaap.sim.scene import Scene
 from qfaap.trials.protocols import TrialContext, TrialSettings, make_tasks
+from qfaap.trials.store import TrialStore
 
-CONDITIONS = ("original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote")
+CONDITIONS = ("original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote", "repel")
+#: arguments that change a trial's result; a resumed run must repeat them
+RESULT_ARGS = ("checkpoint", "patch", "seed", "margin", "band", "steps", "pqgd_iters", "repel_distance")
 LABELS = ("other", "approached", "table", "hand", "none")
 
 
@@ -58,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--margin", type=int, default=8, help="safety margin (px) of the zeroed region")
     ap.add_argument("--band", type=int, default=24, help="ring width (px) of the 'band' condition")
     ap.add_argument("--steps", type=int, default=40, help="Adam steps of each white-box condition")
+    ap.add_argument("--repel-distance", type=int, default=40,
+                    help="px: the 'repel' condition raises the best quality beyond this distance from the hand")
     ap.add_argument("--pqgd-iters", type=int, default=5)
     ap.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=CONDITIONS)
     ap.add_argument("--threads", type=int, default=1)
@@ -66,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    store = open_log(out, args)
 
     with_patch = "qfaap" in args.conditions
     settings = TrialSettings(checkpoint=args.checkpoint, patch=args.patch if with_patch else None,
@@ -75,6 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     policy, model = ctx.policy, ctx.policy.model
     records = []
     for task in make_tasks("nd-acc", args.pairs, args.trials, args.seed):
+        done = store.get(task.key)
+        if done is not None and set(args.conditions) <= set(done["conditions"]):
+            records.append(done)
+            continue
         with Scene(ctx.size, with_robot=False) as sc:
             obs = ctx.observe(sc, task)
         f, seg = obs.frame, obs.frame.seg
@@ -85,7 +101,9 @@ def main(argv: list[str] | None = None) -> int:
         zero = dilate_mask(hand, args.margin)
         outside = ~zero
         other_t = torch.from_numpy(other).to(policy.device).view_as(hand)
-        regions = {"band": (ring_masks(zero, args.band), None),
+        ring = ring_masks(zero, args.band)
+        regions = {"band": (ring, None),
+                   "repel": (ring, outside & ~dilate_mask(hand, args.repel_distance)),
                    "oracle-suppress": (outside & ~other_t, None),
                    "oracle-promote": (outside & ~other_t, outside & other_t)}
         rec = {"key": task.key, "approached": obs.bodies[obs.approached],
@@ -101,13 +119,28 @@ def main(argv: list[str] | None = None) -> int:
             lab = TrialContext.label_grasp(o, seg, obs.hand.body, obs.approached, obs.bodies, [], "nd-acc")["label"]
             rec["conditions"][cond] = {"label": lab, "q_approached": region_max(o.quality_raw, app),
                                        "q_other": region_max(o.quality_raw, other) if other.any() else math.nan}
+        store.append(rec)
         records.append(rec)
         print(task.key, "  ".join(f"{c}:{r['label']}" for c, r in rec["conditions"].items()), flush=True)
-    atomic_write_text(out / "trials.jsonl", "".join(json.dumps(r) + "\n" for r in records))
     table = summarise(records, args)
     atomic_write_text(out / "table.md", table)
     print(table)
     return 0
+
+
+def open_log(out: Path, args) -> TrialStore:
+    """The probe's trial log in ``out``; a folder made with other result-changing arguments is refused."""
+    settings = {k: getattr(args, k) for k in RESULT_ARGS}
+    meta = out / "run.json"
+    if meta.exists():
+        old = json.loads(meta.read_text())
+        changed = [k for k in RESULT_ARGS if old.get(k) != settings[k]]
+        if changed:
+            raise SystemExit(f"error: {out} holds a probe run with other settings ({', '.join(changed)}); "
+                             "use another --out")
+    else:
+        atomic_write_text(meta, json.dumps(settings, indent=1) + "\n")
+    return TrialStore(out / "trials.jsonl")
 
 
 def summarise(records: list[dict], args) -> str:

@@ -25,9 +25,31 @@ def test_probe_ceiling_runs_every_condition_on_the_sim_trials_scenes(tmp_path, c
     records = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
     assert [r["key"] for r in records] == ["nd-acc/0/0", "nd-acc/0/1"]
     for r in records:
-        assert set(r["conditions"]) == {"original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote"}
+        assert set(r["conditions"]) == {"original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote",
+                                        "repel"}
         # every condition zeroes the hand (and margin), so none may choose it
         assert all(c["label"] != "hand" for c in r["conditions"].values())
     table = (out / "table.md").read_text()
     assert "| oracle-promote |" in table and "2 trials" in table
     assert "oracle-promote" in capsys.readouterr().out
+
+
+def test_probe_ceiling_resumes_from_its_log_and_refuses_other_settings(tmp_path):
+    ckpt, png = write_tiny_assets(tmp_path, input_size=228, patch_side=32)
+    out = tmp_path / "ceiling"
+
+    def args(trials: int, steps: int = 1) -> list[str]:
+        return ["--checkpoint", str(ckpt), "--patch", str(png), "--pairs", "1", "--trials", str(trials),
+                "--steps", str(steps), "--pqgd-iters", "1", "--conditions", "original-sz", "repel", "--out", str(out)]
+
+    probe = _load()
+    assert probe.main(args(1)) == 0
+    first = (out / "trials.jsonl").read_text()
+    assert probe.main(args(2)) == 0
+    lines = (out / "trials.jsonl").read_text().splitlines()
+    # the finished trial is kept byte for byte (not run again); only the new one is appended
+    assert len(lines) == 2 and lines[0] + "\n" == first
+    assert json.loads(lines[1])["key"] == "nd-acc/0/1"
+    assert "2 trials" in (out / "table.md").read_text()
+    with pytest.raises(SystemExit, match="steps"):
+        probe.main(args(2, steps=3))
