@@ -1,6 +1,7 @@
 # GR-ConvNet (the paper's robot-experiment model), RGB, 224 px, 32 channels, trained on the simulator's
-# clutter scenes of training objects. A CPU budget: 25 epochs x 100 batches of 8 (2,500 Adam steps, lr 1e-3
-# fixed as the paper), about 2 hours on 2 idle cores. scripts/train_grconvnet.sh has the whole chain.
+# clutter scenes of training objects. A CPU budget: 20 epochs x 100 batches of 8 (2,000 Adam steps, lr 1e-3
+# fixed as the paper): about 4.5 hours on 2 idle cores of this project's machine (7-8 s per step measured here; 2.5-3 s
+# on a faster CPU of the same kind). scripts/train_grconvnet.sh has the whole chain.
 # On a GPU, drop batches_per_epoch and raise epochs to 50 for the paper's full schedule.
 dataset: ocid
 model: grconvnet
@@ -9,7 +10,7 @@ input_size: 224
 channel_size: 32
 dropout: 0.1            # the reference training script's default (--use-dropout 1 --dropout-prob 0.1)
 loss: smooth_l1
-epochs: 25
+epochs: 20
 batch_size: 8
 batches_per_epoch: 100
 lr: 0.001
