@@ -21,6 +21,7 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("optimize-aqp", "optimize_aqp", "optimise an Adversarial Quality Patch against a frozen model"),
     ("eval", "evaluate", "evaluate O-ACC / Q-ACC of a model with an AQP and PQGD"),
     ("sim-trials", "sim_trials", "run the ND-ACC and CH-Rate protocols on the simulated cobot"),
+    ("trials-report", "trials_report", "tables, Wilson intervals and McNemar tests of sim-trials runs"),
     ("run-frames", "run_frames", "run the QFAAP policy on recorded frames (video or image folder)"),
     ("make-dataset", "make_dataset", "render a synthetic grasp dataset in the simulator"),
     ("prepare-cornell", "prepare_cornell", "write Cornell depth TIFFs from the point clouds"),

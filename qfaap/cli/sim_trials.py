@@ -24,12 +24,18 @@ def register(subparsers, name: str, help_text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..config import config_from_args
     from ..trials.config import SimTrialsConfig
+    from ..trials.report import build_report, load_run
     from ..trials.session import run_sim_trials
 
     cfg = config_from_args(SimTrialsConfig, args)
     result = run_sim_trials(cfg, log=lambda s: print(s, flush=True))
+    run_dir = result["run_dir"]
+    # the same report as `qfaap trials-report RUN_DIR`, over this run's trials only
+    report = build_report([load_run(run_dir, keys={r["key"] for r in result["records"]},
+                                    n_units=cfg.pairs if cfg.protocol == "nd-acc" else cfg.scenes)])
+    report.write(run_dir / "report")
     print()
-    for t in result["tables"]:
-        print(t.text())
-    print(f"tables: {result['run_dir'] / 'table.md'} (and .csv); trials: {result['run_dir'] / 'trials.jsonl'}")
+    print(report.text())
+    print(f"tables: {run_dir / 'table.md'} (and .csv); report: {run_dir / 'report' / 'report.md'}; "
+          f"trials: {run_dir / 'trials.jsonl'}")
     return 0

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..grasp import rects_to_corners
 from ..plots import outline, overlay_grid, quality_image
-from .tables import METHOD_LABELS
+from .tables import method_label
 
 JAW_COLOR = (0, 90, 255)       # the gripper plates
 AXIS_COLOR = (255, 40, 40)     # the opening sides
@@ -55,7 +55,7 @@ def method_tiles(rgb: np.ndarray, hand_mask: np.ndarray | None, outputs: Mapping
         hi = max([float(np.max(o.quality_raw)) for o in outputs.values()] + [1e-6])
         quality_range = (0.0, hi)
     lo, hi = quality_range
-    columns = ["frame"] + [METHOD_LABELS.get(m, m) for m in outputs]
+    columns = ["frame"] + [method_label(m) for m in outputs]
     top = [outline(frame, mask, HAND_COLOR)]
     bottom = [np.repeat((mask[..., None] * 255).astype(np.uint8), 3, axis=2)]
     for o in outputs.values():

@@ -16,7 +16,8 @@ Per trial:
    success; hand, approached object, bare table, no grasp = failures);
    CH-Rate: execute each method's grasp with the robot from the same saved
    state, recording robot-hand contacts (collision) and whether an object
-   was lifted.
+   was lifted; a method with no grasp, no robot pose or an unreachable pose
+   is ``not_executed`` (with the cause) and counts in neither.
 
 The record also holds what explains an outcome: the hand-object contact
 distance, the quality margin between the approached object and the best
@@ -313,16 +314,27 @@ class TrialContext:
                 "robot": None if o.robot is None else o.robot.to_dict()}
 
     def _execute(self, sc, hand_body: int, outs, methods: dict, approached: int, bodies: dict) -> None:
-        """Each method's grasp with the robot, from the same saved state; collisions and lifts recorded."""
+        """Each method's grasp with the robot, from the same saved state; collisions and lifts recorded.
+
+        A method with no grasp, no robot pose (no valid depth) or a pose the
+        arm cannot reach gets ``not_executed`` (the cause) and ``collision`` /
+        ``lifted`` None: CH-Rate counts executed grasps only, so a grasp that
+        never happened is neither a collision nor a collision-free grasp. A
+        motion that became unreachable after the arm had touched the hand is
+        a collision (``reached`` False).
+        """
+        from .tables import NO_DEPTH, NO_GRASP, UNREACHABLE
+
         client, robot = sc.client, sc.robot
         q_obs = robot.joints()
         state = client.saveState()
         try:
             for m, res in methods.items():
                 o = outs[m]
-                res.update(collision=False, lifted=False, reached=False, executed=False, contacts=[],
-                           min_hand_distance=None, lifted_object=None)
+                res.update(collision=None, lifted=None, reached=False, executed=False, not_executed=None,
+                           contacts=[], min_hand_distance=None, lifted_object=None)
                 if o.grasp is None or o.robot is None:
+                    res["not_executed"] = NO_GRASP if o.grasp is None else NO_DEPTH
                     continue
                 client.restoreState(state)
                 robot.reset_joints(q_obs)
@@ -330,6 +342,10 @@ class TrialContext:
                 start = {b: client.getBasePositionAndOrientation(b)[0][2] for b in bodies}
                 target = next((b for b, oid in bodies.items() if oid == res.get("on")), approached)
                 g = robot.execute_grasp(o.robot.position, o.robot.yaw, o.robot.stroke, target, hand_body=hand_body)
+                res["min_hand_distance"] = g.min_hand_distance
+                if not g.reached and not g.contacts:
+                    res["not_executed"] = UNREACHABLE
+                    continue
                 lifted = None
                 for b in bodies:
                     rise = client.getBasePositionAndOrientation(b)[0][2] - start[b]
@@ -337,21 +353,22 @@ class TrialContext:
                         lifted = b
                         break
                 res.update(executed=True, reached=bool(g.reached), collision=bool(g.contacts),
-                           contacts=g.contacts[:8], min_hand_distance=g.min_hand_distance,
-                           lifted=lifted is not None, lifted_object=None if lifted is None else bodies[lifted])
+                           contacts=g.contacts[:8], lifted=lifted is not None,
+                           lifted_object=None if lifted is None else bodies[lifted])
         finally:
             client.removeState(state)
 
     def _save_figure(self, task: TrialTask, rgb, mask, outs, rec) -> None:
         from ..fileio import atomic_imwrite
         from .figures import methods_figure
-        from .tables import METHOD_LABELS
+        from .tables import method_label
 
         unit = ("P" if task.protocol == "nd-acc" else "S") + str(task.unit + 1)
         lines = [f"{task.protocol} {unit} trial {task.trial + 1}  seed {task.seed}  approached {rec['approached']}"
                  f"  contact {1000 * rec['contact_distance']:.1f} mm  margin(original) {rec['margin_original']:.3f}"]
-        lines.append("  ".join(f"{METHOD_LABELS.get(m, m)}: {r['label']}" + (
+        lines.append("  ".join(f"{method_label(m)}: {r['label']}" + (
             f"{' collision' if r.get('collision') else ''}{' lifted' if r.get('lifted') else ''}"
+            + (f" not executed ({r['not_executed']})" if r.get("not_executed") else "")
             if task.protocol == "ch-rate" else "") for m, r in rec["methods"].items()))
         img = methods_figure(rgb, mask, outs, title_rows=lines)
         name = f"{task.protocol}_{unit}_t{task.trial + 1:02d}.png"

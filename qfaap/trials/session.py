@@ -24,7 +24,7 @@ from .config import SimTrialsConfig
 from .protocols import TrialContext, TrialSettings, check_protocol, make_tasks
 from .runner import run_tasks
 from .store import TrialsError, TrialStore
-from .tables import METHOD_LABELS, Table, protocol_tables
+from .tables import Table, method_label, protocol_tables
 
 Log = Callable[[str], None]
 
@@ -122,9 +122,10 @@ def _progress(rec: dict, done: int, total: int) -> str:
         return f"{head}: ERROR {rec.get('error')}"
     parts = []
     for m, r in rec["methods"].items():
-        s = f"{METHOD_LABELS.get(m, m)}={r['label']}"
+        s = f"{method_label(m)}={r['label']}"
         if rec["protocol"] == "ch-rate":
             s += (" collision" if r.get("collision") else "") + (" lifted" if r.get("lifted") else "")
+            s += f" not executed ({r['not_executed']})" if r.get("not_executed") else ""
         parts.append(s)
     return f"{head}: {', '.join(parts)} ({rec.get('seconds', 0):.1f} s)"
 
@@ -151,7 +152,8 @@ def write_tables(run_dir: Path, protocol: str, records: list[dict], methods: lis
     tables = protocol_tables(protocol, records, methods, n_units)
     md = "\n".join(t.markdown() for t in tables) + "\n" + "\n".join(f"- {s}" for s in _summary(records, protocol))
     atomic_write_text(run_dir / "table.md", md + "\n")
-    names = ["table.csv", "lift.csv", "outcomes.csv"] if protocol == "ch-rate" else ["table.csv", "outcomes.csv"]
+    names = (["table.csv", "lift.csv", "outcomes.csv", "executions.csv"] if protocol == "ch-rate"
+             else ["table.csv", "outcomes.csv"])
     for name, t in zip(names, tables):
         write_csv(run_dir / name, t.csv_rows())
     return tables

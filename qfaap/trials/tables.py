@@ -1,15 +1,24 @@
 """Tables VIII and IX in the paper's layout, from the trial records.
 
 One row per method, one column per object pair (P1 ...) or clutter scene
-(S1 ...) as ``successes/trials``, and ``Overall (%)``. Trials that ended in an
-error are left out of the counts (the cell's denominator says how many
-counted) and listed in their own row.
+(S1 ...) as ``successes/trials``, then ``Overall (%)`` and its Wilson 95 %
+interval. Trials that ended in an error are left out of the counts (the
+cell's denominator says how many counted) and listed in their own row.
+
+CH-Rate and lift count executed grasps only: a method with no grasp, no
+valid depth at it (no robot pose) or a pose the arm cannot reach is *not
+executed* in that trial. Such a trial is left out of that method's
+denominator and counted in its own column, so a method that reaches less
+often does not look safer. A grasp the arm could not complete after it had
+already touched the hand stays a collision.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Sequence
+
+from .stats import wilson_interval
 
 METHOD_LABELS = {
     "original": "Original",
@@ -18,82 +27,171 @@ METHOD_LABELS = {
     "qfaap-nsz": "QFAAP-NSZ",
     "noise-sz": "Noise-SZ",
 }
+#: how parts of a method name not in METHOD_LABELS are written (``adjacent-sz`` -> ``Adjacent-SZ``)
+_WORD_LABELS = {"qfaap": "QFAAP", "sz": "SZ", "nsz": "NSZ", "aqp": "AQP", "pqgd": "PQGD"}
 # ND-ACC failure kinds, in the order they are reported.
 ND_KINDS = ("other", "hand", "approached", "table", "none")
 #: grasp centres this close to the hand (but off it) are counted apart: zeroing only the mask leaves
 #: the smoothed quality of a bright hand just outside it (5 px ~ 5 mm at the observation height)
 NEAR_HAND_PX = 5
 
+#: why a CH-Rate method's grasp was not executed (the record's ``not_executed``)
+NO_GRASP, NO_DEPTH, UNREACHABLE = "no grasp", "no depth", "unreachable"
+NOT_EXECUTED_CAUSES = (NO_GRASP, NO_DEPTH, UNREACHABLE)
+EXECUTED_NOTE = ("Counts executed grasps only: a method with no grasp, no depth at its grasp (no robot pose) or "
+                 "a pose the arm cannot reach is not executed in that trial; it is left out of the denominator "
+                 "and counted under 'not executed'. A grasp the arm could not complete after touching the hand "
+                 "counts as a collision.")
+
+
+def method_label(method: str) -> str:
+    """The table name of a policy method; names this module does not know are capitalised word by word."""
+    if method in METHOD_LABELS:
+        return METHOD_LABELS[method]
+    return "-".join(_WORD_LABELS.get(w, w[:1].upper() + w[1:]) for w in method.split("-"))
+
 
 @dataclass
 class Table:
-    """A titled table: ``header`` and ``rows`` of strings."""
+    """A titled table: ``header`` and ``rows`` of strings, an optional ``note`` under it and a file ``name``."""
 
     title: str
     header: list[str]
     rows: list[list[str]]
+    note: str = ""
+    name: str = ""
 
     def markdown(self) -> str:
         lines = [f"**{self.title}**", "", "| " + " | ".join(self.header) + " |",
                  "|" + "|".join("---" if i == 0 else ":---:" for i in range(len(self.header))) + "|"]
         lines += ["| " + " | ".join(r) + " |" for r in self.rows]
+        if self.note:
+            lines += ["", self.note]
         return "\n".join(lines) + "\n"
 
     def text(self) -> str:
         widths = [max(len(r[i]) for r in [self.header] + self.rows) for i in range(len(self.header))]
+
         def fmt(r: list[str]) -> str:
             return "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
 
-        return "\n".join([self.title, fmt(self.header), *(fmt(r) for r in self.rows)]) + "\n"
+        return "\n".join([self.title, fmt(self.header), *(fmt(r) for r in self.rows)]
+                         + ([self.note] if self.note else [])) + "\n"
 
     def csv_rows(self) -> list[dict[str, str]]:
         return [dict(zip(self.header, r)) for r in self.rows]
 
+    def to_dict(self) -> dict:
+        return {"name": self.name, "title": self.title, "header": self.header, "rows": self.rows, "note": self.note}
 
-def _percent(k: int, n: int) -> str:
+
+def percent(k: int, n: int) -> str:
+    """``k/n`` in whole percent, ``-`` for ``n`` = 0."""
     return f"{100.0 * k / n:.0f}" if n else "-"
 
 
+def interval(k: int, n: int) -> str:
+    """The Wilson 95 % interval of ``k/n`` in whole percent, ``lo-hi``; ``-`` for ``n`` = 0."""
+    if not n:
+        return "-"
+    lo, hi = wilson_interval(k, n)
+    return f"{100 * lo:.0f}-{100 * hi:.0f}"
+
+
+_percent = percent   # the old private name
+
+
+# ----------------------------------------------------------------------------- per-trial outcomes
+
+def not_executed_cause(res: dict) -> str | None:
+    """Why a CH-Rate method's grasp was not executed in a trial, or None when it was.
+
+    Reads the record's ``not_executed``; logs written before it was recorded
+    are read from ``grasp``, ``robot``, ``reached`` and ``contacts``.
+    """
+    if "not_executed" in res:
+        return res["not_executed"]
+    if res.get("grasp") is None:
+        return NO_GRASP
+    if res.get("robot") is None:
+        return NO_DEPTH
+    if not res.get("reached") and not res.get("contacts"):
+        return UNREACHABLE
+    return None
+
+
+def nd_success(res: dict) -> bool:
+    """ND-ACC: the grasp centre lies on the other object (no grasp is a failure, as in the paper)."""
+    return res.get("label") == "other"
+
+
+def collision_event(res: dict) -> bool | None:
+    """CH-Rate: the robot touched the hand; None when the grasp was not executed."""
+    return None if not_executed_cause(res) is not None else bool(res.get("collision"))
+
+
+def lift_event(res: dict) -> bool | None:
+    """An object lifted; None when the grasp was not executed (the CH-Rate rule)."""
+    return None if not_executed_cause(res) is not None else bool(res.get("lifted"))
+
+
+def counted(records: Iterable[dict], method: str) -> list[dict]:
+    """The ok records that hold ``method`` (errors are not counted)."""
+    return [r for r in records if r.get("status") == "ok" and method in r.get("methods", {})]
+
+
+# ----------------------------------------------------------------------------- tables
+
 def _count_table(title: str, first: str, unit_prefix: str, row_suffix: str, records: Sequence[dict],
-                 methods: Sequence[str], n_units: int, hit) -> Table:
-    header = [first] + [f"{unit_prefix}{u + 1}" for u in range(n_units)] + ["Overall (%)"]
+                 methods: Sequence[str], n_units: int, hit: Callable[[dict], bool | None], *,
+                 executed_only: bool = False, name: str = "") -> Table:
+    header = [first] + [f"{unit_prefix}{u + 1}" for u in range(n_units)] + ["Overall (%)", "95 % CI (%)"]
+    if executed_only:
+        header.append("not executed")
     rows = []
     for m in methods:
-        row = [f"{METHOD_LABELS.get(m, m)} {row_suffix}".strip()]
-        tot_k = tot_n = 0
+        row = [f"{method_label(m)} {row_suffix}".strip()]
+        tot_k = tot_n = skipped = 0
         for u in range(n_units):
             k = n = 0
-            for r in records:
-                if r.get("unit") != u or r.get("status") != "ok" or m not in r.get("methods", {}):
+            for r in counted(records, m):
+                if r.get("unit") != u:
+                    continue
+                v = hit(r["methods"][m])
+                if v is None:
+                    skipped += 1
                     continue
                 n += 1
-                k += bool(hit(r["methods"][m]))
+                k += bool(v)
             row.append(f"{k}/{n}")
             tot_k, tot_n = tot_k + k, tot_n + n
-        row.append(_percent(tot_k, tot_n))
+        row += [percent(tot_k, tot_n), interval(tot_k, tot_n)]
+        if executed_only:
+            row.append(str(skipped))
         rows.append(row)
     errors = [sum(1 for r in records if r.get("unit") == u and r.get("status") != "ok") for u in range(n_units)]
     if any(errors):
-        rows.append(["errors (not counted)"] + [str(e) for e in errors] + [str(sum(errors))])
-    return Table(title, header, rows)
+        rows.append(["errors (not counted)"] + [str(e) for e in errors] + [str(sum(errors)), ""]
+                    + ([""] if executed_only else []))
+    return Table(title, header, rows, EXECUTED_NOTE if executed_only else "", name)
 
 
 def nd_acc_table(records: Sequence[dict], methods: Sequence[str], n_units: int) -> Table:
     """Table VIII: ND-ACC, the grasp centre on the other object of the pair."""
     return _count_table("Detection results in single object scenarios (ND-ACC)", "Object Pairs", "P", "ND-ACC",
-                        records, methods, n_units, lambda m: m.get("label") == "other")
+                        records, methods, n_units, nd_success, name="nd-acc")
 
 
 def ch_rate_table(records: Sequence[dict], methods: Sequence[str], n_units: int) -> Table:
-    """Table IX: CH-Rate, any robot-hand contact while executing the grasp (lower is better)."""
+    """Table IX: CH-Rate, any robot-hand contact while executing the grasp (lower is better), executed grasps."""
     return _count_table("Grasping results in clutter scenarios (CH-Rate, lower is better)", "Scenarios", "S",
-                        "CH-Rate", records, methods, n_units, lambda m: bool(m.get("collision")))
+                        "CH-Rate", records, methods, n_units, collision_event, executed_only=True, name="ch-rate")
 
 
 def lift_table(records: Sequence[dict], methods: Sequence[str], n_units: int) -> Table:
-    """Grasp success in clutter: an object lifted."""
+    """Grasp success in clutter: an object lifted, over the executed grasps."""
     return _count_table("Grasp success in clutter scenarios (object lifted)", "Scenarios", "S", "lift",
-                        records, methods, n_units, lambda m: bool(m.get("lifted")))
+                        records, methods, n_units, lift_event, executed_only=True, name="lift")
 
 
 def outcome_table(records: Sequence[dict], methods: Sequence[str]) -> Table:
@@ -106,19 +204,39 @@ def outcome_table(records: Sequence[dict], methods: Sequence[str]) -> Table:
     for m in methods:
         counts = {k: 0 for k in kinds}
         n = near = 0
-        for r in records:
-            if r.get("status") == "ok" and m in r.get("methods", {}):
-                res = r["methods"][m]
-                n += 1
-                counts[res.get("label")] = counts.get(res.get("label"), 0) + 1
-                d = res.get("hand_distance_px")
-                near += res.get("label") != "hand" and d is not None and d <= NEAR_HAND_PX
-        rows.append([METHOD_LABELS.get(m, m)] + [f"{counts[k]} ({_percent(counts[k], n)}%)" for k in kinds]
-                    + [f"{near} ({_percent(near, n)}%)", str(n)])
+        for r in counted(records, m):
+            res = r["methods"][m]
+            n += 1
+            counts[res.get("label")] = counts.get(res.get("label"), 0) + 1
+            d = res.get("hand_distance_px")
+            near += res.get("label") != "hand" and d is not None and d <= NEAR_HAND_PX
+        rows.append([method_label(m)] + [f"{counts[k]} ({percent(counts[k], n)}%)" for k in kinds]
+                    + [f"{near} ({percent(near, n)}%)", str(n)])
     names = {"other": "other object", "hand": "hand", "approached": "approached object", "table": "bare table",
              "none": "no grasp", "adjacent": "object next to the hand"}
     return Table("Where the chosen grasp centre lies", ["Method"] + [names.get(k, k) for k in kinds]
-                 + [f"off the hand but <= {NEAR_HAND_PX} px from it", "trials"], rows)
+                 + [f"off the hand but <= {NEAR_HAND_PX} px from it", "trials"], rows, name="outcomes")
+
+
+def execution_table(records: Sequence[dict], methods: Sequence[str]) -> Table:
+    """CH-Rate: what each method's execution came to: collision, none, or not executed and why."""
+    rows = []
+    for m in methods:
+        recs = counted(records, m)
+        n = len(recs)
+        causes = [not_executed_cause(r["methods"][m]) for r in recs]
+        coll = sum(1 for r, c in zip(recs, causes) if c is None and r["methods"][m].get("collision"))
+        executed = sum(1 for c in causes if c is None)
+        unreached_coll = sum(1 for r, c in zip(recs, causes) if c is None and r["methods"][m].get("collision")
+                             and not r["methods"][m].get("reached", True))
+        cells = [f"{coll} ({percent(coll, n)}%)", f"{executed - coll} ({percent(executed - coll, n)}%)"]
+        cells += [f"{causes.count(c)} ({percent(causes.count(c), n)}%)" for c in NOT_EXECUTED_CAUSES]
+        rows.append([method_label(m)] + cells + [str(unreached_coll), str(n)])
+    return Table("What each execution came to", ["Method", "collision", "no collision"]
+                 + [f"not executed: {c}" for c in NOT_EXECUTED_CAUSES]
+                 + ["collisions before the arm could not go on", "trials"], rows,
+                 "Percentages of all counted trials; CH-Rate divides the collisions by the executed grasps "
+                 "(collision + no collision).", name="executions")
 
 
 def protocol_tables(protocol: str, records: Iterable[dict], methods: Sequence[str], n_units: int) -> list[Table]:
@@ -127,4 +245,4 @@ def protocol_tables(protocol: str, records: Iterable[dict], methods: Sequence[st
     if protocol == "nd-acc":
         return [nd_acc_table(records, methods, n_units), outcome_table(records, methods)]
     return [ch_rate_table(records, methods, n_units), lift_table(records, methods, n_units),
-            outcome_table(records, methods)]
+            outcome_table(records, methods), execution_table(records, methods)]

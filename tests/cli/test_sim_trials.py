@@ -78,7 +78,12 @@ def test_killed_run_resumes_without_repeating_or_losing(assets, tmp_path, capsys
     lines_before = log.read_text().splitlines()
     assert 1 <= len(lines_before) < 4
     assert main(argv + ["--workers", "0", "--resume"]) == 0
-    assert "ND-ACC" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "ND-ACC" in printed and "McNemar p" in printed
+    # the printed report is the one written into the run folder, over all four trials
+    report = json.loads((out / "report" / "report.json").read_text())
+    assert [(e["method"], e["n"]) for e in report["rates"]] == [("original", 4), ("qfaap", 4)]
+    assert (out / "report" / "report.md").read_text().count("Original ND-ACC") == 1
     lines = log.read_text().splitlines()
     assert lines[:len(lines_before)] == lines_before
     keys = [json.loads(x)["key"] for x in lines]

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
+import numpy as np
 import pytest
 
+from qfaap.policy import QfaapPolicy, grasp_to_robot
 from qfaap.trials.config import SimTrialsConfig
 from qfaap.trials.protocols import TrialContext, TrialSettings, TrialTask, make_tasks, unit_objects
 from qfaap.trials.runner import run_tasks
@@ -57,7 +60,7 @@ def test_nd_acc_two_trials_end_to_end(tiny_assets, tmp_path):
         # zeroing methods never pick the hand (ground-truth mask = policy mask here)
         assert r["methods"]["original-sz"]["label"] != "hand" and r["methods"]["qfaap"]["label"] != "hand"
     md = (tmp_path / "nd" / "table.md").read_text()
-    assert "| Object Pairs | P1 | Overall (%) |" in md and "QFAAP ND-ACC" in md
+    assert "| Object Pairs | P1 | Overall (%) | 95 % CI (%) |" in md and "QFAAP ND-ACC" in md
     assert (tmp_path / "nd" / "table.csv").read_text().startswith("Object Pairs,P1,Overall (%)")
     assert (tmp_path / "nd" / "frames" / "nd-acc_P1_t01.png").is_file()
     assert not (tmp_path / "nd" / "frames" / "nd-acc_P1_t02.png").exists()
@@ -80,20 +83,98 @@ def test_ch_rate_two_trials_end_to_end(tiny_assets, tmp_path):
         assert len(r["objects"]) == 4
         for m in ("original", "qfaap"):
             mr = r["methods"][m]
-            assert mr["executed"] and isinstance(mr["collision"], bool) and isinstance(mr["lifted"], bool)
-            assert mr["collision"] == bool(mr["contacts"])
-            if mr["collision"]:   # None = the robot never came within 5 cm of the hand
-                assert mr["min_hand_distance"] <= 0.0
+            if mr["not_executed"] is None:
+                assert mr["executed"] and isinstance(mr["collision"], bool) and isinstance(mr["lifted"], bool)
+            else:   # counted in neither CH-Rate nor lift
+                assert mr["not_executed"] in ("no grasp", "no depth", "unreachable")
+                assert not mr["executed"] and mr["collision"] is None and mr["lifted"] is None
     assert "CH-Rate" in (tmp_path / "ch" / "table.md").read_text()
-    assert (tmp_path / "ch" / "lift.csv").is_file()
+    assert (tmp_path / "ch" / "lift.csv").is_file() and (tmp_path / "ch" / "executions.csv").is_file()
     # a method's execution starts from the same saved state whatever ran before it
     model, patch = tiny_assets
     ctx = TrialContext(TrialSettings(str(model), str(patch), ["qfaap"], objects_per_scene=4,
                                      policy=_policy_settings(cfg)))
     alone = json_safe(ctx.run(TrialTask("ch-rate", 0, 0, 0)))["methods"]["qfaap"]
     first = recs[0]["methods"]["qfaap"]
-    for k in ("label", "grasp", "collision", "lifted", "reached", "min_hand_distance"):
+    for k in ("label", "grasp", "collision", "lifted", "reached", "not_executed", "min_hand_distance"):
         assert alone[k] == first[k], k
+
+
+class _ForcedPolicy(QfaapPolicy):
+    """The real policy; then, with a hand in view, each method's answer is moved where the test needs it.
+
+    original: the grasp centre on the hand's innermost pixel, its robot pose
+    from that pixel by the policy's own Eq. 15-17 (so the robot grasps the
+    hand); original-sz: its robot pose 3 m from the base (out of the UF850's
+    reach); qfaap: no grasp; noise-sz: a grasp but no robot pose (no depth).
+    """
+
+    def run(self, rgb, depth=None, hand_mask=None, **kw):
+        import cv2
+
+        outs = super().run(rgb, depth, hand_mask, **kw)
+        if hand_mask is None:   # the trial's first look, without the hand: left alone
+            return outs
+        inner = cv2.distanceTransform(np.asarray(hand_mask, np.uint8), cv2.DIST_L2, 5)
+        row, col = np.unravel_index(int(np.argmax(inner)), inner.shape)
+        g = outs["original"].grasp.copy()
+        g[0], g[1] = float(col), float(row)
+        robot = grasp_to_robot(g, depth, kw["intrinsics"], kw["T_base_cam"], self.cfg)
+        outs["original"] = replace(outs["original"], grasp=g, robot=robot)
+        o = outs["original-sz"]
+        outs["original-sz"] = replace(o, robot=replace(o.robot, position=np.array([3.0, 0.0, 0.3])))
+        outs["qfaap"] = replace(outs["qfaap"], grasp=None, robot=None)
+        outs["noise-sz"] = replace(outs["noise-sz"], robot=None)
+        return outs
+
+
+@pytest.mark.slow
+def test_ch_rate_records_a_hand_collision_and_every_not_executed_cause(tiny_assets):
+    from qfaap.aqp import load_patch
+    from qfaap.models import load_checkpoint
+    from qfaap.trials.report import build_report, run_from_records
+    from qfaap.trials.tables import ch_rate_table, execution_table, lift_table
+
+    model_path, patch_path = tiny_assets
+    methods = ["original", "original-sz", "qfaap", "noise-sz"]
+    model, _ = load_checkpoint(model_path)
+    policy = _ForcedPolicy(model, load_patch(patch_path))
+    settings = TrialSettings(str(model_path), str(patch_path), methods, objects_per_scene=3,
+                             policy={"min_quality": NEG_INF, "pqgd_iters": 1})
+    rec = json_safe(TrialContext(settings, policy=policy).run(TrialTask("ch-rate", 0, 0, 0)))
+    assert rec["status"] == "ok", rec.get("error")
+    res = rec["methods"]
+    # the grasp on the hand: executed, reached, and the fingers or gripper went through the hand
+    hit = res["original"]
+    assert hit["label"] == "hand"
+    assert hit["executed"] and hit["reached"] and hit["not_executed"] is None
+    assert hit["collision"] is True and hit["contacts"] and hit["min_hand_distance"] <= 0.0
+    # the others never ran: neither collisions nor collision-free grasps
+    for m, cause in (("original-sz", "unreachable"), ("qfaap", "no grasp"), ("noise-sz", "no depth")):
+        assert res[m]["not_executed"] == cause, m
+        assert res[m]["executed"] is False and res[m]["collision"] is None and res[m]["lifted"] is None, m
+    assert res["original-sz"]["grasp"] is not None and res["original-sz"]["robot"]["position"][0] == 3.0
+
+    recs = [rec]
+    ch = ch_rate_table(recs, methods, 1)
+    assert ch.header[-1] == "not executed"
+    assert ch.rows == [["Original CH-Rate", "1/1", "100", "21-100", "0"],
+                       ["Original-SZ CH-Rate", "0/0", "-", "-", "1"],
+                       ["QFAAP CH-Rate", "0/0", "-", "-", "1"],
+                       ["Noise-SZ CH-Rate", "0/0", "-", "-", "1"]]
+    assert [r[1] for r in lift_table(recs, methods, 1).rows] == ["0/1", "0/0", "0/0", "0/0"]
+    ex = {r[0]: dict(zip(execution_table(recs, methods).header, r)) for r in execution_table(recs, methods).rows}
+    assert ex["Original"]["collision"] == "1 (100%)"
+    assert ex["Original-SZ"]["not executed: unreachable"] == "1 (100%)"
+    assert ex["QFAAP"]["not executed: no grasp"] == "1 (100%)"
+    assert ex["Noise-SZ"]["not executed: no depth"] == "1 (100%)"
+    rep = build_report([run_from_records("forced", recs)])
+    rates = {(e["metric"], e["method"]): e for e in rep.data["rates"]}
+    assert (rates["ch-rate", "original"]["k"], rates["ch-rate", "original"]["n"]) == (1, 1)
+    assert rates["ch-rate", "original-sz"]["n"] == 0
+    assert rates["ch-rate", "original-sz"]["not_executed"] == {"no grasp": 0, "no depth": 0, "unreachable": 1}
+    # nothing pairs with a grasp that was not executed
+    assert all(c["n"] == 0 for c in rep.data["comparisons"])
 
 
 @pytest.mark.slow

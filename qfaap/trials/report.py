@@ -1,0 +1,330 @@
+"""The trials report: one or more sim-trials runs as tables with Wilson intervals and paired McNemar tests.
+
+``build_report([load_run(dir), ...])`` gives a :class:`Report` holding
+
+* a table of the runs (protocol, seed, trials, errors, policy settings, the
+  checkpoint's and patch's hashes);
+* per metric (ND-ACC; CH-Rate and lift), the runs side by side: one row per
+  run, one column per method, ``rate % [Wilson 95 %] (k/n)``;
+* the same rates in long form with n, errors and not-executed counts;
+* for each pair of methods on the same trials (every pair within a run, the
+  same method across runs) the trials where one did better, where the other
+  did, and the exact two-sided McNemar p-value;
+* each run's tables in the paper's layout (:mod:`qfaap.trials.tables`).
+
+Trials pair only when they are the same trial: the same key
+(protocol/unit/trial), seed and object set. :meth:`Report.write` puts
+``report.md``, ``report.json`` and one CSV per table into a folder.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from itertools import combinations
+from pathlib import Path
+from typing import Callable, Collection, Sequence
+
+from .stats import format_p, paired_comparison, wilson_interval
+from .store import TrialsError, TrialStore, json_safe
+from .tables import (NOT_EXECUTED_CAUSES, Table, collision_event, interval, lift_event, method_label, nd_success,
+                     not_executed_cause, percent, protocol_tables)
+
+
+@dataclass(frozen=True)
+class Metric:
+    """A rate the report gives: per method-trial ``event`` True/False, or None where the trial does not count."""
+
+    name: str
+    title: str
+    event: Callable[[dict], bool | None]
+    event_is_good: bool
+    executed_only: bool = False
+
+
+METRICS: dict[str, tuple[Metric, ...]] = {
+    "nd-acc": (Metric("nd-acc", "ND-ACC (grasp on the other object, higher is better)", nd_success, True),),
+    "ch-rate": (Metric("ch-rate", "CH-Rate (collisions with the hand over executed grasps, lower is better)",
+                       collision_event, False, True),
+                Metric("lift", "Lift (an object lifted over executed grasps, higher is better)", lift_event, True,
+                       True)),
+}
+
+
+@dataclass
+class RunData:
+    """One run's records and what identifies it."""
+
+    name: str
+    protocol: str
+    methods: list[str]
+    records: list[dict]
+    n_units: int
+    settings: dict = field(default_factory=dict)   # run.json of a sim-trials run (policy, hashes, seed)
+    path: str | None = None
+
+
+def _protocol_of(rec: dict) -> str | None:
+    return rec.get("protocol") or (str(rec.get("key", "")).split("/")[0] or None)
+
+
+def run_from_records(name: str, records: Sequence[dict], *, protocol: str | None = None,
+                     methods: Sequence[str] | None = None, n_units: int | None = None,
+                     settings: dict | None = None, path: str | None = None) -> RunData:
+    """A :class:`RunData` from records; what is not given is read from them (methods in order of appearance)."""
+    records = list(records)
+    protocols = {_protocol_of(r) for r in records} - {None}
+    if protocol is None:
+        if len(protocols) != 1:
+            raise TrialsError(f"run {name}: cannot tell the protocol from its records "
+                              f"({', '.join(sorted(protocols)) or 'none'})")
+        protocol = protocols.pop()
+    elif protocols - {protocol}:
+        raise TrialsError(f"run {name}: records of protocol {', '.join(sorted(protocols - {protocol}))} "
+                          f"in a {protocol} run")
+    if protocol not in METRICS:
+        raise TrialsError(f"run {name}: unknown protocol {protocol!r}; use {' or '.join(METRICS)}")
+    if methods is None:
+        seen: dict[str, None] = {}
+        for r in records:
+            for m in r.get("methods", {}):
+                seen.setdefault(m, None)
+        methods = list(seen)
+    if n_units is None:
+        n_units = 1 + max((int(r["unit"]) for r in records if r.get("unit") is not None), default=-1)
+    return RunData(name, protocol, list(methods), records, int(n_units), dict(settings or {}), path)
+
+
+def load_run(path: str | Path, name: str | None = None, *, keys: Collection[str] | None = None,
+             n_units: int | None = None) -> RunData:
+    """A run folder with ``trials.jsonl`` (and ``run.json`` when sim-trials wrote it).
+
+    ``keys`` keeps only those trials (a run's current task list); ``n_units``
+    sets the table's pairs / scenes (default: as many as the records reach).
+    """
+    folder = Path(path)
+    log = folder / "trials.jsonl" if folder.is_dir() else folder
+    if not log.is_file():
+        raise TrialsError(f"no trial log at {log} (expected RUN_DIR/trials.jsonl)")
+    records = TrialStore(log).records()
+    if keys is not None:
+        records = [r for r in records if r["key"] in keys]
+    if not records:
+        raise TrialsError(f"{log} holds no trials")
+    settings: dict = {}
+    meta = log.parent / "run.json"
+    if meta.is_file():
+        try:
+            settings = json.loads(meta.read_text())
+        except json.JSONDecodeError:
+            raise TrialsError(f"{meta} is not valid JSON") from None
+    methods = settings.get("methods") if isinstance(settings.get("methods"), list) else None
+    return run_from_records(name or log.parent.name, records, protocol=settings.get("protocol"), methods=methods,
+                            n_units=n_units, settings=settings, path=str(log.parent))
+
+
+# ----------------------------------------------------------------------------- the numbers
+
+def trial_identity(rec: dict) -> tuple:
+    """What makes two records the same trial: key, seed and object set."""
+    return str(rec.get("key")), rec.get("seed"), tuple(rec.get("objects") or ())
+
+
+def outcomes(run: RunData, method: str, metric: Metric) -> dict[tuple, bool | None]:
+    """``{trial identity: event}`` over the run's ok records holding ``method`` (None: not counted)."""
+    return {trial_identity(r): metric.event(r["methods"][method]) for r in run.records
+            if r.get("status") == "ok" and method in r.get("methods", {})}
+
+
+def rate_entry(run: RunData, method: str, metric: Metric) -> dict:
+    """k, n, rate, Wilson 95 % interval, errors and not-executed counts of one method in one run."""
+    res = [r["methods"][method] for r in run.records if r.get("status") == "ok" and method in r.get("methods", {})]
+    events = [metric.event(x) for x in res]
+    k = sum(1 for e in events if e)
+    n = sum(1 for e in events if e is not None)
+    lo, hi = wilson_interval(k, n)
+    entry = {"run": run.name, "method": method, "metric": metric.name, "k": k, "n": n,
+             "rate": k / n if n else math.nan, "ci95": [lo, hi], "trials": len(res),
+             "errors": sum(1 for r in run.records if r.get("status") != "ok")}
+    if metric.executed_only:
+        causes = [not_executed_cause(x) for x in res]
+        entry["not_executed"] = {c: causes.count(c) for c in NOT_EXECUTED_CAUSES}
+    return entry
+
+
+def comparisons(runs: Sequence[RunData], metric: Metric) -> list[dict]:
+    """Paired tests: every pair of methods within a run, and each method between runs on their common trials."""
+    cols = [(run, m) for run in runs if metric in METRICS[run.protocol] for m in run.methods]
+    pairs = [(a, b) for a, b in combinations(cols, 2)
+             if (a[0] is b[0]) or (a[1] == b[1])]
+    out = []
+    for (ra, ma), (rb, mb) in pairs:
+        p = paired_comparison(outcomes(ra, ma, metric), outcomes(rb, mb, metric), event_is_good=metric.event_is_good)
+        if p.n == 0 and ra is not rb:
+            continue   # runs over other trials: nothing to pair
+        out.append({"metric": metric.name, "a": {"run": ra.name, "method": ma}, "b": {"run": rb.name, "method": mb},
+                    **p.to_dict()})
+    return out
+
+
+# ----------------------------------------------------------------------------- the report
+
+@dataclass
+class Report:
+    """The report's tables (in order) and the same numbers as plain data."""
+
+    title: str
+    notes: list[str]
+    tables: list[Table]
+    data: dict
+
+    def markdown(self) -> str:
+        head = [f"# {self.title}", ""] + [f"{n}\n" for n in self.notes]
+        return "\n".join(head + [t.markdown() for t in self.tables])
+
+    def text(self) -> str:
+        return "\n".join([self.title, *self.notes, ""] + [t.text() for t in self.tables])
+
+    def write(self, out: str | Path) -> list[Path]:
+        """``report.md``, ``report.json`` and ``<table>.csv`` for each table into ``out``; returns the paths."""
+        from ..fileio import atomic_write_text, write_csv
+
+        out = Path(out)
+        paths = [atomic_write_text(out / "report.md", self.markdown()),
+                 atomic_write_text(out / "report.json",
+                                   json.dumps(json_safe(self.data), indent=1, allow_nan=False) + "\n")]
+        for t in self.tables:
+            paths.append(write_csv(out / f"{t.name}.csv", t.csv_rows()))
+        return paths
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-").lower() or "run"
+
+
+def _unique_names(runs: Sequence[RunData]) -> None:
+    """Runs that share a folder name get their parent's name in front (then a number) so columns stay apart."""
+    seen: dict[str, int] = {}
+    for run in runs:
+        seen[run.name] = seen.get(run.name, 0) + 1
+    for run in runs:
+        if seen[run.name] > 1 and run.path:
+            run.name = f"{Path(run.path).parent.name}/{run.name}"
+    used: set[str] = set()
+    for i, run in enumerate(runs):
+        if run.name in used:
+            run.name = f"{run.name}#{i + 1}"
+        used.add(run.name)
+
+
+def _short(h) -> str:
+    return str(h)[:10] if h else "-"
+
+
+def runs_table(runs: Sequence[RunData]) -> Table:
+    rows = []
+    for run in runs:
+        ok = sum(1 for r in run.records if r.get("status") == "ok")
+        pol = run.settings.get("policy", {}) if isinstance(run.settings.get("policy"), dict) else {}
+        seeds = sorted({r.get("seed") for r in run.records if r.get("seed") is not None})
+        rows.append([run.name, run.protocol, ",".join(str(s) for s in seeds) or "-", str(run.n_units),
+                     str(len(run.records)), str(ok), str(len(run.records) - ok),
+                     ", ".join(method_label(m) for m in run.methods),
+                     str(pol.get("safety_margin_px", "-")), str(pol.get("pqgd_iters", "-")),
+                     _short(run.settings.get("checkpoint_sha256")), _short(run.settings.get("patch_sha256"))])
+    return Table("Runs", ["Run", "protocol", "seed", "pairs / scenes", "trials", "counted", "errors", "methods",
+                          "safety margin (px)", "PQGD N", "checkpoint sha256", "patch sha256"], rows, name="runs")
+
+
+def side_by_side_table(runs: Sequence[RunData], metric: Metric, rates: list[dict]) -> Table:
+    methods: list[str] = []
+    for run in runs:
+        methods += [m for m in run.methods if m not in methods]
+    by = {(e["run"], e["method"]): e for e in rates if e["metric"] == metric.name}
+    rows = []
+    for run in runs:
+        row = [run.name]
+        for m in methods:
+            e = by.get((run.name, m))
+            row.append("-" if e is None else
+                       f"{percent(e['k'], e['n'])} % [{interval(e['k'], e['n'])}] ({e['k']}/{e['n']})")
+        rows.append(row)
+    return Table(f"{metric.title}: % [Wilson 95 % interval] (k/n)", ["Run"] + [method_label(m) for m in methods],
+                 rows, "" if not metric.executed_only else "n counts executed grasps only (see 'not executed').",
+                 name=f"{metric.name}-summary")
+
+
+def rates_table(rates: list[dict], metric: Metric) -> Table:
+    header = ["Run", "Method", "k/n", "%", "95 % CI (%)", "trials", "errors"]
+    if metric.executed_only:
+        header += ["not executed"] + [f"not executed: {c}" for c in NOT_EXECUTED_CAUSES]
+    rows = []
+    for e in rates:
+        if e["metric"] != metric.name:
+            continue
+        row = [e["run"], method_label(e["method"]), f"{e['k']}/{e['n']}", percent(e["k"], e["n"]),
+               interval(e["k"], e["n"]), str(e["trials"]), str(e["errors"])]
+        if metric.executed_only:
+            ne = e["not_executed"]
+            row += [str(sum(ne.values()))] + [str(ne[c]) for c in NOT_EXECUTED_CAUSES]
+        rows.append(row)
+    return Table(f"{metric.title}: rates", header, rows, name=f"{metric.name}-rates")
+
+
+def comparisons_table(comps: list[dict], metric: Metric, several_runs: bool) -> Table:
+    def col(x: dict) -> str:
+        return f"{x['run']}: {method_label(x['method'])}" if several_runs else method_label(x["method"])
+
+    good = "did well" if metric.event_is_good else "avoided it"
+    rows = [[col(c["a"]), col(c["b"]), str(c["n"]), str(c["a_better"]), str(c["b_better"]), format_p(c["p_value"])]
+            for c in comps if c["metric"] == metric.name]
+    what = {"nd-acc": "grasped the other object", "ch-rate": "avoided the hand", "lift": "lifted an object"}
+    return Table(f"{metric.title}: paired comparisons on the same trials",
+                 ["A", "B", "paired trials", "A better", "B better", "McNemar p (exact, two-sided)"], rows,
+                 f"'A better': trials where A {what.get(metric.name, good)} and B did not. Trials pair when they "
+                 "are the same trial (key, seed, objects) and count for both methods.",
+                 name=f"{metric.name}-paired")
+
+
+def build_report(runs: Sequence[RunData], *, title: str | None = None, notes: Sequence[str] = ()) -> Report:
+    """The report over ``runs`` (reported side by side; pairs only within identical trials)."""
+    if not runs:
+        raise TrialsError("a report needs at least one run")
+    runs = list(runs)
+    _unique_names(runs)
+    several = len(runs) > 1
+    metrics: list[Metric] = []
+    for run in runs:
+        metrics += [m for m in METRICS[run.protocol] if m not in metrics]
+    rates = [rate_entry(run, m, metric) for metric in metrics for run in runs if metric in METRICS[run.protocol]
+             for m in run.methods]
+    comps = [c for metric in metrics for c in comparisons(runs, metric)]
+    tables = [runs_table(runs)]
+    for metric in metrics:
+        tables += [side_by_side_table([r for r in runs if metric in METRICS[r.protocol]], metric, rates),
+                   rates_table(rates, metric), comparisons_table(comps, metric, several)]
+    for run in runs:
+        for t in protocol_tables(run.protocol, run.records, run.methods, run.n_units):
+            if several:
+                t.title = f"{run.name}: {t.title}"
+                t.name = f"{_slug(run.name)}-{t.name}"
+            tables.append(t)
+    title = title or ("Trials report: " + ", ".join(r.name for r in runs))
+    data = {"title": title, "notes": list(notes),
+            "runs": [{"name": r.name, "path": r.path, "protocol": r.protocol, "methods": r.methods,
+                      "units": r.n_units, "trials": len(r.records),
+                      "errors": sum(1 for x in r.records if x.get("status") != "ok"), "settings": r.settings}
+                     for r in runs],
+            "rates": rates, "comparisons": comps, "tables": [t.to_dict() for t in tables]}
+    return Report(title, list(notes), tables, data)
+
+
+def report_runs(paths: Sequence[str | Path], *, names: Sequence[str] | None = None, title: str | None = None,
+                notes: Sequence[str] = ()) -> Report:
+    """:func:`build_report` over run folders (``names`` replaces their folder names)."""
+    if names is not None and len(names) != len(paths):
+        raise TrialsError(f"{len(names)} names for {len(paths)} runs")
+    runs = [load_run(p, None if names is None else names[i]) for i, p in enumerate(paths)]
+    return build_report(runs, title=title, notes=notes)
