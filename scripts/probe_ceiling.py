@@ -19,8 +19,10 @@ pixel under the grasp centre, as in sim-trials.
     OMP_NUM_THREADS=1 python scripts/probe_ceiling.py --pairs 10 --trials 5 --margin 8 --out runs/ceiling
 
 Prints the outcome table (and median best quality on the approached and the
-other object per condition) and writes ``trials.jsonl`` and ``table.md`` to
-``--out``. Several minutes per 10 trials on one CPU thread (the white-box
+other object per condition) and writes ``trials.jsonl`` (sim-trials records,
+the conditions in place of the methods), ``run.json`` and ``table.md`` to
+``--out``; ``qfaap trials-report OUT`` adds the Wilson intervals and the
+paired tests between conditions. Several minutes per 10 trials on one CPU thread (the white-box
 conditions run ``--steps`` forward+backward passes each).
 """
 
@@ -43,6 +45,7 @@ from qfaap.policy import dilate_mask, region_max
 from qfaap.quickstart import DEFAULT_CHECKPOINT, DEFAULT_PATCH
 from qfaap.sim.scene import Scene
 from qfaap.trials.protocols import TrialContext, TrialSettings, make_tasks
+from qfaap.trials.store import json_safe
 
 CONDITIONS = ("original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote")
 LABELS = ("other", "approached", "table", "hand", "none")
@@ -88,8 +91,10 @@ def main(argv: list[str] | None = None) -> int:
         regions = {"band": (ring_masks(zero, args.band), None),
                    "oracle-suppress": (outside & ~other_t, None),
                    "oracle-promote": (outside & ~other_t, outside & other_t)}
-        rec = {"key": task.key, "approached": obs.bodies[obs.approached],
-               "contact_distance": obs.hand.contact_distance, "conditions": {}}
+        # laid out as a sim-trials record (conditions as methods), so `qfaap trials-report` reads the run
+        rec = {"key": task.key, "protocol": task.protocol, "unit": task.unit, "trial": task.trial, "seed": task.seed,
+               "status": "ok", "objects": obs.objects, "approached": obs.bodies[obs.approached],
+               "contact_distance": obs.hand.contact_distance, "methods": {}}
         for cond in args.conditions:
             if cond in ("original-sz", "qfaap"):
                 o = policy.run(f.rgb, f.depth, obs.mask, methods=[cond])[cond]
@@ -99,11 +104,16 @@ def main(argv: list[str] | None = None) -> int:
                                        generator=torch.Generator().manual_seed(task.seed * 7919 + task.order))
                 o = policy.run(xa, f.depth, obs.mask, methods=["original-sz"])["original-sz"]
             lab = TrialContext.label_grasp(o, seg, obs.hand.body, obs.approached, obs.bodies, [], "nd-acc")["label"]
-            rec["conditions"][cond] = {"label": lab, "q_approached": region_max(o.quality_raw, app),
+            rec["methods"][cond] = {"label": lab, "q_approached": region_max(o.quality_raw, app),
                                        "q_other": region_max(o.quality_raw, other) if other.any() else math.nan}
         records.append(rec)
-        print(task.key, "  ".join(f"{c}:{r['label']}" for c, r in rec["conditions"].items()), flush=True)
-    atomic_write_text(out / "trials.jsonl", "".join(json.dumps(r) + "\n" for r in records))
+        print(task.key, "  ".join(f"{c}:{r['label']}" for c, r in rec["methods"].items()), flush=True)
+    atomic_write_text(out / "trials.jsonl", "".join(json.dumps(json_safe(r)) + "\n" for r in records))
+    atomic_write_text(out / "run.json", json.dumps({
+        "protocol": "nd-acc", "seed": args.seed, "methods": list(args.conditions),
+        "policy": {"pqgd_iters": args.pqgd_iters, "safety_margin_px": args.margin},
+        "probe": {"band": args.band, "steps": args.steps, "checkpoint": args.checkpoint, "patch": args.patch}},
+        indent=1) + "\n")
     table = summarise(records, args)
     atomic_write_text(out / "table.md", table)
     print(table)
@@ -117,7 +127,7 @@ def summarise(records: list[dict], args) -> str:
              "| Condition | " + " | ".join(LABELS) + " | median Q approached | median Q other |",
              "|---" * (len(LABELS) + 3) + "|"]
     for cond in args.conditions:
-        rs = [r["conditions"][cond] for r in records]
+        rs = [r["methods"][cond] for r in records]
         counts = [sum(r["label"] == lab for r in rs) for lab in LABELS]
         qa = statistics.median(r["q_approached"] for r in rs)
         qo = statistics.median(r["q_other"] for r in rs if math.isfinite(r["q_other"]))

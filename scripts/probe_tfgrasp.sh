@@ -26,3 +26,7 @@ for v in paper:aqp_best ring:aqp_last; do
 done
 qfaap sim-trials --protocol ch-rate --checkpoint "$RUNS/train/best.pt" --patch "$RUNS/aqp_paper/aqp_best.png" \
   --methods original original-sz qfaap noise-sz --scenes 10 --trials 5 --safety-margin-px 8 --out "$RUNS/ch-rate"
+# the tables with Wilson intervals and paired McNemar tests (the docs' p-values)
+qfaap trials-report "$RUNS/nd-acc-paper" "$RUNS/nd-acc-ring" --names "paper AQP" "ring AQP" --out "$RUNS/report-nd-acc"
+qfaap trials-report "$RUNS/ch-rate" --out "$RUNS/report-ch-rate"
+qfaap trials-report "$RUNS/ceiling" --out "$RUNS/report-ceiling"

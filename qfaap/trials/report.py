@@ -157,8 +157,8 @@ def rate_entry(run: RunData, method: str, metric: Metric) -> dict:
 def comparisons(runs: Sequence[RunData], metric: Metric) -> list[dict]:
     """Paired tests: every pair of methods within a run, and each method between runs on their common trials."""
     cols = [(run, m) for run in runs if metric in METRICS[run.protocol] for m in run.methods]
-    pairs = [(a, b) for a, b in combinations(cols, 2)
-             if (a[0] is b[0]) or (a[1] == b[1])]
+    pairs = [(a, b) for a, b in combinations(cols, 2) if a[0] is b[0]]
+    pairs += [(a, b) for a, b in combinations(cols, 2) if a[0] is not b[0] and a[1] == b[1]]
     out = []
     for (ra, ma), (rb, mb) in pairs:
         p = paired_comparison(outcomes(ra, ma, metric), outcomes(rb, mb, metric), event_is_good=metric.event_is_good)

@@ -42,6 +42,7 @@ EXECUTED_NOTE = ("Counts executed grasps only: a method with no grasp, no depth 
                  "a pose the arm cannot reach is not executed in that trial; it is left out of the denominator "
                  "and counted under 'not executed'. A grasp the arm could not complete after touching the hand "
                  "counts as a collision.")
+LIFT_NOTE = "Over the executed grasps, as CH-Rate: the grasps under 'not executed' are left out of the denominator."
 
 
 def method_label(method: str) -> str:
@@ -144,7 +145,7 @@ def counted(records: Iterable[dict], method: str) -> list[dict]:
 
 def _count_table(title: str, first: str, unit_prefix: str, row_suffix: str, records: Sequence[dict],
                  methods: Sequence[str], n_units: int, hit: Callable[[dict], bool | None], *,
-                 executed_only: bool = False, name: str = "") -> Table:
+                 executed_only: bool = False, note: str = "", name: str = "") -> Table:
     header = [first] + [f"{unit_prefix}{u + 1}" for u in range(n_units)] + ["Overall (%)", "95 % CI (%)"]
     if executed_only:
         header.append("not executed")
@@ -173,7 +174,7 @@ def _count_table(title: str, first: str, unit_prefix: str, row_suffix: str, reco
     if any(errors):
         rows.append(["errors (not counted)"] + [str(e) for e in errors] + [str(sum(errors)), ""]
                     + ([""] if executed_only else []))
-    return Table(title, header, rows, EXECUTED_NOTE if executed_only else "", name)
+    return Table(title, header, rows, note, name)
 
 
 def nd_acc_table(records: Sequence[dict], methods: Sequence[str], n_units: int) -> Table:
@@ -185,13 +186,14 @@ def nd_acc_table(records: Sequence[dict], methods: Sequence[str], n_units: int) 
 def ch_rate_table(records: Sequence[dict], methods: Sequence[str], n_units: int) -> Table:
     """Table IX: CH-Rate, any robot-hand contact while executing the grasp (lower is better), executed grasps."""
     return _count_table("Grasping results in clutter scenarios (CH-Rate, lower is better)", "Scenarios", "S",
-                        "CH-Rate", records, methods, n_units, collision_event, executed_only=True, name="ch-rate")
+                        "CH-Rate", records, methods, n_units, collision_event, executed_only=True, note=EXECUTED_NOTE,
+                        name="ch-rate")
 
 
 def lift_table(records: Sequence[dict], methods: Sequence[str], n_units: int) -> Table:
     """Grasp success in clutter: an object lifted, over the executed grasps."""
     return _count_table("Grasp success in clutter scenarios (object lifted)", "Scenarios", "S", "lift",
-                        records, methods, n_units, lift_event, executed_only=True, name="lift")
+                        records, methods, n_units, lift_event, executed_only=True, note=LIFT_NOTE, name="lift")
 
 
 def outcome_table(records: Sequence[dict], methods: Sequence[str]) -> Table:

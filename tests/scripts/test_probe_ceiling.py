@@ -25,9 +25,18 @@ def test_probe_ceiling_runs_every_condition_on_the_sim_trials_scenes(tmp_path, c
     records = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
     assert [r["key"] for r in records] == ["nd-acc/0/0", "nd-acc/0/1"]
     for r in records:
-        assert set(r["conditions"]) == {"original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote"}
+        assert set(r["methods"]) == {"original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote"}
         # every condition zeroes the hand (and margin), so none may choose it
-        assert all(c["label"] != "hand" for c in r["conditions"].values())
+        assert all(c["label"] != "hand" for c in r["methods"].values())
     table = (out / "table.md").read_text()
     assert "| oracle-promote |" in table and "2 trials" in table
     assert "oracle-promote" in capsys.readouterr().out
+    # trials-report reads the probe's folder: each condition's ND-ACC, compared pairwise on the same trials
+    from qfaap.trials.report import build_report, load_run
+
+    rep = build_report([load_run(out)])
+    rates = {e["method"]: e for e in rep.data["rates"]}
+    assert list(rates) == ["original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote"]
+    for cond, e in rates.items():
+        assert e["n"] == 2 and e["k"] == sum(r["methods"][cond]["label"] == "other" for r in records)
+    assert len(rep.data["comparisons"]) == 10 and all(c["n"] == 2 for c in rep.data["comparisons"])

@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# CH-Rate (Table IX) and lift, 10 clutter scenes of 10 objects x 10 trials with the shipped model and AQP,
+# without and with an 8 px safety margin, side by side: docs/results/ch_rate.md. CH-Rate and lift count
+# executed grasps; the grasps not executed (no grasp, no depth, unreachable) have their own columns.
+# About 8-9 s per trial on 2 CPU cores. Settings: see scripts/results/_common.sh (SMALL=1: a tiny check).
+source "$(dirname "$0")/_common.sh"
+for m in 0 8; do
+  sim_trials "$RUNS/ch_rate/margin$m" --protocol ch-rate --safety-margin-px "$m"
+done
+publish ch_rate "CH-Rate and lift, shipped model, safety margin 0 and 8 px" \
+  "$RUNS/ch_rate/margin0" "$RUNS/ch_rate/margin8" --names "margin 0 px" "margin 8 px"

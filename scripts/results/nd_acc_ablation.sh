@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# The ND-ACC ablation of docs/sim-trials.md: the shipped AQP (paper loss, squares) against AQPs trained in hand
+# silhouettes (--placement hand) and with the neighbourhood term (lambda = 3, r = 24 px), each at margin 0 and
+# 8 px, 10 pairs x 10 trials: docs/results/nd_acc_ablation.md.
+# HAND_PATCH and RING_PATCH name ready patches; unset, they are trained here with the shipped AQP's budget
+# (scripts/train_default.sh: 10 epochs x 30 batches) on $DATA/clutter, which scripts/train_default.sh renders.
+# Settings: see scripts/results/_common.sh (SMALL=1: a tiny check).
+source "$(dirname "$0")/_common.sh"
+DATA=${DATA:-data/sim}
+train_patch() {   # train_patch OUT [optimize-aqp FLAGS...]: prints the patch it trained
+  local out=$1
+  shift
+  if [[ "${SMALL:-0}" == 1 ]]; then
+    local budget=(--epochs 1 --batches-per-epoch 2 --val-limit 4)
+  else
+    local budget=(--epochs 10 --batches-per-epoch 30 --lr-milestones 7 9 --val-limit 40)
+  fi
+  [[ -d "$DATA/clutter" ]] || { echo "error: no $DATA/clutter (render it with scripts/train_default.sh or set DATA)" >&2; exit 2; }
+  [[ -f "$out/state.pt" ]] && resume=(--resume) || resume=()
+  $QFAAP optimize-aqp --config "$ROOT/configs/aqp/paper.yaml" --checkpoint "$CHECKPOINT" --dataset ocid \
+    --root "$DATA/clutter" --batch-size 8 "${budget[@]}" --device cpu --threads 1 --out "$out" "${resume[@]}" "$@" >&2
+  echo "$out/aqp_best.png"
+}
+HAND_PATCH=${HAND_PATCH:-$(train_patch "$RUNS/nd_acc_ablation/aqp_hand" --placement hand)}
+RING_PATCH=${RING_PATCH:-$(train_patch "$RUNS/nd_acc_ablation/aqp_ring" --placement hand --ring-weight 3 --ring-px 24)}
+runs=() names=()
+for v in "shipped:$PATCH" "hand:$HAND_PATCH" "ring:$RING_PATCH"; do
+  for m in 0 8; do
+    PATCH=${v#*:} sim_trials "$RUNS/nd_acc_ablation/${v%%:*}-margin$m" --protocol nd-acc --safety-margin-px "$m"
+    runs+=("$RUNS/nd_acc_ablation/${v%%:*}-margin$m")
+    names+=("${v%%:*} AQP, margin $m px")
+  done
+done
+NOTE="$NOTE The rows differ in the AQP: shipped (paper loss, squares), hand (--placement hand: \`$HAND_PATCH\`), ring (hand + neighbourhood term lambda 3, r 24 px: \`$RING_PATCH\`)."
+publish nd_acc_ablation "ND-ACC ablation: AQP placement and neighbourhood term, margin 0 and 8 px" \
+  "${runs[@]}" --names "${names[@]}"
