@@ -68,10 +68,89 @@ def test_o_acc_rejects_mismatched_lengths():
         o_acc([np.zeros((0, 5))] * 2, [np.zeros((1, 5))])
 
 
-def test_o_acc_on_a_thousand_images_with_noisy_predictions():
+# ----------------------------------------------------------------------------- a second implementation of the
+# rectangle metric: exact IoU by Sutherland-Hodgman clipping of the two rectangles' corners (no OpenCV)
+
+
+def _corners(r) -> list[np.ndarray]:
+    x, y, a, opening, jaw = (float(v) for v in r[:5])
+    # the angle turns counter-clockwise on screen, where image y points down: the opening axis is (cos a, -sin a)
+    u = np.array([math.cos(a), -math.sin(a)]) * opening / 2
+    v = np.array([math.sin(a), math.cos(a)]) * jaw / 2
+    c = np.array([x, y])
+    return [c + u + v, c - u + v, c - u - v, c + u - v]   # counter-clockwise in (x, y): v is u turned +90 deg
+
+
+def _cross(o, a, b) -> float:
+    return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+
+def _clip(subject: list, clipper: list) -> list:
+    out = subject
+    for i in range(len(clipper)):
+        a, b = clipper[i], clipper[(i + 1) % len(clipper)]
+        pts, out = out, []
+        for j, e in enumerate(pts):
+            s = pts[j - 1]
+            e_in, s_in = _cross(a, b, e) >= 0, _cross(a, b, s) >= 0
+            if e_in != s_in:   # the edge s->e crosses the clip line a->b
+                d1, d2 = _cross(a, b, s), _cross(a, b, e)
+                out.append(s + (e - s) * (d1 / (d1 - d2)))
+            if e_in:
+                out.append(e)
+        if not out:
+            break
+    return out
+
+
+def _area(poly: list) -> float:
+    return 0.5 * abs(sum(p[0] * q[1] - q[0] * p[1] for p, q in zip(poly, poly[1:] + poly[:1]))) if poly else 0.0
+
+
+def _iou_by_clipping(a, b) -> float:
+    inter = _area(_clip(_corners(a), _corners(b)))
+    return inter / (a[3] * a[4] + b[3] * b[4] - inter)
+
+
+def _success_by_hand(preds, gts) -> bool:
+    for p in preds:
+        for g in gts:
+            d = abs((p[2] - g[2] + math.pi / 2) % math.pi - math.pi / 2)
+            if d <= math.pi / 6 + 1e-9 and _iou_by_clipping(p, g) > 0.25:
+                return True
+    return False
+
+
+def test_iou_agrees_with_polygon_clipping():
+    rng = np.random.default_rng(5)
+    a, b = _random_rects(rng, 200), _random_rects(rng, 200)
+    b[:, :2] = a[:, :2] + rng.normal(0, 8, (200, 2))   # mostly overlapping pairs
+    for p, g in zip(a, b):
+        assert rect_iou(p, g) == pytest.approx(_iou_by_clipping(p, g), abs=1e-5)
+
+
+def test_o_acc_on_a_hand_built_set():
+    sq = [100.0, 100.0, 0.0, 10.0, 10.0]
+    far = [10.0, 10.0, 0.0, 10.0, 10.0]
+    preds = [
+        np.array([sq]),                                  # exactly a ground truth: hit
+        np.array([[100, 100, math.radians(45), 10, 10]]),  # same place, 45 degrees off: miss (angle gate)
+        np.array([[106.1, 100, 0.0, 10, 10]]),           # IoU 39/161 = 0.242: miss
+        np.array([[105.9, 100, 0.0, 10, 10]]),           # IoU 41/159 = 0.258: hit
+        np.array([far, [150, 150, 0.0, 40, 20]]),        # top-2: the second matches the second ground truth
+        np.zeros((0, 6)),                                # no grasp: miss
+    ]
+    gts = [np.array([sq, far])] * 4 + [np.array([sq, [150, 150, 0.1, 40, 20]])] + [np.array([sq])]
+    assert [_success_by_hand(p, g) for p, g in zip(preds, gts)] == [True, False, False, True, True, False]
+    assert o_acc(preds, gts) == 0.5
+    assert o_acc(preds[:1], gts[:1]) == 1.0 and o_acc(preds[1:4], gts[1:4]) == pytest.approx(1 / 3)
+
+
+def test_o_acc_on_noisy_predictions_agrees_with_a_second_implementation():
     rng = np.random.default_rng(0)
-    gts = [_random_rects(rng, 30) for _ in range(1000)]
-    preds = [g[:1] + rng.normal(0, 2, (1, 5)) for g in gts]
-    acc = o_acc(preds, gts)
-    assert acc == pytest.approx(np.mean([grasp_success(p, g) for p, g in zip(preds, gts)]))
-    assert 0.3 < acc < 1.0
+    gts = [_random_rects(rng, 12) for _ in range(300)]
+    # noise of a few px and degrees around one ground truth: many images near the IoU and angle gates
+    preds = [g[:1] + rng.normal(0, [4, 4, 0.35, 6, 3], (1, 5)) for g in gts]
+    expect = np.mean([_success_by_hand(p, g) for p, g in zip(preds, gts)])
+    assert 0.3 < expect < 0.9
+    assert o_acc(preds, gts) == pytest.approx(expect)

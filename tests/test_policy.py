@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -74,9 +75,17 @@ def test_zeroing_methods_never_grasp_inside_the_hand(model, shift):
                 assert not _inside(hand, outs[m].grasp), m
                 assert outs[m].hand_distance_px >= 1.0
                 assert np.all(outs[m].quality[hand] == 0.0)
-            # -nsz keeps the hand's quality; its max on the hand is reported
-            assert math.isfinite(outs["qfaap-nsz"].hand_quality_max)
-            assert outs["qfaap-nsz"].hand_quality_max == pytest.approx(float(outs["qfaap"].quality_raw[hand].max()))
+            # -nsz keeps the hand's quality, and reports its largest value there: recomputed here from the
+            # network input it saw with a forward pass of our own and OpenCV's blur (sigma 2, 4-sigma kernel,
+            # replicated border), not from the policy's maps
+            nsz = outs["qfaap-nsz"]
+            with torch.no_grad():
+                q = model(torch.from_numpy(nsz.network_input).permute(2, 0, 1)[None]).quality[0, 0].double().numpy()
+            q = cv2.GaussianBlur(q, (17, 17), 2.0, borderType=cv2.BORDER_REPLICATE)
+            assert nsz.hand_quality_max == pytest.approx(float(q[hand].max()), abs=1e-4)
+            assert np.allclose(nsz.quality[hand], q[hand], atol=1e-4)   # not zeroed
+            # qfaap shares the input; it reports the hand's quality before zeroing it
+            assert outs["qfaap"].hand_quality_max == pytest.approx(float(q[hand].max()), abs=1e-4)
     finally:
         hook.remove()
 

@@ -78,14 +78,100 @@ def test_writes_patches_metrics_and_resumes_exactly(fixture_run, capsys):
     assert "--resume" in capsys.readouterr().err
 
 
-def test_hand_placement_ring_and_reference_variant(fixture_run):
+def _spy(monkeypatch):
+    """Record every placement mask and every AQP loss call (inputs and total) while the command runs."""
+    import qfaap.aqp as aqp_mod
+    import qfaap.masks as masks_mod
+
+    masks, losses = [], []
+    real_place, real_loss = masks_mod.place_patch, aqp_mod.aqp_loss
+
+    def place(images, patch, rows, rects=None):
+        out = real_place(images, patch, rows, rects)
+        masks.append(out[1].detach().cpu().numpy()[:, 0].astype(bool))
+        return out
+
+    def loss(quality, mask, patch, **kw):
+        out = real_loss(quality, mask, patch, **kw)
+        losses.append((quality.detach().double().cpu().numpy()[:, 0], mask.detach().cpu().numpy()[:, 0].astype(bool),
+                       patch.detach().double().cpu().numpy(), float(out.total.detach())))
+        return out
+
+    monkeypatch.setattr(masks_mod, "place_patch", place)
+    monkeypatch.setattr(aqp_mod, "aqp_loss", loss)
+    return masks, losses
+
+
+def _box_fill(m: np.ndarray) -> float:
+    """Share of a mask's bounding box it fills (1 for an axis-aligned square)."""
+    rows, cols = np.nonzero(m)
+    return m.sum() / ((rows.max() - rows.min() + 1) * (cols.max() - cols.min() + 1))
+
+
+def _band_max(q: np.ndarray, m: np.ndarray, px: int) -> float | None:
+    """Largest q within ``px`` (Chebyshev) of the mask, outside it; None without such pixels."""
+    import cv2
+
+    band = cv2.dilate(m.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)).astype(bool) & ~m
+    return float(q[band].max()) if band.any() else None
+
+
+def _ring(q, m, px) -> float:
+    """The neighbourhood term: mean over images of the band maximum."""
+    rings = [r for r in (_band_max(qi, mi, px) for qi, mi in zip(q, m)) if r is not None]
+    return float(np.mean(rings)) if rings else 0.0
+
+
+def _reference_loss(q, m, patch, ring_weight, ring_px) -> float:
+    """The authors' loss, as the docs state it (raw quality: --quality-norm none), in numpy."""
+    zq = np.where(m, q, 0.0)
+    l_q = -zq.mean() + 0.1 * np.mean([z.var(ddof=1) for z in zq])
+    max_out = np.where(~m, q, 0.0).max(axis=(1, 2))
+    l_d = np.abs(zq.min(axis=(1, 2)) - max_out).mean()
+    dh, dv = patch[:, :, 1:] - patch[:, :, :-1], patch[:, 1:, :] - patch[:, :-1, :]
+    tv = (np.abs(dh + 1e-6).sum() + np.abs(dv + 1e-6).sum()) / patch.size
+    return l_q + 0.1 * l_d + 0.5 * max(tv, 0.1) + ring_weight * _ring(q, m, ring_px)
+
+
+def _paper_loss(q, m, patch, alpha, beta, gamma) -> float:
+    """Eq. 5-8 with the given weights (what a run that ignored --variant reference would minimise)."""
+    per = []
+    for qi, mi in zip(q, m):
+        inside = qi[mi]
+        per.append((-inside.mean() + alpha * inside.var(), abs(inside.min() - qi[~mi].max())))
+    l_q, l_d = np.mean(per, axis=0)
+    dh, dv = patch[:, :, 1:] - patch[:, :, :-1], patch[:, 1:, :] - patch[:, :-1, :]
+    return l_q + beta * (np.abs(dh).mean() + np.abs(dv).mean()) + gamma * l_d
+
+
+def test_hand_placement_and_the_reference_loss_reach_the_optimiser(fixture_run, monkeypatch):
     base, root, ckpt = fixture_run
+    weights = ["--alpha", "0.7", "--beta", "0.9", "--gamma", "0.05"]   # the reference variant must ignore them
+    masks, losses = _spy(monkeypatch)
     out = base / "hand"
     assert main(_args(root, ckpt, out, "--epochs", "1", "--placement", "hand", "--ring-weight", "1",
-                      "--ring-px", "4", "--variant", "reference", "--quality-norm", "none")) == 0
+                      "--ring-px", "4", "--variant", "reference", "--quality-norm", "none", *weights)) == 0
+    # hand silhouettes, not squares: every mask fills well under its bounding box
+    fills = [_box_fill(m) for batch in masks for m in batch if m.any()]
+    assert len(fills) >= 8 and max(fills) < 0.9, fills
+    # each step minimised the authors' loss on exactly those masks, not the paper's with the given weights
+    assert len(losses) == 2   # --batches-per-epoch 2
+    for q, m, patch, total in losses:
+        assert total == pytest.approx(_reference_loss(q, m, patch, 1.0, 4), rel=1e-4, abs=1e-5)
+        assert abs(total - _paper_loss(q, m, patch, 0.7, 0.9, 0.05) - _ring(q, m, 4)) > 1e-3
     row = _rows(out / "metrics.csv")[0]
-    assert float(row["loss_ring"]) != 0.0
-    assert np.isfinite(float(row["loss"]))
+    assert float(row["loss"]) == pytest.approx(np.mean([x[3] for x in losses]), rel=1e-5)
+    assert float(row["loss_ring"]) == pytest.approx(np.mean([_ring(x[0], x[1], 4) for x in losses]), rel=1e-4)
+
+    # the default run places squares and minimises the paper's loss with the given weights (the same check fails
+    # on the hand run above, and the reference formula fails here)
+    masks.clear()
+    losses.clear()
+    assert main(_args(root, ckpt, base / "square", "--epochs", "1", "--quality-norm", "none", *weights)) == 0
+    assert all(_box_fill(m) == 1.0 for batch in masks for m in batch if m.any())
+    for q, m, patch, total in losses:
+        assert total == pytest.approx(_paper_loss(q, m, patch, 0.7, 0.9, 0.05), rel=1e-4, abs=1e-5)
+        assert abs(total - _reference_loss(q, m, patch, 0.0, 4)) > 1e-3
 
 
 def test_best_by_ring_max_q_keeps_the_dullest_surroundings(fixture_run, capsys):

@@ -171,14 +171,16 @@ def test_grasp_through_the_hand_reports_contacts():
 
 
 def test_skin_segmenter_finds_the_sim_hand():
+    """The figure docs/sim-trials.md quotes: measured here, median IoU 0.974 and lowest 0.79 over these 12 hands."""
     skin = create_segmenter("skin")
     ious = []
     with Scene(size=224) as sc:
-        for idx in range(4):
+        for idx in range(12):
             sc.build("pair", 0, idx)
             hand = place_hand(sc, sc.objects[0], rng_for(0, idx, STREAM_HAND))
             frame = sc.render()
             gt, m = hand.mask(frame), skin.segment(frame.rgb)
             ious.append((gt & m).sum() / max(1, (gt | m).sum()))
             hand.remove()
-    assert np.median(ious) > 0.6
+    assert np.median(ious) == pytest.approx(0.974, abs=0.015)
+    assert min(ious) > 0.75
