@@ -11,7 +11,7 @@ Modules, one concept each:
     pqgd      Projected Quality Gradient Descent
     policy    the QFAAP grasp policy
     sim       the PyBullet cobot, camera and synthetic hand
-    trials    the ND-ACC and CH-Rate protocols
+    trials    the ND-ACC and CH-Rate protocols, their tables, statistics and reports
     plots     figures drawn with OpenCV
     cli       the ``qfaap`` command line
 """
