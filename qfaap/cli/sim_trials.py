@@ -14,8 +14,10 @@ def register(subparsers, name: str, help_text: str) -> None:
         description="Run the paper's robot protocols in PyBullet. nd-acc: object pairs x trials, the hand "
                     "touches the object the original model rates highest, success = the grasp centre on the "
                     "other object. ch-rate: clutter scenes x trials, the robot executes each method's grasp, "
-                    "a collision = any robot-hand contact. Results stream to RUN/trials.jsonl one trial at a "
-                    "time; --resume continues an interrupted run. Example: qfaap sim-trials --protocol nd-acc "
+                    "a collision = any robot-hand contact, over the executed grasps (no grasp, no depth or out of "
+                    "reach: not executed, counted apart). Results stream to RUN/trials.jsonl one trial at a "
+                    "time; --resume continues an interrupted run; the report (as qfaap trials-report) ends the "
+                    "run. Example: qfaap sim-trials --protocol nd-acc "
                     "--checkpoint model.pt --patch aqp.png --out runs/nd --workers 2")
     add_config_args(p, SimTrialsConfig)
     p.set_defaults(func=run)

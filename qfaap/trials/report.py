@@ -10,7 +10,9 @@
 * for each pair of methods on the same trials (every pair within a run, the
   same method across runs) the trials where one did better, where the other
   did, and the exact two-sided McNemar p-value;
-* each run's tables in the paper's layout (:mod:`qfaap.trials.tables`).
+* each run's tables in the paper's layout (:mod:`qfaap.trials.tables`) and
+  the median qualities that explain them (on the hand, the approached and
+  the other objects).
 
 Trials pair only when they are the same trial: the same key
 (protocol/unit/trial), seed and object set. :meth:`Report.write` puts
@@ -288,6 +290,42 @@ def comparisons_table(comps: list[dict], metric: Metric, several_runs: bool) -> 
                  name=f"{metric.name}-paired")
 
 
+#: per-method record fields whose medians the report gives: (field, column)
+QUALITY_FIELDS = (("hand_q_max", "best quality on the hand (before zeroing)"),
+                  ("q_approached", "best quality on the approached object"),
+                  ("q_other", "best quality on another object"),
+                  ("hand_distance_px", "grasp centre to hand (px)"))
+
+
+def _median(values: list[float]) -> float:
+    v = sorted(values)
+    if not v:
+        return math.nan
+    mid = len(v) // 2
+    return v[mid] if len(v) % 2 else 0.5 * (v[mid - 1] + v[mid])
+
+
+def quality_table(run: RunData) -> Table:
+    """Medians over the counted trials of what explains the outcomes: the qualities each method saw."""
+    rows = []
+    for m in run.methods:
+        res = [r["methods"][m] for r in run.records if r.get("status") == "ok" and m in r.get("methods", {})]
+        cells = []
+        for key, _ in QUALITY_FIELDS:
+            vals = [float(x[key]) for x in res if isinstance(x.get(key), (int, float)) and math.isfinite(x[key])]
+            med = _median(vals)
+            cells.append("-" if math.isnan(med) else f"{med:.3f}" if key != "hand_distance_px" else f"{med:.1f}")
+        rows.append([method_label(m)] + cells + [str(len(res))])
+    margins = [float(r["margin_original"]) for r in run.records if r.get("status") == "ok"
+               and isinstance(r.get("margin_original"), (int, float)) and math.isfinite(r["margin_original"])]
+    note = "Medians over the counted trials: on the hand, the smoothed quality before zeroing; on the objects, " \
+           "the largest value of the map the method's argmax saw."
+    if margins:
+        note += f" Approached minus best other object under Original, with the hand: median {_median(margins):+.3f}."
+    return Table("Median qualities", ["Method"] + [c for _, c in QUALITY_FIELDS] + ["trials"], rows, note,
+                 name="qualities")
+
+
 def build_report(runs: Sequence[RunData], *, title: str | None = None, notes: Sequence[str] = ()) -> Report:
     """The report over ``runs`` (reported side by side; pairs only within identical trials)."""
     if not runs:
@@ -306,7 +344,7 @@ def build_report(runs: Sequence[RunData], *, title: str | None = None, notes: Se
         tables += [side_by_side_table([r for r in runs if metric in METRICS[r.protocol]], metric, rates),
                    rates_table(rates, metric), comparisons_table(comps, metric, several)]
     for run in runs:
-        for t in protocol_tables(run.protocol, run.records, run.methods, run.n_units):
+        for t in protocol_tables(run.protocol, run.records, run.methods, run.n_units) + [quality_table(run)]:
             if several:
                 t.title = f"{run.name}: {t.title}"
                 t.name = f"{_slug(run.name)}-{t.name}"

@@ -18,9 +18,10 @@ def _nd(trial, labels, seed=0, unit=0, status="ok"):
 
 
 def _nd_run(n_both, n_a_only, n_b_only, n_neither, a="original-sz", b="qfaap", **kw):
+    """Trials in blocks: both succeed, only A, only B, neither."""
     recs = []
-    for kind, count in (((("other", "other")), n_both), (("other", "hand"), n_a_only), (("approached", "other"), n_b_only),
-                        (("hand", "approached"), n_neither)):
+    for kind, count in ((("other", "other"), n_both), (("other", "hand"), n_a_only),
+                        (("approached", "other"), n_b_only), (("hand", "approached"), n_neither)):
         for _ in range(count):
             recs.append(_nd(len(recs), {a: kind[0], b: kind[1]}, **kw))
     return recs
@@ -144,3 +145,18 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "2 names for 1 runs" in capsys.readouterr().err
     with pytest.raises(TrialsError, match="cannot tell the protocol"):
         run_from_records("x", [{"key": "", "methods": {}}])
+
+
+def test_median_qualities_per_method():
+    recs = []
+    for t, (hq, qa, d) in enumerate([(0.9, 0.7, 0.0), (1.1, 0.6, 3.0), (None, 0.8, None), (0.5, 0.5, 10.0)]):
+        r = _nd(t, {"qfaap": "other"})
+        r["methods"]["qfaap"].update(hand_q_max=hq, q_approached=qa, q_other=0.4, hand_distance_px=d)
+        r["margin_original"] = [0.2, -0.1, 0.05, 0.3][t]
+        recs.append(r)
+    rep = build_report([run_from_records("q", recs)])
+    t = _table(rep, "qualities")
+    # medians: hand 0.9 (of 0.5, 0.9, 1.1; a missing value is skipped), approached (0.6 + 0.7) / 2,
+    # distance 3.0 (of 0, 3, 10), margin (0.05 + 0.2) / 2
+    assert t.rows == [["QFAAP", "0.900", "0.650", "0.400", "3.0", "4"]]
+    assert "median +0.125" in t.note
