@@ -22,12 +22,14 @@ pixel under the grasp centre, as in sim-trials.
     OMP_NUM_THREADS=1 python scripts/probe_ceiling.py --pairs 10 --trials 5 --margin 8 --out runs/ceiling
 
 Prints the outcome table (and median best quality on the approached and the
-other object per condition) and writes ``trials.jsonl`` and ``table.md`` to
-``--out``. Several minutes per 10 trials on one CPU thread (the white-box
-conditions run ``--steps`` forward+backward passes each). Each trial is
-appended to ``trials.jsonl`` as it finishes, so a killed probe run again with
-the same arguments and ``--out`` continues where it stopped (``run.json``
-holds the arguments; a different set is refused).
+other object per condition) and writes ``trials.jsonl`` (sim-trials records,
+the conditions in place of the methods), ``run.json`` and ``table.md`` to
+``--out``; ``qfaap trials-report OUT`` adds the Wilson intervals and the
+paired tests between conditions. Several minutes per 10 trials on one CPU
+thread (the white-box conditions run ``--steps`` forward+backward passes
+each). Each trial is appended to ``trials.jsonl`` as it finishes, so a killed
+probe run again with the same arguments and ``--out`` continues where it
+stopped (a ``run.json`` with other settings is refused).
 """
 
 from __future__ import annotations
@@ -88,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     records = []
     for task in make_tasks("nd-acc", args.pairs, args.trials, args.seed):
         done = store.get(task.key)
-        if done is not None and set(args.conditions) <= set(done["conditions"]):
+        if done is not None and set(args.conditions) <= set(done["methods"]):
             records.append(done)
             continue
         with Scene(ctx.size, with_robot=False) as sc:
@@ -106,8 +108,10 @@ def main(argv: list[str] | None = None) -> int:
                    "repel": (ring, outside & ~dilate_mask(hand, args.repel_distance)),
                    "oracle-suppress": (outside & ~other_t, None),
                    "oracle-promote": (outside & ~other_t, outside & other_t)}
-        rec = {"key": task.key, "approached": obs.bodies[obs.approached],
-               "contact_distance": obs.hand.contact_distance, "conditions": {}}
+        # laid out as a sim-trials record (conditions as methods), so `qfaap trials-report` reads the run
+        rec = {"key": task.key, "protocol": task.protocol, "unit": task.unit, "trial": task.trial, "seed": task.seed,
+               "status": "ok", "objects": obs.objects, "approached": obs.bodies[obs.approached],
+               "contact_distance": obs.hand.contact_distance, "methods": {}}
         for cond in args.conditions:
             if cond in ("original-sz", "qfaap"):
                 o = policy.run(f.rgb, f.depth, obs.mask, methods=[cond])[cond]
@@ -117,11 +121,11 @@ def main(argv: list[str] | None = None) -> int:
                                        generator=torch.Generator().manual_seed(task.seed * 7919 + task.order))
                 o = policy.run(xa, f.depth, obs.mask, methods=["original-sz"])["original-sz"]
             lab = TrialContext.label_grasp(o, seg, obs.hand.body, obs.approached, obs.bodies, [], "nd-acc")["label"]
-            rec["conditions"][cond] = {"label": lab, "q_approached": region_max(o.quality_raw, app),
+            rec["methods"][cond] = {"label": lab, "q_approached": region_max(o.quality_raw, app),
                                        "q_other": region_max(o.quality_raw, other) if other.any() else math.nan}
         store.append(rec)
         records.append(rec)
-        print(task.key, "  ".join(f"{c}:{r['label']}" for c, r in rec["conditions"].items()), flush=True)
+        print(task.key, "  ".join(f"{c}:{r['label']}" for c, r in rec["methods"].items()), flush=True)
     table = summarise(records, args)
     atomic_write_text(out / "table.md", table)
     print(table)
@@ -129,17 +133,23 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def open_log(out: Path, args) -> TrialStore:
-    """The probe's trial log in ``out``; a folder made with other result-changing arguments is refused."""
+    """The probe's trial log in ``out``; a folder made with other result-changing arguments is refused.
+
+    ``run.json`` is laid out like a sim-trials run's (so ``qfaap trials-report`` reads the folder), with the
+    probe's own settings under ``probe``.
+    """
     settings = {k: getattr(args, k) for k in RESULT_ARGS}
     meta = out / "run.json"
     if meta.exists():
-        old = json.loads(meta.read_text())
+        old = json.loads(meta.read_text()).get("probe", {})
         changed = [k for k in RESULT_ARGS if old.get(k) != settings[k]]
         if changed:
             raise SystemExit(f"error: {out} holds a probe run with other settings ({', '.join(changed)}); "
                              "use another --out")
-    else:
-        atomic_write_text(meta, json.dumps(settings, indent=1) + "\n")
+    atomic_write_text(meta, json.dumps({
+        "protocol": "nd-acc", "seed": args.seed, "methods": list(args.conditions),
+        "policy": {"pqgd_iters": args.pqgd_iters, "safety_margin_px": args.margin}, "probe": settings},
+        indent=1) + "\n")
     return TrialStore(out / "trials.jsonl")
 
 
@@ -150,7 +160,7 @@ def summarise(records: list[dict], args) -> str:
              "| Condition | " + " | ".join(LABELS) + " | median Q approached | median Q other |",
              "|---" * (len(LABELS) + 3) + "|"]
     for cond in args.conditions:
-        rs = [r["conditions"][cond] for r in records]
+        rs = [r["methods"][cond] for r in records]
         counts = [sum(r["label"] == lab for r in rs) for lab in LABELS]
         qa = statistics.median(r["q_approached"] for r in rs)
         qo = statistics.median(r["q_other"] for r in rs if math.isfinite(r["q_other"]))
