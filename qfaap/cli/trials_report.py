@@ -16,6 +16,8 @@ class TrialsReportConfig:
     names: list[str] | None = field(default=None, metadata={
         "help": "one name per run for the columns (default: the folder names)"})
     title: str | None = field(default=None, metadata={"help": "the report's title"})
+    baseline: str | None = field(default=None, metadata={
+        "help": "METHOD or RUN:METHOD: also test every other column of every run against it (paired McNemar)"})
     note: list[str] = field(default_factory=list, metadata={
         "help": "lines printed under the title (e.g. the command that made the runs)"})
 
@@ -40,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from ..trials.report import report_runs
 
     cfg = config_from_args(TrialsReportConfig, args)
-    report = report_runs(cfg.runs, names=cfg.names, title=cfg.title, notes=cfg.note)
+    report = report_runs(cfg.runs, names=cfg.names, title=cfg.title, notes=cfg.note, baseline=cfg.baseline)
     print(report.text())
     if cfg.out:
         paths = report.write(cfg.out)

@@ -10,9 +10,12 @@
 * for each pair of methods on the same trials (every pair within a run, the
   same method across runs) the trials where one did better, where the other
   did, and the exact two-sided McNemar p-value;
-* each run's tables in the paper's layout (:mod:`qfaap.trials.tables`) and
-  the median qualities that explain them (on the hand, the approached and
-  the other objects).
+* with a baseline (``METHOD`` or ``RUN:METHOD``), every other column of every
+  run tested against it on the common trials;
+* each run's tables in the paper's layout (:mod:`qfaap.trials.tables`), the
+  median qualities that explain them (on the hand, the approached and the
+  other objects), and, where recorded, seconds per frame and what the
+  safeguards did (:func:`safeguards_table`).
 
 Trials pair only when they are the same trial: the same key
 (protocol/unit/trial), seed and object set. :meth:`Report.write` puts
@@ -156,11 +159,18 @@ def rate_entry(run: RunData, method: str, metric: Metric) -> dict:
     return entry
 
 
-def comparisons(runs: Sequence[RunData], metric: Metric) -> list[dict]:
-    """Paired tests: every pair of methods within a run, and each method between runs on their common trials."""
+def comparisons(runs: Sequence[RunData], metric: Metric, baseline: tuple[RunData, str] | None = None) -> list[dict]:
+    """Paired tests: every pair of methods within a run, each method between runs on their common trials, and,
+    with a ``baseline`` (run, method), every other column against it."""
     cols = [(run, m) for run in runs if metric in METRICS[run.protocol] for m in run.methods]
     pairs = [(a, b) for a, b in combinations(cols, 2) if a[0] is b[0]]
     pairs += [(a, b) for a, b in combinations(cols, 2) if a[0] is not b[0] and a[1] == b[1]]
+    if baseline is not None and baseline in cols:
+        have = {(id(a[0]), a[1], id(b[0]), b[1]) for a, b in pairs}
+        for c in cols:
+            if c != baseline and (id(baseline[0]), baseline[1], id(c[0]), c[1]) not in have \
+                    and (id(c[0]), c[1], id(baseline[0]), baseline[1]) not in have:
+                pairs.append((baseline, c))
     out = []
     for (ra, ma), (rb, mb) in pairs:
         p = paired_comparison(outcomes(ra, ma, metric), outcomes(rb, mb, metric), event_is_good=metric.event_is_good)
@@ -326,25 +336,82 @@ def quality_table(run: RunData) -> Table:
                  name="qualities")
 
 
-def build_report(runs: Sequence[RunData], *, title: str | None = None, notes: Sequence[str] = ()) -> Report:
-    """The report over ``runs`` (reported side by side; pairs only within identical trials)."""
+def safeguards_table(run: RunData) -> Table | None:
+    """Seconds per frame and what the safeguards did, per method (None for runs that recorded neither).
+
+    Seconds are the median of ``timing.method_seconds`` (a method's input,
+    forward pass and decision alone on the frame); ``candidates rejected`` the
+    mean number of grasp candidates the gripper clearance turned down; ``no
+    grasp (clearance)`` the trials where every candidate came too close to the
+    hand. The note gives the medians of ``adjacent_truth`` (the region grown
+    from the hand against the simulator's truth).
+    """
+    ok = [r for r in run.records if r.get("status") == "ok"]
+    secs = {m: [float(r["timing"]["method_seconds"][m]) for r in ok
+                if isinstance(r.get("timing", {}).get("method_seconds", {}).get(m), (int, float))]
+            for m in run.methods}
+    truths = [r["adjacent_truth"] for r in ok if isinstance(r.get("adjacent_truth"), dict)]
+    if not any(secs.values()) and not truths:
+        return None
+    rows = []
+    for m in run.methods:
+        res = [r["methods"][m] for r in ok if m in r.get("methods", {})]
+        rej = [int(x["candidates_rejected"]) for x in res if isinstance(x.get("candidates_rejected"), int)]
+        blocked = sum(1 for x in res if "finger pads" in str(x.get("no_grasp_reason") or ""))
+        med = _median(secs[m])
+        rows.append([method_label(m), "-" if math.isnan(med) else f"{med:.3f}",
+                     f"{sum(rej) / len(rej):.2f}" if rej else "-", str(blocked), str(len(res))])
+    note = ""
+    if truths:
+        parts = []
+        for key in ("iou", "approached_cover", "spill"):
+            vals = [float(t[key]) for t in truths if isinstance(t.get(key), (int, float)) and math.isfinite(t[key])]
+            parts.append(f"{key} {_median(vals):.2f}" if vals else f"{key} -")
+        note = (f"Region grown from the hand against the touching objects (median over {len(truths)} trials): "
+                + ", ".join(parts) + ".")
+    return Table("Seconds per frame and safeguards", ["Method", "seconds per frame (median)",
+                                                      "candidates rejected (mean)", "no grasp (clearance)", "trials"],
+                 rows, note, name="safeguards")
+
+
+def _find_baseline(runs: Sequence[RunData], baseline: str | None) -> tuple[RunData, str] | None:
+    """``METHOD`` (the first run holding it) or ``RUN:METHOD`` -> (run, method); unknown ones are an error."""
+    if baseline is None:
+        return None
+    name, _, method = baseline.rpartition(":")
+    for run in runs:
+        if (not name or run.name == name) and method in run.methods:
+            return run, method
+    raise TrialsError(f"baseline {baseline!r}: no run {'named ' + repr(name) + ' ' if name else ''}holds method "
+                      f"{method!r} (runs: {', '.join(r.name for r in runs)})")
+
+
+def build_report(runs: Sequence[RunData], *, title: str | None = None, notes: Sequence[str] = (),
+                 baseline: str | None = None) -> Report:
+    """The report over ``runs`` (reported side by side; pairs only within identical trials).
+
+    ``baseline`` (``METHOD`` or ``RUN:METHOD``) adds a paired test of every
+    other column, in every run, against that one.
+    """
     if not runs:
         raise TrialsError("a report needs at least one run")
     runs = list(runs)
     _unique_names(runs)
+    base = _find_baseline(runs, baseline)
     several = len(runs) > 1
     metrics: list[Metric] = []
     for run in runs:
         metrics += [m for m in METRICS[run.protocol] if m not in metrics]
     rates = [rate_entry(run, m, metric) for metric in metrics for run in runs if metric in METRICS[run.protocol]
              for m in run.methods]
-    comps = [c for metric in metrics for c in comparisons(runs, metric)]
+    comps = [c for metric in metrics for c in comparisons(runs, metric, base)]
     tables = [runs_table(runs)]
     for metric in metrics:
         tables += [side_by_side_table([r for r in runs if metric in METRICS[r.protocol]], metric, rates),
                    rates_table(rates, metric), comparisons_table(comps, metric, several)]
     for run in runs:
-        for t in protocol_tables(run.protocol, run.records, run.methods, run.n_units) + [quality_table(run)]:
+        extra = [t for t in (safeguards_table(run),) if t is not None]
+        for t in protocol_tables(run.protocol, run.records, run.methods, run.n_units) + [quality_table(run)] + extra:
             if several:
                 t.title = f"{run.name}: {t.title}"
                 t.name = f"{_slug(run.name)}-{t.name}"
@@ -360,9 +427,9 @@ def build_report(runs: Sequence[RunData], *, title: str | None = None, notes: Se
 
 
 def report_runs(paths: Sequence[str | Path], *, names: Sequence[str] | None = None, title: str | None = None,
-                notes: Sequence[str] = ()) -> Report:
+                notes: Sequence[str] = (), baseline: str | None = None) -> Report:
     """:func:`build_report` over run folders (``names`` replaces their folder names)."""
     if names is not None and len(names) != len(paths):
         raise TrialsError(f"{len(names)} names for {len(paths)} runs")
     runs = [load_run(p, None if names is None else names[i]) for i, p in enumerate(paths)]
-    return build_report(runs, title=title, notes=notes)
+    return build_report(runs, title=title, notes=notes, baseline=baseline)

@@ -160,3 +160,33 @@ def test_median_qualities_per_method():
     # distance 3.0 (of 0, 3, 10), margin (0.05 + 0.2) / 2
     assert t.rows == [["QFAAP", "0.900", "0.650", "0.400", "3.0", "4"]]
     assert "median +0.125" in t.note
+
+
+def test_baseline_pairs_every_column_across_runs():
+    plain = _nd_run(2, 4, 10, 4)                            # original-sz 6/20, qfaap 12/20
+    clear = _nd_run(2, 4, 10, 4, a="original", b="adjacent-sz")
+    rep = build_report([run_from_records("plain", plain), run_from_records("clear", clear)],
+                       baseline="plain:original-sz")
+    got = {(c["a"]["run"], c["a"]["method"], c["b"]["run"], c["b"]["method"]): (c["n"], c["a_better"], c["b_better"])
+           for c in rep.data["comparisons"]}
+    # against the baseline column: the same trials, so the same block counts as within a run
+    assert got[("plain", "original-sz", "clear", "adjacent-sz")] == (20, 4, 10)
+    assert got[("plain", "original-sz", "clear", "original")] == (20, 0, 0)
+    assert ("plain", "original-sz", "plain", "qfaap") in got and len(got) == 4   # + the two within-run pairs
+    with pytest.raises(TrialsError, match="baseline 'x:qfaap'"):
+        build_report([run_from_records("plain", plain)], baseline="x:qfaap")
+
+
+def test_safeguards_table_seconds_rejections_and_region():
+    recs = []
+    for t, (sec, rej, reason) in enumerate([(0.2, 0, None), (0.4, 3, "all 3 candidates' finger pads come within "
+                                                                   "10 mm of the hand"), (0.3, 1, None)]):
+        r = _nd(t, {"adjacent-sz": "other"})
+        r["methods"]["adjacent-sz"].update(candidates_rejected=rej, no_grasp_reason=reason)
+        r["timing"] = {"method_seconds": {"adjacent-sz": sec}}
+        r["adjacent_truth"] = {"iou": [0.5, 0.9, 0.7][t], "approached_cover": 1.0, "spill": 0.1}
+        recs.append(r)
+    t = _table(build_report([run_from_records("s", recs)]), "safeguards")
+    assert t.rows == [["Adjacent-SZ", "0.300", "1.33", "1", "3"]]
+    assert "iou 0.70" in t.note and "over 3 trials" in t.note
+    assert build_report([run_from_records("old", _nd_run(1, 0, 0, 0))]).tables[-1].name != "safeguards"
