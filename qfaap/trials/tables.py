@@ -27,7 +27,7 @@ METHOD_LABELS = {
     "qfaap-nsz": "QFAAP-NSZ",
     "noise-sz": "Noise-SZ",
     "adjacent-sz": "Adjacent-SZ",
-    "qfaap-adjacent-sz": "QFAAP+Adjacent-SZ",
+    "qfaap-adjacent-sz": "QFAAP-Adjacent-SZ",
 }
 #: how parts of a method name not in METHOD_LABELS are written (``adjacent-sz`` -> ``Adjacent-SZ``)
 _WORD_LABELS = {"qfaap": "QFAAP", "sz": "SZ", "nsz": "NSZ", "aqp": "AQP", "pqgd": "PQGD"}
