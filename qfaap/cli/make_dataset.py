@@ -56,8 +56,10 @@ def run(args: argparse.Namespace) -> int:
     if done:
         print(f"  {wall / len(done):.2f} s per scene (wall, {args.workers} worker(s)); "
               f"{statistics.mean(s.seconds for s in done):.2f} s per scene in one worker")
+        # a scene may keep no labelled object (small images prune them all): no mean to print then
         print(f"  rectangles per object: mean {statistics.mean(per_obj):.1f}, "
-              f"objects without any: {sum(c == 0 for c in per_obj)} of {len(per_obj)}")
+              f"objects without any: {sum(c == 0 for c in per_obj)} of {len(per_obj)}" if per_obj else
+              "  no labelled object in these scenes")
     tried = sum(s.verify_tried for s in done)
     if tried:
         passed = sum(s.verify_passed for s in done)

@@ -151,3 +151,16 @@ def test_hand_scenes_write_masks_and_labels_avoid_the_hand(tmp_path):
             for a, b in ((1, 2), (3, 0)):
                 mid = np.round((cs[a] + cs[b]) / 2).astype(int)
                 assert not mask[mid[1], mid[0]]
+
+
+@pytest.mark.slow
+def test_cli_summary_of_a_scene_that_keeps_no_labelled_object(tmp_path, capsys):
+    # At 96 px every object of scene 0 of seed 1000 (novel objects) is too small to label and is pruned;
+    # the summary used to take the mean of no rectangle counts and crash after writing the scene.
+    out = tmp_path / "tiny"
+    assert main(["make-dataset", "--kind", "clutter", "--n", "1", "--seed", "1000", "--size", "96", "--objects",
+                 "novel", "--out", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "1 scenes written" in printed and "no labelled object in these scenes" in printed
+    ann = list(out.glob("**/Annotations/*.txt"))
+    assert len(ann) == 1 and ann[0].read_text().strip() == ""
