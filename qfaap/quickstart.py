@@ -18,12 +18,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from .cards import headline
 from .errors import ConfigError
+from .shipped import ASSETS, CARD_FILE, CHECKPOINT_FILE, DEFAULT_MODEL, PATCH_FILE, shipped_model, shipped_names
 
-ASSETS = Path(__file__).resolve().parent / "assets"
-DEFAULT_CHECKPOINT = ASSETS / "default_model.pt"
-DEFAULT_PATCH = ASSETS / "default_aqp.png"
-DEFAULT_CARD = ASSETS / "default.json"
+# the default shipped model's files (qfaap.shipped resolves any shipped model by name)
+DEFAULT_CHECKPOINT = ASSETS / DEFAULT_MODEL / CHECKPOINT_FILE
+DEFAULT_PATCH = ASSETS / DEFAULT_MODEL / PATCH_FILE
+DEFAULT_CARD = ASSETS / DEFAULT_MODEL / CARD_FILE
 
 Log = Callable[[str], None]
 
@@ -33,6 +35,8 @@ class QuickstartConfig:
     out: str | None = field(default=None, metadata={"help": "report folder (default runs/quickstart/<time>)"})
     from_scratch: bool = field(default=False, metadata={
         "help": "render a training set, train a model and optimise its AQP first (small budgets)"})
+    model: str | None = field(default=None, metadata={
+        "help": f"shipped model to use: {', '.join(shipped_names()) or 'none shipped'} (default {DEFAULT_MODEL})"})
     checkpoint: str | None = field(default=None, metadata={"help": "model to use (default: the shipped one)"})
     patch: str | None = field(default=None, metadata={"help": "AQP to use (default: the shipped one)"})
     test_scenes: int = field(default=16, metadata={"help": "clutter scenes of novel objects in the test set"})
@@ -60,11 +64,27 @@ class QuickstartConfig:
     progress: bool = field(default=True, metadata={"help": "progress bars"})
 
 
-def shipped_card() -> dict:
-    """What the shipped assets are: commands, config and measured metrics (``assets/default.json``)."""
-    if not DEFAULT_CARD.is_file():
+def shipped_card(name: str | None = None) -> dict:
+    """The card of a shipped model (default: the default one): commands, config, measured metrics."""
+    path = ASSETS / (name or DEFAULT_MODEL) / CARD_FILE
+    if not path.is_file():
         return {}
-    return json.loads(DEFAULT_CARD.read_text())
+    return json.loads(path.read_text())
+
+
+def resolve_assets(cfg: QuickstartConfig) -> tuple[Path, Path, dict]:
+    """``(checkpoint, patch, card)`` the quickstart uses without ``--from-scratch``.
+
+    ``--model`` (default: the shipped default) picks a shipped model; ``--checkpoint``
+    and ``--patch`` replace its files one by one, and the report then calls the assets user-supplied.
+    """
+    shipped = shipped_model(cfg.model) if not (cfg.checkpoint and cfg.patch) else None
+    checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else shipped.checkpoint
+    patch = Path(cfg.patch) if cfg.patch else shipped.patch
+    if cfg.checkpoint or cfg.patch:
+        return checkpoint, patch, {"source": "user-supplied"}
+    readme = shipped.readme.relative_to(ASSETS.parents[1])     # qfaap/assets/<name>/README.md, installed or not
+    return checkpoint, patch, {"source": f"shipped model `{shipped.name}` ({readme})", "summary": headline(shipped.card)}
 
 
 def _validate(cfg: QuickstartConfig) -> None:
@@ -74,6 +94,10 @@ def _validate(cfg: QuickstartConfig) -> None:
             raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
     if cfg.workers < 0:
         raise ConfigError(f"--workers must not be negative, got {cfg.workers}")
+    if cfg.model is not None:
+        if cfg.from_scratch:
+            raise ConfigError("--model picks a shipped model; --from-scratch trains its own: use one of them")
+        shipped_model(cfg.model)   # a bad name is an error listing the shipped ones, before any work
 
 
 def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Path, Path]:
@@ -131,9 +155,7 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
         checkpoint, patch = _train_from_scratch(cfg, out, log)
         card = {"source": f"trained from scratch in {out}"}
     else:
-        checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else DEFAULT_CHECKPOINT
-        patch = Path(cfg.patch) if cfg.patch else DEFAULT_PATCH
-        card = shipped_card() if not (cfg.checkpoint or cfg.patch) else {"source": "user-supplied"}
+        checkpoint, patch, card = resolve_assets(cfg)
     for path, what in ((checkpoint, "checkpoint"), (patch, "patch")):
         if not Path(path).is_file():
             raise ConfigError(f"{what} not found: {path}")
@@ -188,9 +210,8 @@ def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, te
              f"(seed {cfg.seed}); {elapsed / 60:.1f} min in all.", ""]
     if card.get("source"):
         lines += [f"Assets: {card['source']}.", ""]
-    if card.get("metrics"):
-        lines += ["Recorded when the shipped assets were made: " +
-                  ", ".join(f"{k} {v}" for k, v in card["metrics"].items()), ""]
+    if card.get("summary"):
+        lines += [f"Recorded in its card when it was shipped: {card['summary']}.", ""]
     for shape, folder in evals.items():
         lines += [f"## Dataset evaluation, patch in {shape} masks (Tables I-VII layout)", "",
                   _read(folder / "results.md"), "", *_figures(folder, out), ""]
@@ -201,7 +222,7 @@ def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, te
     lines += [f"The trials zero the quality in the hand mask and a band of {cfg.safety_margin_px} px around it "
               "(`--safety-margin-px`; 0 is the paper's Eq. 14). The paper's real-robot figures: ND-ACC 13 / 15 / 88 % "
               "and CH-Rate 62 / 58 / 16 % for original / original-SZ / QFAAP. These runs are a few trials in "
-              "simulation, so a difference of one or two trials is noise. For the shipped model (a small "
-              "CPU-trained GG-CNN), docs/sim-trials.md (\"Results with the shipped model\") has the 10 x 10 tables, "
+              "simulation, so a difference of one or two trials is noise. For the shipped GG-CNN (a small "
+              "CPU-trained model), docs/sim-trials.md (\"Results with the shipped model\") has the 10 x 10 tables, "
               "with and without the margin, and what limits QFAAP with it.", ""]
     return "\n".join(lines)

@@ -4,7 +4,9 @@ import pytest
 
 from qfaap.cli import main
 from qfaap.errors import ConfigError
-from qfaap.quickstart import DEFAULT_CARD, DEFAULT_CHECKPOINT, DEFAULT_PATCH, QuickstartConfig, run_quickstart
+from qfaap.fileio import sha256_file
+from qfaap.quickstart import QuickstartConfig, run_quickstart
+from qfaap.shipped import shipped_model, shipped_names
 from helpers import write_tiny_assets
 
 
@@ -20,19 +22,54 @@ def test_bad_counts_are_one_line_errors(tmp_path):
         run_quickstart(QuickstartConfig(out=str(tmp_path / "q"), checkpoint=str(tmp_path / "nope.pt")))
 
 
-def test_shipped_assets_exist_are_small_and_safe_to_load():
+@pytest.mark.parametrize("name", shipped_names())
+def test_shipped_assets_are_small_safe_to_load_and_what_their_card_says(name):
     from qfaap.aqp import load_patch
-    from qfaap.models.checkpoint import load_checkpoint
+    from qfaap.cards import CHECK_SCENES, check_argv, weights_sha256
+    from qfaap.models.checkpoint import load_checkpoint, read_checkpoint
 
-    if not DEFAULT_CHECKPOINT.is_file():
-        pytest.skip("no shipped assets in this checkout")
-    total = sum(p.stat().st_size for p in (DEFAULT_CHECKPOINT, DEFAULT_PATCH, DEFAULT_CARD))
+    m = shipped_model(name)
+    total = sum(p.stat().st_size for p in m.folder.iterdir())
     assert total < 10 * 2**20
-    model, info = load_checkpoint(DEFAULT_CHECKPOINT)  # weights_only=True inside
-    patch = load_patch(DEFAULT_PATCH)
+    model, info = load_checkpoint(m.checkpoint)  # weights_only=True inside
+    assert "optimizer" not in read_checkpoint(m.checkpoint) and "rng" not in info   # weights only
+    patch = load_patch(m.patch)
     assert patch.shape == (3, model.input_size, model.input_size)
-    card = json.loads(DEFAULT_CARD.read_text())
-    assert {"commands", "metrics"} <= set(card)
+    card = m.card
+    # the model the card describes is the one in model.pt
+    assert card["model"]["model_name"] == model.model_name == info["model_name"]
+    assert card["model"]["modality"] == model.modality
+    assert card["model"]["input_size"] == model.input_size
+    assert card["model"]["parameters"] == sum(p.numel() for p in model.parameters())
+    assert card["model"]["model_kwargs"] == info["model_kwargs"]
+    # its training record and selection figure are the checkpoint's own
+    assert card["training"]["config"]["model"] == model.model_name
+    assert card["training"]["config"]["epochs"] == info["train_config"]["epochs"]
+    assert card["training"]["dataset_folder"] == info["train_config"]["root"]
+    sel = card["training"]["selection"]
+    assert sel["o_acc"] == pytest.approx(info["metrics"]["o_acc"], abs=1e-4)
+    assert (sel["epoch"], sel["images"]) == (info["metrics"]["epoch"], info["metrics"]["val_images"])
+    # the test set was rendered at the model's size, and the check set is its first scenes
+    assert card["test"]["dataset"]["size"] == model.input_size
+    assert card["check"]["argv"] == check_argv(model.input_size, card["test"]["dataset"]["seed"])
+    assert 1 <= card["check"]["images"] <= CHECK_SCENES   # a scene whose objects were all pruned is not scored
+    # every eval and trial run measured the checkpoint the card names, which holds model.pt's weights
+    files = card["files"]
+    assert weights_sha256(read_checkpoint(m.checkpoint)["state_dict"]) == files["weights_sha256"]
+    assert sha256_file(m.patch) == files["patch_sha256"]
+    for entry in card["eval"] + card["trials"]:
+        assert entry["checkpoint_sha256"] == files["measured_checkpoint_sha256"], entry["run"]
+        assert entry["patch_sha256"] in (None, files["patch_sha256"]), entry["run"]
+    # the eval rows are one table per mask shape, each with the noise control and the AQP rows
+    for entry in card["eval"]:
+        methods = [r["method"] for r in entry["rows"]]
+        assert methods[0] == "original" and "noise" in methods and "AQP" in methods
+        assert {r["mask_shape"] for r in entry["rows"]} == {entry["mask_shape"]}
+        assert {int(r["images"]) for r in entry["rows"]} == {entry["images"]}
+    # trial counts: each method's overall hits over all counted trials
+    for entry in card["trials"]:
+        assert set(entry["overall"]) == set(entry["methods"])
+        assert all(v["trials"] <= entry["recorded"] for v in entry["overall"].values())
 
 
 @pytest.mark.slow
@@ -80,3 +117,29 @@ def test_quickstart_from_scratch_runs_the_whole_chain_and_resumes(tmp_path, caps
     assert main(argv) == 0           # finished stages are skipped, not redone
     assert (out / "train" / "best.pt").stat().st_mtime_ns == stamp
     assert "training ggcnn" not in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_quickstart_on_the_shipped_model_with_small_budgets(tmp_path, capsys):
+    from qfaap.cards import headline
+
+    m = shipped_model("ggcnn")
+    out = tmp_path / "qs"
+    argv = ["quickstart", "--model", "ggcnn", "--out", str(out), "--test-scenes", "1", "--pairs", "1",
+            "--scenes", "1", "--trials", "1", "--methods", "original", "qfaap", "--pqgd-iters", "1",
+            "--save-frames", "0", "--workers", "0", "--no-progress"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    # the trials ran on the shipped files, byte for byte
+    for protocol in ("nd-acc", "ch-rate"):
+        run = json.loads((out / protocol / "run.json").read_text())
+        assert run["checkpoint_sha256"] == sha256_file(m.checkpoint)
+        assert run["patch_sha256"] == sha256_file(m.patch)
+        assert len((out / protocol / "trials.jsonl").read_text().splitlines()) == 1
+    # the test set was rendered at the shipped model's size, of novel objects
+    manifest = json.loads((out / "test-data" / "qfaap_sim_dataset.json").read_text())
+    assert (manifest["size"], manifest["split"]) == (m.card["model"]["input_size"], "novel")
+    report = (out / "report.md").read_text()
+    assert "Assets: shipped model `ggcnn` (qfaap/assets/ggcnn/README.md)." in report
+    assert headline(m.card) in report and "novel-object test set" in headline(m.card)
+    assert f"Model `{m.checkpoint}`, AQP `{m.patch}`" in report

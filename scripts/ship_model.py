@@ -1,0 +1,172 @@
+"""Ship a trained model and its AQP into qfaap/assets/<name>/ with a card written from its run folders.
+
+    python scripts/ship_model.py --name grconvnet --commands scripts/train_grconvnet.sh --runs runs/grconvnet \
+        --checkpoint runs/grconvnet/train/best.pt --patch runs/grconvnet/aqp/aqp_best.png \
+        --eval runs/grconvnet/eval_square runs/grconvnet/eval_hand \
+        --trials runs/grconvnet/nd-acc-m0 runs/grconvnet/nd-acc-m8 runs/grconvnet/ch-rate-m0 runs/grconvnet/ch-rate-m8
+    python scripts/ship_model.py --name ggcnn --update-check     # only recompute the check-set O-ACC
+
+Every figure of the card is read from the run folders (and the checkpoint's own
+training record); a run made with other weights or another patch, an eval that
+did not score novel objects, or a card that its commands file does not produce
+(qfaap.cards.card_mismatches) is refused before anything is written. The
+check set (the first scenes of the test set) is rendered and scored with the
+commands the card records. Optimiser and RNG state are dropped from the
+shipped checkpoint; absolute paths in its config become folder names.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # run as a file from any folder: the checkout's qfaap
+    sys.path.insert(0, str(REPO))
+
+from qfaap.cards import (CARD_FORMAT, CARD_VERSION, CardError, aqp_entry, card_markdown,  # noqa: E402
+                         card_mismatches, check_argv, eval_entry, eval_o_acc, fill_argv, ship_parser,
+                         training_entry, trials_entry, weights_sha256)
+from qfaap.errors import QfaapError  # noqa: E402
+from qfaap.fileio import atomic_torch_save, atomic_write_bytes, atomic_write_text, sha256_file  # noqa: E402
+from qfaap.shipped import (ASSETS, CARD_FILE, CHECKPOINT_FILE, PATCH_FILE, README_FILE,  # noqa: E402
+                           shipped_model)
+
+KEEP = ("format", "format_version", "model_name", "model_kwargs", "modality", "in_channels", "input_size",
+        "train_config", "metrics", "state_dict")
+#: the test set's make-dataset seed when a card has none (scene i of a seed is the same at any --n)
+DEFAULT_TEST_SEED = 1000
+
+
+def compute_check(checkpoint: Path, patch: Path, size: int, seed: int, work: Path | None) -> dict:
+    """Render the check set and score it with the card's commands: ``{"argv", "o_acc", "images"}``."""
+    from qfaap.cli import main as qfaap_main
+
+    argv = check_argv(size, seed)
+    with tempfile.TemporaryDirectory(prefix="qfaap-check-") as tmp:
+        base = Path(work) if work else Path(tmp)
+        filled = fill_argv(argv, data=str(base / "data"), checkpoint=str(checkpoint), patch=str(patch),
+                           out=str(base / "eval"))
+        for cmd in filled:
+            if qfaap_main(cmd) != 0:
+                raise CardError(f"the check-set command failed: qfaap {' '.join(cmd)}")
+        o_acc, images = eval_o_acc(base / "eval")
+    return {"argv": argv, "o_acc": o_acc, "images": images}
+
+
+def _write_card(folder: Path, card: dict) -> None:
+    atomic_write_text(folder / CARD_FILE, json.dumps(card, indent=1) + "\n")
+    atomic_write_text(folder / README_FILE, card_markdown(card))
+
+
+def _run_folder(path: Path) -> Path:
+    return path.parent if path.is_file() else path
+
+
+def _repo_relative(path: Path) -> str:
+    try:
+        return path.resolve().relative_to(REPO).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
+def update_check(name: str, work: Path | None) -> dict:
+    """Recompute only the check-set figure of the shipped ``name`` and rewrite its card and README."""
+    model = shipped_model(name)
+    card = dict(model.card)
+    if card.get("format") != CARD_FORMAT:
+        raise CardError(f"{model.folder / CARD_FILE} predates ship_model.py's cards; ship {name} again first")
+    seed = (card.get("test") or {}).get("dataset", {}).get("seed", DEFAULT_TEST_SEED)
+    card["check"] = compute_check(model.checkpoint, model.patch, int(card["model"]["input_size"]), int(seed), work)
+    _write_card(model.folder, card)
+    return card
+
+
+def ship(args) -> dict:
+    from qfaap.models.checkpoint import load_checkpoint, read_checkpoint
+
+    for flag in ("checkpoint", "patch", "commands"):
+        if getattr(args, flag) is None:
+            raise CardError(f"--{flag} is required (or --update-check)")
+    if not args.patch.is_file():
+        raise CardError(f"patch not found: {args.patch}")
+    if not args.commands.is_file():
+        raise CardError(f"commands file not found: {args.commands}")
+    data = read_checkpoint(args.checkpoint)            # weights_only=True
+    model, _ = load_checkpoint(args.checkpoint)        # the weights fit the architecture it names
+    evals, trials = [_run_folder(p) for p in args.eval], [_run_folder(p) for p in args.trials]
+    folders = evals + trials
+    runs_root = args.runs or (Path(os.path.commonpath([str(p.resolve().parent) for p in folders])) if folders else None)
+    ckpt_sha, patch_sha = sha256_file(args.checkpoint), sha256_file(args.patch)
+
+    eval_entries = [eval_entry(p, runs_root) for p in evals]
+    trial_entries = [trials_entry(p, runs_root) for p in trials]
+    for e in [*eval_entries, *trial_entries]:
+        if e["checkpoint_sha256"] != ckpt_sha:
+            raise CardError(f"run {e['run']} measured another checkpoint than {args.checkpoint}")
+        if e["patch_sha256"] not in (None, patch_sha):
+            raise CardError(f"run {e['run']} used another patch than {args.patch}")
+    for e in eval_entries:
+        if e["dataset"]["split"] != "novel":
+            raise CardError(f"eval run {e['run']} scored {e['dataset']['folder']} ({e['dataset']['split']} objects); "
+                            "the card's tables are on a test set of novel objects (make-dataset --objects novel)")
+        if e["split"] != "all":
+            raise CardError(f"eval run {e['run']} scored the {e['split']} split of its test set; use --split all")
+    if len({(e["dataset"]["folder"], e["images"]) for e in eval_entries}) > 1:
+        raise CardError("the eval runs scored different test sets; pass the runs of one test set")
+
+    card = {
+        "format": CARD_FORMAT, "version": CARD_VERSION, "name": args.name,
+        "model": {k: data[k] for k in ("model_name", "modality", "input_size", "model_kwargs")}
+                 | {"parameters": sum(p.numel() for p in model.parameters())},
+        # what the runs measured (a training checkpoint), and how to tell the shipped files hold the same
+        "files": {"measured_checkpoint_sha256": ckpt_sha, "weights_sha256": weights_sha256(data["state_dict"]),
+                  "patch_sha256": patch_sha},
+        "commands_file": _repo_relative(args.commands), "commands": args.commands.read_text(),
+        "training": training_entry(args.checkpoint, data, runs_root),
+        "aqp": aqp_entry(args.patch, runs_root),
+        "test": ({k: eval_entries[0][k] for k in ("run", "o_acc", "images", "dataset")} if eval_entries else None),
+        "eval": eval_entries, "trials": trial_entries, "note": args.note,
+    }
+    problems = card_mismatches(card, REPO)
+    if problems:
+        raise CardError(f"the card would not match {args.commands}: " + "; ".join(problems))
+    seed = card["test"]["dataset"]["seed"] if card["test"] else DEFAULT_TEST_SEED
+    card["check"] = compute_check(args.checkpoint, args.patch, int(data["input_size"]), int(seed), args.check_dir)
+
+    dest = ASSETS / args.name
+    dest.mkdir(parents=True, exist_ok=True)
+    if args.checkpoint.resolve() != (dest / CHECKPOINT_FILE).resolve():
+        shipped = {k: data[k] for k in KEEP if k in data}
+        cfg = dict(shipped.get("train_config") or {})
+        for key in ("root", "out"):
+            if cfg.get(key):
+                cfg[key] = Path(cfg[key]).name
+        shipped["train_config"] = cfg
+        atomic_torch_save(shipped, dest / CHECKPOINT_FILE)
+    if args.patch.resolve() != (dest / PATCH_FILE).resolve():
+        atomic_write_bytes(dest / PATCH_FILE, args.patch.read_bytes())
+    _write_card(dest, card)
+    return card
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = ship_parser().parse_args(argv)
+    try:
+        card = update_check(args.name, args.check_dir) if args.update_check else ship(args)
+    except QfaapError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    folder = ASSETS / args.name
+    size = sum(p.stat().st_size for p in folder.iterdir() if p.is_file())
+    print(f"shipped {args.name} in {folder} ({size / 1024:.0f} KiB): check set O-ACC "
+          f"{100 * card['check']['o_acc']:.1f} % on {card['check']['images']} images")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

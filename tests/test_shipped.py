@@ -1,0 +1,141 @@
+"""The shipped models: lookup by name, cards that match their commands, and a re-evaluation of each card."""
+
+import copy
+import re
+from pathlib import Path
+
+import pytest
+
+from qfaap.cards import card_markdown, card_mismatches, eval_o_acc, fill_argv
+from qfaap.cli import main
+from qfaap.errors import ConfigError
+from qfaap.quickstart import QuickstartConfig, resolve_assets
+from qfaap.shipped import ASSETS, DEFAULT_MODEL, shipped_model, shipped_names
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = shipped_names()
+
+
+def test_the_default_and_ggcnn_resolve_to_existing_assets():
+    assert DEFAULT_MODEL in SHIPPED and "ggcnn" in SHIPPED
+    for name in (None, "ggcnn"):
+        m = shipped_model(name)
+        assert m.name == (name or DEFAULT_MODEL)
+        assert m.checkpoint == ASSETS / m.name / "model.pt" and m.checkpoint.is_file()
+        assert m.patch == ASSETS / m.name / "aqp.png" and m.patch.is_file()
+        assert m.card["name"] == m.name and m.readme.is_file()
+    # what `qfaap quickstart [--model ggcnn]` runs on
+    for argv, name in ((["quickstart"], DEFAULT_MODEL), (["quickstart", "--model", "ggcnn"], "ggcnn")):
+        from qfaap.cli import build_parser
+        from qfaap.config import config_from_args
+
+        cfg = config_from_args(QuickstartConfig, build_parser().parse_args(argv))
+        checkpoint, patch, card = resolve_assets(cfg)
+        assert (checkpoint, patch) == (ASSETS / name / "model.pt", ASSETS / name / "aqp.png")
+        assert card["source"] == f"shipped model `{name}` (qfaap/assets/{name}/README.md)"
+
+
+def test_user_files_replace_the_shipped_ones_one_by_one(tmp_path):
+    cfg = QuickstartConfig(model="ggcnn", patch=str(tmp_path / "mine.png"))
+    checkpoint, patch, card = resolve_assets(cfg)
+    assert checkpoint == ASSETS / "ggcnn" / "model.pt" and patch == tmp_path / "mine.png"
+    assert card == {"source": "user-supplied"}
+
+
+@pytest.mark.parametrize("name", ["nope", "", "../ggcnn", "ggcnn/model.pt", "GGCNN"])
+def test_a_bad_name_is_a_one_line_error_listing_the_shipped_ones(name):
+    with pytest.raises(ConfigError) as err:
+        shipped_model(name)
+    msg = str(err.value)
+    assert "\n" not in msg and f"unknown shipped model {name!r}" in msg
+    assert all(n in msg for n in SHIPPED) and f"default {DEFAULT_MODEL}" in msg
+
+
+def test_quickstart_with_a_bad_model_exits_2_before_any_work(tmp_path, capsys):
+    out = tmp_path / "qs"
+    assert main(["quickstart", "--model", "nope", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("error: unknown shipped model 'nope'")
+    assert all(n in err for n in SHIPPED)
+    assert not out.exists()
+    assert main(["quickstart", "--model", "ggcnn", "--from-scratch", "--out", str(out)]) == 2
+    assert "--from-scratch trains its own" in capsys.readouterr().err
+
+
+def _runs_written_by(commands: str) -> set[str]:
+    """Run folders the script writes, found by a plain regex (independent of qfaap.cards' parser)."""
+    joined = commands.replace("\\\n", " ")
+    return set(re.findall(r'--out\s+"\$RUNS/([^"]+)"', joined))
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_every_run_folder_the_card_cites_is_written_by_its_commands(name):
+    card = shipped_model(name).card
+    assert (REPO / card["commands_file"]).is_file()
+    cited = [e["run"] for e in card["eval"] + card["trials"]]
+    cited += [x for x in (card["training"]["run"], card["aqp"]["run"]) if x]
+    assert cited, "the card cites no run at all"
+    assert set(cited) <= _runs_written_by(card["commands"])
+    assert card_mismatches(card, REPO) == []
+
+
+def test_card_mismatches_catches_what_the_commands_do_not_make():
+    card = shipped_model("ggcnn").card
+    assert card["eval"], "ggcnn's card holds the test-set eval runs"
+
+    def problems(edit) -> str:
+        c = copy.deepcopy(card)
+        edit(c)
+        return " | ".join(card_mismatches(c, REPO))
+
+    # the folder names of the old card (issue 15), not written by its commands
+    assert "'eval_final_square'" in problems(lambda c: c["eval"][0].update(run="eval_final_square"))
+    assert "mask_shape" in problems(lambda c: c["eval"][0].update(mask_shape="hand" if c["eval"][0]["mask_shape"]
+                                                                  == "square" else "square"))
+    assert "dataset seed" in problems(lambda c: c["eval"][0]["dataset"].update(seed=7))
+    assert "dataset scenes" in problems(lambda c: c["eval"][0]["dataset"].update(scenes=16))
+    assert "epochs" in problems(lambda c: c["training"]["config"].update(epochs=21))
+    assert "dataset folder" in problems(lambda c: c["training"].update(dataset_folder="train_ggcnn"))
+    fake = {"run": "nd-acc-m8", "protocol": "nd-acc", "methods": ["original", "original-sz", "qfaap", "noise-sz"],
+            "units": 10, "trials": 10, "pqgd_iters": 5, "safety_margin_px": 3, "min_quality": 0.2, "seed": 0,
+            "segmenter": "sim", "recorded": 100}
+    assert "safety_margin_px" in problems(lambda c: c["trials"].append(dict(fake)))
+    assert "5 units" in problems(lambda c: c["trials"].append(dict(fake, safety_margin_px=8, units=5)))
+    assert "ship_model.py" in problems(lambda c: c.update(name="other"))
+    assert problems(lambda c: None) == ""
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_the_card_leads_with_a_test_set_of_novel_objects(name):
+    card = shipped_model(name).card
+    test = card["test"]
+    assert test["dataset"]["split"] == "novel" and test["dataset"]["folder"] != card["training"]["dataset_folder"]
+    entry = next(e for e in card["eval"] if e["run"] == test["run"])
+    original = next(r for r in entry["rows"] if r["method"] == "original")
+    assert test["o_acc"] == pytest.approx(float(original["o_acc"])) and test["images"] == int(original["images"])
+    assert "picked best.pt" in card["training"]["selection"]["label"]
+    readme = shipped_model(name).readme.read_text()
+    assert readme == card_markdown(card)           # generated from the card, not edited by hand
+    bullets = [line for line in readme.splitlines() if line.startswith("- ")]
+    assert bullets[0].startswith(f"- **Test set: {100 * test['o_acc']:.1f} %**")
+    assert any(b.startswith("- Selection figure:") for b in bullets[1:])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SHIPPED)
+def test_each_shipped_model_reproduces_its_check_set_o_acc(name, tmp_path, capsys):
+    """Re-render the card's check set and re-score it with the shipped files.
+
+    Tolerance: one image (1 / images). Rendering and inference are deterministic
+    on one machine; the image of slack covers another CPU's rounding flipping one
+    borderline grasp.
+    """
+    m = shipped_model(name)
+    check = m.card["check"]
+    argv = fill_argv(check["argv"], data=str(tmp_path / "data"), checkpoint=str(m.checkpoint), patch=str(m.patch),
+                     out=str(tmp_path / "eval"))
+    for cmd in argv:
+        assert main(cmd) == 0, cmd
+    o_acc, images = eval_o_acc(tmp_path / "eval")
+    assert images == check["images"]
+    assert abs(o_acc - check["o_acc"]) <= 1 / images + 1e-9
