@@ -2,7 +2,7 @@
 # The TF-Grasp comparison of docs/sim-trials.md ("A model with global context"): TF-Grasp trained on the
 # same synthetic clutter scenes as the shipped GG-CNN, its AQP, the white-box ceiling and the trials,
 # all with an 8 px safety margin. About 2.5 hours on 2 CPU cores (one thread per job).
-#   DATA=data/sim bash scripts/probe_tfgrasp.sh    # needs $DATA/clutter from scripts/train_default.sh
+#   DATA=data/sim bash scripts/probe_tfgrasp.sh    # needs $DATA/clutter from scripts/train_ggcnn.sh
 set -euo pipefail
 DATA=${DATA:-data/sim}
 RUNS=${RUNS:-runs/tfgrasp}
