@@ -1,7 +1,8 @@
 # Sourced by scripts/results/*.sh: the shared settings, the SMALL mode and the report step.
 #
 # Environment (defaults in brackets):
-#   CHECKPOINT [qfaap/assets/default_model.pt]  PATCH [qfaap/assets/default_aqp.png]
+#   MODEL [the shipped default]  a shipped model's name (qfaap/assets/<MODEL>/)
+#   CHECKPOINT, PATCH [that model's model.pt and aqp.png]
 #   RUNS [runs/results]   where the trial runs and reports go (re-running continues the runs there:
 #                         delete the folder for fresh ones)
 #   DOCS [docs/results]   where each script writes its Markdown table (SMALL=1: $RUNS/docs)
@@ -12,13 +13,14 @@
 #   QFAAP [qfaap], PYTHON [python]  the commands to call (e.g. QFAAP="python -m qfaap")
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
-CHECKPOINT=${CHECKPOINT:-$ROOT/qfaap/assets/default_model.pt}
-PATCH=${PATCH:-$ROOT/qfaap/assets/default_aqp.png}
+QFAAP=${QFAAP:-qfaap}
+PYTHON=${PYTHON:-python}
+MODEL=${MODEL:-$($PYTHON -c 'from qfaap.shipped import DEFAULT_MODEL; print(DEFAULT_MODEL)')}
+CHECKPOINT=${CHECKPOINT:-$ROOT/qfaap/assets/$MODEL/model.pt}
+PATCH=${PATCH:-$ROOT/qfaap/assets/$MODEL/aqp.png}
 RUNS=${RUNS:-runs/results}
 SEED=${SEED:-0}
 WORKERS=${WORKERS:-1}
-QFAAP=${QFAAP:-qfaap}
-PYTHON=${PYTHON:-python}
 if [[ "${SMALL:-0}" == 1 ]]; then
   PAIRS=${PAIRS:-1} SCENES=${SCENES:-1} TRIALS=${TRIALS:-2} OBJECTS=${OBJECTS:-3} PQGD=${PQGD:-1} STEPS=${STEPS:-2}
   DOCS=${DOCS:-$RUNS/docs}   # never overwrite the published tables with a tiny run
