@@ -3,7 +3,7 @@
     python scripts/ship_model.py --name grconvnet --commands scripts/train_grconvnet.sh --runs runs/grconvnet \
         --checkpoint runs/grconvnet/train/best.pt --patch runs/grconvnet/aqp/aqp_best.png \
         --eval runs/grconvnet/eval_square runs/grconvnet/eval_hand \
-        --trials runs/grconvnet/nd-acc-m0 runs/grconvnet/nd-acc-m8 runs/grconvnet/ch-rate-m0 runs/grconvnet/ch-rate-m8
+        --trials runs/grconvnet/nd_acc/margin0 runs/grconvnet/nd_acc/margin8 runs/grconvnet/ch_rate/margin0 runs/grconvnet/ch_rate/margin8
     python scripts/ship_model.py --name ggcnn --update-check     # only recompute the check-set O-ACC
 
 Every figure of the card is read from the run folders (and the checkpoint's own

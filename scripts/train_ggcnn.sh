@@ -40,19 +40,19 @@ qfaap eval --checkpoint "$CHECKPOINT" --patch "$PATCH" --dataset ocid --root "$D
 # Tables VIII and IX in simulation: 10 pairs / scenes x 10 trials, seed 0, PQGD N = 5, margins 0 and 8 px.
 qfaap sim-trials --protocol nd-acc --checkpoint "$CHECKPOINT" --patch "$PATCH" \
   --methods original original-sz qfaap noise-sz --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 0 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/nd-acc-m0"
+  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/nd_acc/margin0"
 qfaap sim-trials --protocol nd-acc --checkpoint "$CHECKPOINT" --patch "$PATCH" \
   --methods original original-sz qfaap noise-sz --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/nd-acc-m8"
+  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/nd_acc/margin8"
 qfaap sim-trials --protocol ch-rate --checkpoint "$CHECKPOINT" --patch "$PATCH" \
   --methods original original-sz qfaap noise-sz --scenes 10 --trials 10 --pqgd-iters 5 --safety-margin-px 0 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/ch-rate-m0"
+  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/ch_rate/margin0"
 qfaap sim-trials --protocol ch-rate --checkpoint "$CHECKPOINT" --patch "$PATCH" \
   --methods original original-sz qfaap noise-sz --scenes 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/ch-rate-m8"
+  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/ch_rate/margin8"
 
 # The card: every figure read from the run folders above; the check set is rendered and scored on the way.
 python scripts/ship_model.py --name ggcnn --commands scripts/train_ggcnn.sh --runs "$RUNS" \
   --checkpoint "$CHECKPOINT" --patch "$PATCH" --eval "$RUNS/eval_square" "$RUNS/eval_hand" \
-  --trials "$RUNS/nd-acc-m0" "$RUNS/nd-acc-m8" "$RUNS/ch-rate-m0" "$RUNS/ch-rate-m8" \
+  --trials "$RUNS/nd_acc/margin0" "$RUNS/nd_acc/margin8" "$RUNS/ch_rate/margin0" "$RUNS/ch_rate/margin8" \
   --note "The shipped weights and AQP were trained on a 2-core CPU at commit dccf820 (training scenes rendered before unlabelled objects were pruned)."

@@ -5,7 +5,7 @@
 #   CHECKPOINT, PATCH [that model's model.pt and aqp.png]
 #   RUNS [runs/results]   where the trial runs and reports go (re-running continues the runs there:
 #                         delete the folder for fresh ones)
-#   DOCS [docs/results]   where each script writes its Markdown table (SMALL=1: $RUNS/docs)
+#   DOCS [docs/results/$MODEL]  where each script writes its Markdown table (SMALL=1: $RUNS/docs)
 #   PAIRS, SCENES, TRIALS [10, 10, 10]  OBJECTS [10] objects per clutter scene
 #   PQGD [5] PQGD iterations  STEPS [40] Adam steps of the ceiling probe  SEED [0]  WORKERS [1]
 #   SMALL=1               a tiny run (1 pair / scene, 2 trials, 3 objects, PQGD 1, 2 steps) that only
@@ -26,7 +26,7 @@ if [[ "${SMALL:-0}" == 1 ]]; then
   DOCS=${DOCS:-$RUNS/docs}   # never overwrite the published tables with a tiny run
 else
   PAIRS=${PAIRS:-10} SCENES=${SCENES:-10} TRIALS=${TRIALS:-10} OBJECTS=${OBJECTS:-10} PQGD=${PQGD:-5} STEPS=${STEPS:-40}
-  DOCS=${DOCS:-$ROOT/docs/results}
+  DOCS=${DOCS:-$ROOT/docs/results/$MODEL}
 fi
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 SCRIPT="scripts/results/$(basename "$0")"

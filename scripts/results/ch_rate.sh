@@ -7,5 +7,5 @@ source "$(dirname "$0")/_common.sh"
 for m in 0 8; do
   sim_trials "$RUNS/ch_rate/margin$m" --protocol ch-rate --safety-margin-px "$m"
 done
-publish ch_rate "CH-Rate and lift, shipped model, safety margin 0 and 8 px" \
+publish ch_rate "CH-Rate and lift, $MODEL, safety margin 0 and 8 px" \
   "$RUNS/ch_rate/margin0" "$RUNS/ch_rate/margin8" --names "margin 0 px" "margin 8 px"

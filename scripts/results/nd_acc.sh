@@ -6,5 +6,5 @@ source "$(dirname "$0")/_common.sh"
 for m in 0 8; do
   sim_trials "$RUNS/nd_acc/margin$m" --protocol nd-acc --safety-margin-px "$m"
 done
-publish nd_acc "ND-ACC, shipped model, safety margin 0 and 8 px" \
+publish nd_acc "ND-ACC, $MODEL, safety margin 0 and 8 px" \
   "$RUNS/nd_acc/margin0" "$RUNS/nd_acc/margin8" --names "margin 0 px" "margin 8 px"

@@ -29,7 +29,7 @@ def _run(script: str, tmp_path: Path, **env) -> Path:
 def test_nd_acc_script_reports_both_margins(tmp_path):
     runs = _run("nd_acc.sh", tmp_path, METHODS="original original-sz qfaap")
     md = (runs / "docs" / "nd_acc.md").read_text()   # SMALL=1 never writes into docs/results
-    assert md.startswith("# ND-ACC, shipped model, safety margin 0 and 8 px")
+    assert md.startswith("# ND-ACC, ggcnn, safety margin 0 and 8 px")   # MODEL defaults to the shipped default
     assert "Made by `scripts/results/nd_acc.sh`" in md
     assert "| margin 0 px | nd-acc |" in md and "| margin 8 px | nd-acc |" in md
     assert "McNemar p (exact, two-sided)" in md and "| margin 8 px: Original-SZ | margin 8 px: QFAAP | 1 |" in md
