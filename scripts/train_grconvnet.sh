@@ -4,7 +4,7 @@
 # of training objects, its AQP with the paper's loss, a test set of novel objects with the dataset tables, the
 # 10 x 10 ND-ACC and CH-Rate protocols at safety margins 0 (the paper's Eq. 14) and 8 px, then
 # scripts/ship_model.py, which writes the card from these run folders. Every step resumes when re-run; a finished
-# step is a no-op. About 2 h of training (configs/train/grconvnet_sim.yaml) on 2 idle CPU cores.
+# step is a no-op. About 4.5 h of training (configs/train/grconvnet_sim.yaml) on 2 idle CPU cores (7-8 s a step).
 #   bash scripts/train_grconvnet.sh                  # writes under data/sim and runs/grconvnet, then ships
 #   DATA=/data RUNS=/runs/grc WORKERS=4 DEVICE=cuda bash scripts/train_grconvnet.sh
 set -euo pipefail
@@ -19,7 +19,7 @@ MEASURE_ONLY=${MEASURE_ONLY:-0}
 if [ "$MEASURE_ONLY" != 1 ]; then
   # 800 ten-object clutter scenes of training objects (OCID layout) at 224 px; the novel objects stay for testing.
   qfaap make-dataset --kind clutter --n 800 --out "$DATA/clutter800" --seed 1 --size 224 --workers "$WORKERS"
-  # 25 epochs x 100 batches of 8, Adam lr 1e-3 (configs/train/grconvnet_sim.yaml); best.pt by held-out O-ACC
+  # 20 epochs x 100 batches of 8, Adam lr 1e-3 (configs/train/grconvnet_sim.yaml); best.pt by held-out O-ACC
   # (the selection figure).
   TRAIN_RESUME=$([ -f "$RUNS/train/last.pt" ] && echo --resume || true)
   qfaap train-model $TRAIN_RESUME --config configs/train/grconvnet_sim.yaml --root "$DATA/clutter800" \
