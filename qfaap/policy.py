@@ -19,9 +19,15 @@ qfaap-nsz      AQP              yes    -   (for pictures: how strong the hand's 
 noise-sz       U(0,1) noise     yes    yes (control: what the optimised patch adds, SPEC §13)
 =============  ===============  =====  ==============
 
-Methods that share a network input share one forward pass (``original`` and
-``original-sz``; ``qfaap`` and ``qfaap-nsz``). Each input runs alone (batch 1),
-so a method's result does not depend on which other methods are asked for.
+Methods that share a network input share it (``original`` and ``original-sz``;
+``qfaap`` and ``qfaap-nsz``). One frame makes one batch: the inputs that PQGD
+refines (the AQP and the noise patch, and any patch kind added later) are
+refined in one ``pqgd`` call, and every distinct input then runs through the
+network in one forward pass. Every sample of a batch is computed on its own
+(per-image normalisation, eval-mode layers, per-image PQGD loss terms), so a
+method's result does not depend on which other methods are asked for. The
+network runs at ``PolicyConfig.precision`` (:mod:`qfaap.precision`); the
+smoothing, zeroing and argmax are fp32.
 
 The policy needs only a frame, a mask and the camera model, so the same code
 runs in the simulator and on recorded frames. The camera model is the
@@ -44,6 +50,7 @@ from .aqp import as_mask, paste_in_mask
 from .errors import QfaapError
 from .grasp import decode_grasps, smooth_maps
 from .pqgd import pqgd
+from .precision import PRECISION_HELP, check_precision, network, resolve_precision
 from .sim.camera import Camera, Intrinsics
 
 __all__ = [
@@ -113,8 +120,13 @@ class PolicyConfig:
     stroke_offset: float = field(default=0.01, metadata={"help": "Eq. 17: m added to the measured width"})
     max_stroke: float = field(default=0.084, metadata={"help": "m: the gripper's full stroke (xArm: 84 mm)"})
     noise_seed: int = field(default=0, metadata={"help": "seed of the noise-sz control patch"})
+    precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
 
     def __post_init__(self) -> None:
+        try:
+            check_precision(self.precision)
+        except QfaapError as exc:
+            raise PolicyError(str(exc)) from None
         if isinstance(self.pqgd_iters, bool) or not isinstance(self.pqgd_iters, int) or self.pqgd_iters < 0:
             raise PolicyError(f"pqgd_iters must be an integer >= 0, got {self.pqgd_iters!r}")
         if self.safety_margin_px < 0:
@@ -275,15 +287,42 @@ class QfaapPolicy:
                 raise PolicyError(f"method {m!r} needs an AQP (pass --patch)")
         return methods
 
-    def _input(self, kind: PatchKind, rgb: Tensor, depth: Tensor | None, mask: Tensor | None) -> Tensor:
-        if kind == "none" or mask is None or not bool(mask.any()):
-            return rgb
-        patch = self.patch if kind == "aqp" else self.noise_patch
-        x1 = paste_in_mask(rgb, patch, mask)
-        if self.cfg.pqgd_iters == 0:
-            return x1
-        return pqgd(self.model, x1, mask, depth if self.modality == "rgbd" else None, iters=self.cfg.pqgd_iters,
-                    step=self.cfg.pqgd_step, eps=self.cfg.pqgd_eps, quality_norm=self.cfg.quality_norm)
+    @property
+    def precision(self) -> str:
+        """The resolved precision of the network passes (``fp32`` or ``bf16``) on this policy's device."""
+        try:
+            return resolve_precision(self.cfg.precision, self.device)
+        except QfaapError as exc:
+            raise PolicyError(str(exc)) from None
+
+    def _patch_of(self, kind: PatchKind) -> Tensor:
+        return {"aqp": self.patch, "noise": self.noise_patch}[kind]
+
+    def _inputs(self, keys: Sequence[tuple[PatchKind, bool]], rgb: Tensor, depth: Tensor | None,
+                mask: Tensor | None, precision: str) -> dict[tuple[PatchKind, bool], Tensor]:
+        """The network input (1×3×H×W) of each ``(patch kind, PQGD)`` key; every PQGD input in one batch."""
+        inputs: dict[tuple[PatchKind, bool], Tensor] = {}
+        refine: list[tuple[PatchKind, bool]] = []
+        has_hand = mask is not None and bool(mask.any())
+        for key in keys:
+            kind, use_pqgd = key
+            if kind == "none" or not has_hand:
+                inputs[key] = rgb
+                continue
+            inputs[key] = paste_in_mask(rgb, self._patch_of(kind), mask)
+            if use_pqgd and self.cfg.pqgd_iters > 0:
+                refine.append(key)
+        if refine:
+            # per-image loss terms make this batch equal to one pqgd call per input (tests/test_policy.py)
+            x1 = torch.cat([inputs[k] for k in refine])
+            d = None
+            if self.modality == "rgbd" and depth is not None:
+                d = depth.expand(len(refine), -1, -1, -1)
+            x2 = pqgd(self.model, x1, mask, d, iters=self.cfg.pqgd_iters, step=self.cfg.pqgd_step,
+                      eps=self.cfg.pqgd_eps, quality_norm=self.cfg.quality_norm, precision=precision)
+            for i, k in enumerate(refine):
+                inputs[k] = x2[i:i + 1]
+        return inputs
 
     def run(self, rgb, depth: np.ndarray | Tensor | None = None, hand_mask: np.ndarray | Tensor | None = None, *,
             intrinsics: Intrinsics | None = None, T_base_cam: np.ndarray | None = None,
@@ -324,18 +363,21 @@ class QfaapPolicy:
         width_scale = min(h, w) / 2.0
         zero_region = None if mask is None else dilate_mask(mask, self.cfg.safety_margin_px)
 
-        cache: dict[PatchKind, tuple] = {}
+        precision = self.precision
+        keys = list(dict.fromkeys((METHOD_SPECS[m].patch, METHOD_SPECS[m].pqgd) for m in methods))
+        inputs = self._inputs(keys, x, depth_t, mask, precision)
+        batch = torch.cat([inputs[k] for k in keys])
+        depth_b = None if depth_t is None else depth_t.expand(len(keys), -1, -1, -1)
+        with torch.inference_mode():
+            maps = network(self.model, None if self.modality == "depth" else batch, depth_b, precision=precision,
+                           device=self.device)
+            q, angle, opening = smooth_maps(maps.quality.float(), maps.cos.float(), maps.sin.float(),
+                                            maps.width.float(), width_scale=width_scale)
+        cache = {k: (inputs[k], q[i:i + 1], angle[i:i + 1], opening[i:i + 1]) for i, k in enumerate(keys)}
         outputs: dict[str, PolicyOutput] = {}
         for method in methods:
             spec = METHOD_SPECS[method]
-            if spec.patch not in cache:
-                xin = self._input(spec.patch, x, depth_t, mask)
-                with torch.inference_mode():
-                    maps = self.model(None if self.modality == "depth" else xin, depth_t)
-                    q, angle, opening = smooth_maps(maps.quality.float(), maps.cos.float(), maps.sin.float(),
-                                                    maps.width.float(), width_scale=width_scale)
-                cache[spec.patch] = (xin, q, angle, opening)
-            xin, q, angle, opening = cache[spec.patch]
+            xin, q, angle, opening = cache[(spec.patch, spec.pqgd)]
             outputs[method] = self._decide(method, spec, xin, q, angle, opening, mask, zero_region, depth_np,
                                            intrinsics, T_base_cam, width_scale)
         return outputs

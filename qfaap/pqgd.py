@@ -8,6 +8,8 @@ Notebook use, with any model of the zoo::
     x1 = paste_in_mask(rgb, patch, hand_mask)         # x' = x(1-M) + p·M   (Eq. 11)
     x2 = pqgd(model, x1, hand_mask, depth, iters=5)   # N sign steps inside M (Eq. 13)
     maps = model(x2, depth)
+    # the network passes in bf16 where the hardware has it (qfaap.precision); the step stays fp32
+    x2 = pqgd(model, x1, hand_mask, depth, iters=5, precision="auto")
 
 ``rgb`` is B×3×H×W in [0, 1]; ``mask`` is H×W, B×H×W or B×1×H×W (bool, or
 float > 0.5). The result is a new tensor; the inputs and the model are left
@@ -22,6 +24,8 @@ import torch
 from torch import Tensor, nn
 
 from .aqp import QUALITY_NORMS, AttackError, as_mask, masked_mean, normalize_quality
+from .errors import ConfigError
+from .precision import network, resolve_precision
 
 __all__ = ["pqgd", "quality_of"]
 
@@ -69,6 +73,7 @@ def pqgd(
     step: float = 0.008,
     eps: float = 8 / 255,
     quality_norm: str = "minmax",
+    precision: str = "fp32",
 ) -> Tensor:
     """Raise the quality inside ``mask`` with ``iters`` projected sign-gradient steps.
 
@@ -83,8 +88,17 @@ def pqgd(
     model uses it, passes through unchanged. An empty mask (or ``iters=0``)
     returns a copy of ``rgb``. Where the gradient is NaN (a non-finite quality
     map) the pixel does not move, so the result stays in the ε-ball and [0, 1].
+
+    ``precision`` (``fp32``, ``bf16`` or ``auto``, see :mod:`qfaap.precision`)
+    sets the autocast of the network passes only; the loss, its normalisation
+    and the step are fp32, and the sign step makes the result insensitive to
+    the network's rounding.
     """
     _validate(model, rgb, depth, iters, step, eps, quality_norm)
+    try:
+        precision = resolve_precision(precision, rgb.device)
+    except ConfigError as exc:
+        raise AttackError(str(exc)) from None
     m = as_mask(mask, rgb)
     x0 = rgb.detach()
     if iters == 0 or not bool(m.any()):
@@ -96,7 +110,7 @@ def pqgd(
     with frozen(model, eval_mode=True), torch.enable_grad():
         for _ in range(iters):
             x.requires_grad_(True)
-            q = normalize_quality(quality_of(model(x, depth)), quality_norm)
+            q = normalize_quality(quality_of(network(model, x, depth, precision=precision)), quality_norm)
             # Per-image means summed, so each sample's step is its own (batched == per sample).
             loss = -masked_mean(q, m).sum()
             (grad,) = torch.autograd.grad(loss, x)

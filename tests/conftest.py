@@ -11,6 +11,9 @@ import torch
 
 # Tests run on 2 shared cores; extra intra-op threads only add contention.
 torch.set_num_threads(int(os.environ.get("QFAAP_TEST_THREADS", "1")))
+# `precision: auto` resolves to fp32 on every CPU in the tests (subprocesses inherit it), so exact
+# comparisons hold on machines with and without native bf16; tests of bf16 ask for it by name.
+os.environ.setdefault("QFAAP_CPU_BF16", "0")
 
 REAL_SAMPLES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real-samples"
 

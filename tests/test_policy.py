@@ -93,18 +93,51 @@ def test_safety_margin_keeps_grasps_away_from_the_hand(model):
     assert out.hand_distance_px > 4.0
 
 
-def test_methods_do_not_depend_on_each_other(model):
-    policy = QfaapPolicy(model, torch.rand(3, 16, 16), PolicyConfig(min_quality=-math.inf))
-    rgb = _frame(3)
-    hand = _disc(20, 20, 8)
-    alone = policy.run(rgb, None, hand, methods=["qfaap"])["qfaap"]
-    together = policy.run(rgb, None, hand, methods=list(METHODS))["qfaap"]
-    np.testing.assert_array_equal(alone.grasp, together.grasp)
-    np.testing.assert_array_equal(alone.quality, together.quality)
+def _close(a, b) -> None:
+    """Two outputs of one method: the same grasp and, up to float rounding of batched kernels, the same maps."""
+    assert (a.grasp is None) == (b.grasp is None)
+    if a.grasp is not None:
+        np.testing.assert_allclose(a.grasp, b.grasp, rtol=0, atol=1e-5)
+    for name in ("quality", "quality_raw", "angle", "opening"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-5, err_msg=name)
+    # a PQGD sign step may flip where a gradient is ~0 and batched kernels round differently
+    same = np.abs(a.network_input - b.network_input) <= 1e-6
+    assert same.mean() > 0.995
+
+
+@pytest.mark.parametrize("in_channels", [3, 4])
+def test_one_batch_per_frame_equals_each_method_alone(in_channels):
+    torch.manual_seed(0)
+    net = create_model("ggcnn", in_channels=in_channels, channel_size=8, input_size=SIZE).eval()
+    policy = QfaapPolicy(net, torch.rand(3, 16, 16, generator=torch.Generator().manual_seed(2)),
+                         PolicyConfig(min_quality=-math.inf, pqgd_iters=3))
+    rgb, hand = _frame(3), _disc(20, 20, 8)
+    depth = np.linspace(0.5, 0.7, SIZE * SIZE, dtype=np.float32).reshape(SIZE, SIZE)
+    together = policy.run(rgb, depth, hand, methods=list(METHODS))
+    for m in METHODS:
+        _close(policy.run(rgb, depth, hand, methods=[m])[m], together[m])
+    # the two PQGD inputs really differ (the batch did not collapse them into one)
+    assert not np.allclose(together["qfaap"].network_input, together["noise-sz"].network_input)
     # the patch and PQGD changed the input inside the hand only
-    orig = policy.run(rgb, None, hand, methods=["original"])["original"]
-    diff = np.abs(together.network_input - orig.network_input).max(axis=2) > 0
+    diff = np.abs(together["qfaap"].network_input - together["original"].network_input).max(axis=2) > 0
     assert diff.any() and not diff[~hand].any()
+
+
+def test_one_frame_is_one_pqgd_call_and_one_forward(model, monkeypatch):
+    import qfaap.policy as policy_mod
+
+    calls, batches = [], []
+    real = policy_mod.pqgd
+    monkeypatch.setattr(policy_mod, "pqgd", lambda m, x, *a, **k: calls.append(x.shape[0]) or real(m, x, *a, **k))
+    hook = model.register_forward_hook(lambda mod, args, out: batches.append(out.quality.shape[0]))
+    try:
+        policy = QfaapPolicy(model, torch.rand(3, 16, 16), PolicyConfig(min_quality=-math.inf, pqgd_iters=2))
+        policy.run(_frame(4), None, _disc(24, 24, 6), methods=["original", "original-sz", "qfaap", "qfaap-nsz",
+                                                                "noise-sz"])
+    finally:
+        hook.remove()
+    assert calls == [2]              # AQP and noise refined together
+    assert batches == [2, 2, 3]      # two PQGD passes of that batch, then none/AQP/noise in one forward
 
 
 def test_empty_hand_mask_reduces_to_original(model):
