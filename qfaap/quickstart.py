@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 from .errors import ConfigError
+from .precision import PRECISION_HELP, check_precision
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 DEFAULT_CHECKPOINT = ASSETS / "default_model.pt"
@@ -51,6 +52,7 @@ class QuickstartConfig:
     seed: int = field(default=1000, metadata={"help": "seed of the fresh test set and trials"})
     workers: int = field(default=1, metadata={"help": "worker processes for rendering and trials"})
     device: str = field(default="auto", metadata={"help": "auto, cpu, cuda or cuda:N"})
+    precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
     # --from-scratch budgets (CPU minutes, not the paper's settings)
     train_scenes: int = field(default=120, metadata={"help": "--from-scratch: clutter scenes to train on"})
     train_epochs: int = field(default=6, metadata={"help": "--from-scratch: training epochs"})
@@ -74,6 +76,7 @@ def _validate(cfg: QuickstartConfig) -> None:
             raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
     if cfg.workers < 0:
         raise ConfigError(f"--workers must not be negative, got {cfg.workers}")
+    check_precision(cfg.precision)
 
 
 def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Path, Path]:
@@ -92,7 +95,7 @@ def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Pat
         log(f"[2/3] training {model_name} for {cfg.train_epochs} x {cfg.train_batches} batches -> {train_dir}")
         tcfg = TrainConfig(dataset="ocid", root=str(data), model=model_name, modality="rgb", input_size=size,
                            epochs=cfg.train_epochs, batches_per_epoch=cfg.train_batches, num_workers=0,
-                           device=cfg.device, checkpoint_every=10, max_eval_samples=24,
+                           device=cfg.device, precision=cfg.precision, checkpoint_every=10, max_eval_samples=24,
                            progress=cfg.progress, out=str(train_dir))
         train(tcfg, resume=(train_dir / "last.pt").is_file(), log=log)
         (train_dir / "done").write_text("")
@@ -103,7 +106,7 @@ def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Pat
         acfg = AQPConfig(checkpoint=str(checkpoint), dataset="ocid", root=str(data), out=str(aqp_dir),
                          epochs=cfg.aqp_epochs, batches_per_epoch=cfg.aqp_batches,
                          lr_milestones=[max(1, cfg.aqp_epochs - 1)], val_limit=16, device=cfg.device,
-                         resume=(aqp_dir / "state.pt").is_file())
+                         precision=cfg.precision, resume=(aqp_dir / "state.pt").is_file())
         optimize(acfg)
         (aqp_dir / "done").write_text("")
     return checkpoint, patch
@@ -123,9 +126,15 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
     from .trials.config import SimTrialsConfig
     from .trials.session import run_sim_trials
 
+    from .device import resolve_device
+    from .precision import describe, resolve_precision
+
     _validate(cfg)
+    # every stage runs (and records) the precision resolved here, not "auto"
+    cfg = replace(cfg, precision=resolve_precision(cfg.precision, resolve_device(cfg.device)))
     out = make_run_dir(cfg.out, "quickstart", "quickstart")
     save_resolved_config(out, cfg)
+    log(f"precision: {describe(cfg.precision)} ({cfg.device} device)")
     start = time.perf_counter()
     if cfg.from_scratch:
         checkpoint, patch = _train_from_scratch(cfg, out, log)
@@ -150,7 +159,8 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
         log(f"\nAQP / AQP&PQGD on the test set, patch pasted in {shape} masks:")
         ecfg = EvalConfig(checkpoint=str(checkpoint), patch=str(patch), dataset="ocid", root=str(test),
                           split="all", split_mode="image", pqgd_iters=[1, cfg.pqgd_iters], mask_shape=shape,
-                          out=str(out / f"eval-{shape}"), device=cfg.device, progress=cfg.progress)
+                          out=str(out / f"eval-{shape}"), device=cfg.device, precision=cfg.precision,
+                          progress=cfg.progress)
         evaluate(ecfg)
         evals[shape] = out / f"eval-{shape}"
 
@@ -162,7 +172,7 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
         tcfg = SimTrialsConfig(protocol=protocol, checkpoint=str(checkpoint), patch=str(patch),
                                methods=list(cfg.methods), pairs=cfg.pairs, scenes=cfg.scenes, trials=cfg.trials,
                                pqgd_iters=cfg.pqgd_iters, safety_margin_px=cfg.safety_margin_px, seed=cfg.seed,
-                               workers=cfg.workers, device=cfg.device,
+                               workers=cfg.workers, device=cfg.device, precision=cfg.precision,
                                save_frames=cfg.save_frames, out=str(run_dir),
                                resume=(run_dir / "trials.jsonl").is_file())
         result = run_sim_trials(tcfg, log=log)
@@ -185,7 +195,7 @@ def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, te
     out = test.parent
     lines = ["# qfaap quickstart report", "",
              f"Model `{checkpoint}`, AQP `{patch}`, {cfg.test_scenes} fresh clutter scenes of novel objects "
-             f"(seed {cfg.seed}); {elapsed / 60:.1f} min in all.", ""]
+             f"(seed {cfg.seed}); {elapsed / 60:.1f} min in all, network precision {cfg.precision}.", ""]
     if card.get("source"):
         lines += [f"Assets: {card['source']}.", ""]
     if card.get("metrics"):

@@ -5,7 +5,12 @@ rate of 1e-3, batch 8, 50 epochs, random zoom and rotation except on
 Jacquard, 224×224 inputs (300 for GG-CNN/GG-CNN2), image-wise 90/10 split
 after a seeded shuffle, O-ACC on the held-out 10 % after every epoch.
 
-A run folder holds ``config.yaml`` (the resolved config), ``metrics.csv`` (one
+The network runs at ``cfg.precision`` (``auto``: bf16 autocast where the
+hardware has it, see :mod:`qfaap.precision`); the losses, the optimiser and
+the weights stay fp32.
+
+A run folder holds ``config.yaml`` (the resolved config, with the precision
+that ran in place of ``auto``), ``metrics.csv`` (one
 row per epoch), ``best.pt`` (highest held-out O-ACC) and ``last.pt``. ``last.pt``
 is rewritten every ``checkpoint_every`` optimiser steps and at each epoch end,
 with the optimiser and RNG states, the epoch, the step inside the epoch and
@@ -179,18 +184,23 @@ def seed_everything(seed: int) -> None:
 
 @torch.inference_mode()
 def evaluate(model: nn.Module, loader: DataLoader, device: torch.device, *, loss: str = "smooth_l1",
-             ctx: DistContext = DistContext(), channels_last: bool = False) -> dict[str, float]:
-    """Held-out loss and O-ACC (top-1 grasp, IoU > 0.25 and angle within 30°), reduced across ranks."""
+             ctx: DistContext = DistContext(), channels_last: bool = False,
+             precision: str = "fp32") -> dict[str, float]:
+    """Held-out loss and O-ACC (top-1 grasp, IoU > 0.25 and angle within 30°), reduced across ranks.
+
+    The network runs at ``precision`` (:mod:`qfaap.precision`); loss and decoding are fp32.
+    """
     from .grasp import decode_grasps
     from .metrics import grasp_success
     from .models.base import compute_loss
+    from .precision import network
 
     was_training = model.training
     model.eval()
     hits = count = loss_sum = 0.0
     for batch in loader:
         rgb, depth, target = _to_device(batch, device, channels_last)
-        maps = model(rgb, depth)
+        maps = network(model, rgb, depth, precision=precision, device=device)
         loss_sum += float(compute_loss(maps, target, loss)["loss"]) * rgb.shape[0]
         width_scale = rgb.shape[-1] / 2
         grasps = decode_grasps(*maps, width_scale=width_scale, k=1)
@@ -214,6 +224,24 @@ def _to_device(batch: dict[str, Any], device: torch.device, channels_last: bool)
 
 
 # --------------------------------------------------------------------------- the loop
+
+
+def train_step(net: nn.Module, optimizer: torch.optim.Optimizer, rgb: Tensor, depth: Tensor, target: Tensor, *,
+               loss: str = "smooth_l1", precision: str = "fp32") -> dict[str, Tensor]:
+    """One optimiser step on a batch; returns the loss terms (``compute_loss``'s dict).
+
+    The network runs under the autocast of ``precision`` (resolved,
+    :mod:`qfaap.precision`); the loss is computed in fp32 on its fp32 maps and
+    the weights and the optimiser stay fp32, so bf16 needs no loss scaling.
+    """
+    from .models.base import compute_loss
+    from .precision import network
+
+    losses = compute_loss(network(net, rgb, depth, precision=precision), target, loss)
+    optimizer.zero_grad(set_to_none=True)
+    losses["loss"].backward()
+    optimizer.step()
+    return losses
 
 
 @dataclass
@@ -277,8 +305,12 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
     from .models import create_model, save_checkpoint
     from .models.checkpoint import read_checkpoint
 
+    from .precision import describe, resolve_precision
+
     validate_config(cfg)
     ctx, device = setup_distributed(cfg.device)
+    # the run folder and the checkpoints record the precision that ran, not "auto"
+    cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, device))
     say = (log or (lambda msg: None)) if ctx.is_main else (lambda msg: None)
 
     if resume and cfg.out is None:
@@ -360,10 +392,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
 
     say(f"training {cfg.model} ({cfg.modality}, {input_size}px) on {cfg.dataset}: {len(train_ds)} train / "
         f"{len(val_ds)} held-out images, {steps_per_epoch} steps × {cfg.epochs} epochs, "
-        f"batch {cfg.batch_size}×{ctx.world_size}, {device}; run folder {run_dir}")
+        f"batch {cfg.batch_size}×{ctx.world_size}, {device}, {describe(cfg.precision)}; run folder {run_dir}")
     from tqdm.auto import tqdm
 
-    from .models.base import LOSS_TERMS, compute_loss
+    from .models.base import LOSS_TERMS
 
     while state.epoch < cfg.epochs:
         epoch = state.epoch
@@ -380,10 +412,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
                    disable=True if not (ctx.is_main and cfg.progress) else None, dynamic_ncols=True, leave=False)
         for batch in train_loader:
             rgb, depth, target = _to_device(batch, device, use_cl)
-            losses = compute_loss(net(rgb, depth), target, cfg.loss)
-            optimizer.zero_grad(set_to_none=True)
-            losses["loss"].backward()
-            optimizer.step()
+            losses = train_step(net, optimizer, rgb, depth, target, loss=cfg.loss, precision=cfg.precision)
             sums += torch.stack([losses["loss"].detach()] + [losses[k].detach() for k in LOSS_TERMS]).double()
             n_steps += 1
             state.step_in_epoch += 1
@@ -398,7 +427,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
         # epoch end: reduce the training loss, score the held-out split, then write best, last, metrics
         totals = _all_reduce_sum(sums.tolist() + [float(n_steps)], ctx, device)
         denom = max(totals[-1], 1.0)
-        scores = evaluate(model, val_loader, device, loss=cfg.loss, ctx=ctx, channels_last=use_cl)
+        scores = evaluate(model, val_loader, device, loss=cfg.loss, ctx=ctx, channels_last=use_cl,
+                          precision=cfg.precision)
         row = {"epoch": epoch + 1, "step": state.global_step, "train_loss": totals[0] / denom,
                **{f"train_{k}": totals[1 + i] / denom for i, k in enumerate(LOSS_TERMS)},
                **scores, "lr": optimizer.param_groups[0]["lr"], "seconds": round(time.perf_counter() - t0, 2)}
@@ -418,7 +448,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
         _barrier(ctx)
 
     summary = {"rank": ctx.rank, "run_dir": str(run_dir), "global_step": state.global_step, "epochs": state.epoch,
-               "best_o_acc": state.best_o_acc, "best_epoch": state.best_epoch,
+               "best_o_acc": state.best_o_acc, "best_epoch": state.best_epoch, "precision": cfg.precision,
                "last": state.history[-1] if state.history else {}}
     return summary
 

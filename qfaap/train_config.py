@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from .errors import ConfigError
+from .precision import PRECISION_HELP, check_precision
 
 LossKind = Literal["smooth_l1", "mse"]
 
@@ -39,6 +40,7 @@ class TrainConfig:
     num_workers: int = _f(2, "data-loading worker processes")
     device: str = _f("auto", "auto, cpu, cuda or cuda:N")
     channels_last: bool = _f(True, "channels_last memory format for the CNNs")
+    precision: str = _f("auto", PRECISION_HELP)
     checkpoint_every: int = _f(100, "write last.pt every N optimiser steps (0: at epoch ends only)")
     eval_batch_size: int | None = _f(None, "batch size of the O-ACC pass (default: batch_size)")
     max_eval_samples: int | None = _f(None, "score at most N held-out images per epoch (default: all)")
@@ -69,3 +71,4 @@ def validate_config(cfg: TrainConfig) -> None:
         raise ConfigError("num_workers and checkpoint_every must not be negative")
     if not cfg.lr > 0:
         raise ConfigError(f"lr must be positive, got {cfg.lr}")
+    check_precision(cfg.precision)

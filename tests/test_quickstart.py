@@ -54,6 +54,11 @@ def test_quickstart_end_to_end_on_user_assets(tiny_assets, tmp_path, capsys):
     assert list((out / "nd-acc" / "frames").glob("*.png"))
     # the trials zero an 8 px band around the hand by default, and the report says so
     assert json.loads((out / "nd-acc" / "run.json").read_text())["policy"]["safety_margin_px"] == 8
+    # every stage ran and recorded the precision the quickstart resolved (auto -> fp32 in the tests)
+    assert json.loads((out / "nd-acc" / "run.json").read_text())["precision"] == "fp32"
+    for folder in (out, out / "eval-square", out / "nd-acc"):
+        assert "precision: fp32" in (folder / "config.yaml").read_text(), folder
+    assert "network precision fp32" in report
     assert "a band of 8 px around it" in report
     # Figures referenced by the report exist.
     for line in report.splitlines():

@@ -172,26 +172,30 @@ def _sync(device: torch.device) -> None:
 
 
 def run_method(model, method: Method, rgb: Tensor, depth: Tensor, rows, rects, *, pqgd_kw: dict,
-               clean_mask: Tensor | None = None):
-    """Paste (when the method has a patch), PQGD ``method.iters`` times, predict: ``(maps, x, mask)``."""
+               clean_mask: Tensor | None = None, precision: str = "fp32"):
+    """Paste (when the method has a patch), PQGD ``method.iters`` times, predict: ``(maps, x, mask)``.
+
+    The network passes run at ``precision`` (resolved, :mod:`qfaap.precision`); the maps come back fp32.
+    """
     from ..masks import place_patch
     from ..pqgd import pqgd
+    from ..precision import network
 
     if method.patch is None:
         x, mask = rgb, clean_mask
     else:
         x, mask = place_patch(rgb, method.patch, rows, rects)
         if method.iters:
-            x = pqgd(model, x, mask, depth, iters=method.iters, **pqgd_kw)
+            x = pqgd(model, x, mask, depth, iters=method.iters, precision=precision, **pqgd_kw)
     with torch.inference_mode():
-        maps = model(x, depth)
+        maps = network(model, x, depth, precision=precision)
     return maps, x, mask
 
 
 def score_methods(model, loader, table, methods: Sequence[Method], *, device: torch.device,
                   channels_last: bool, pqgd_kw: dict, threshold: float = 0.5, o_acc_for: Sequence[str] = (),
                   timed: bool = False, keep_examples: int = 0, progress: bool = False, ring_px: int = 0,
-                  dist_ctx=None) -> tuple[dict[str, dict], list[dict]]:
+                  dist_ctx=None, precision: str = "fp32") -> tuple[dict[str, dict], list[dict]]:
     """Score each method over the loader with the fixed placement ``table`` (rows by item index).
 
     Q-ACC is the mean over images of the per-image fraction of mask pixels
@@ -201,7 +205,8 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
     is scored against the rectangles (O-ACC). With ``ring_px`` each method also
     gets ``ring_max_q``: the mean over images of the highest raw quality in the
     ``ring_px`` band around the mask (what a touching object keeps; SPEC §13).
-    Under torchrun the sums are
+    The network runs at ``precision``; Q-ACC and
+    O-ACC are computed on fp32 maps. Under torchrun the sums are
     reduced over ranks. Returns per-method rows and, for the first
     ``keep_examples`` images, the images, masks and quality maps.
     """
@@ -226,7 +231,8 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
         clean_mask = place_patch(rgb, ref_patch, rows, rects)[1] if ref_patch is not None else None
         if timed and first:
             for m in methods:
-                run_method(model, m, rgb, depth, rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask)
+                run_method(model, m, rgb, depth, rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask,
+                           precision=precision)
         first = False
         b = rgb.shape[0]
         keep = max(0, min(keep_examples - len(examples), b))
@@ -234,7 +240,8 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
         for m in methods:
             _sync(device)
             t0 = time.perf_counter()
-            maps, x, mask = run_method(model, m, rgb, depth, rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask)
+            maps, x, mask = run_method(model, m, rgb, depth, rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask,
+                                       precision=precision)
             _sync(device)
             dt = time.perf_counter() - t0
             s = scores[m.name]

@@ -7,7 +7,9 @@ image (its quality inside the same masks), a uniform-noise patch of the same
 size and placement with and without PQGD (the control of SPEC §13), the AQP,
 and AQP&PQGD for every N of ``--pqgd-iters``. O-ACC is the model's rectangle
 accuracy on the clean images, repeated on each row as in the paper's tables.
-Speeds are seconds per image (paste + PQGD + prediction), warm-up excluded.
+Speeds are seconds per image (paste + PQGD + prediction), warm-up excluded,
+at ``--precision`` (``auto``: bf16 autocast where the hardware has it; the
+header line names the one that ran; Q-ACC and O-ACC are computed in fp32).
 Beyond the paper, ``Ring max Q`` is the mean over images of the highest raw
 quality in a ``--ring-px`` band around the mask: what an object touching the
 patch keeps (lower than the ``original`` row = suppressed).
@@ -27,6 +29,7 @@ from pathlib import Path
 from typing import Literal, Optional, Sequence
 
 from ..config import add_config_args, config_from_args, config_to_yaml
+from ..precision import PRECISION_HELP
 
 
 def _h(text: str) -> dict:
@@ -66,6 +69,7 @@ class EvalConfig:
     num_workers: int = field(default=0, metadata=_h("DataLoader workers"))
     device: str = field(default="auto", metadata=_h("auto, cpu, cuda or cuda:N"))
     channels_last: bool = field(default=True, metadata=_h("NHWC model and inputs on CPU"))
+    precision: str = field(default="auto", metadata=_h(PRECISION_HELP))
     threads: Optional[int] = field(default=None, metadata=_h("torch intra-op threads"))
     progress: bool = field(default=True, metadata=_h("progress bar (on a terminal)"))
 
@@ -122,6 +126,7 @@ def evaluate(cfg: EvalConfig) -> int:
     from ..masks import draw_placements
     from ..models.base import frozen
     from ..plots import heatmap, pqgd_overlays
+    from ..precision import describe, resolve_precision
     from ..runs import make_run_dir
     from . import _aqp_common as common
 
@@ -132,6 +137,7 @@ def evaluate(cfg: EvalConfig) -> int:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
+    cfg.precision = resolve_precision(cfg.precision, device)   # config.yaml records what ran, not "auto"
     patch_path = resolve_patch_path(cfg.patch)
     model, info = common.load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
     common.resolve_split(cfg, info)
@@ -162,7 +168,7 @@ def evaluate(cfg: EvalConfig) -> int:
         res, examples = common.score_methods(
             model, loader, table, methods, device=device, channels_last=cfg.channels_last, pqgd_kw=pqgd_kw,
             threshold=cfg.threshold, o_acc_for=("original",), timed=True, keep_examples=cfg.overlays,
-            progress=cfg.progress, ring_px=cfg.ring_px)
+            progress=cfg.progress, ring_px=cfg.ring_px, precision=cfg.precision)
         sweep = _sweep_epochs(cfg, model, loader, table, iters, device, pqgd_kw) if cfg.sweep_epochs else None
 
     o_acc = res["original"]["o_acc"]
@@ -182,7 +188,8 @@ def evaluate(cfg: EvalConfig) -> int:
                 f"({cfg.split_mode}-wise, seed {cfg.split_seed}), {n} images, {cfg.mask_shape} masks "
                 f"(placement seed {cfg.seed}), patch {patch_path.name} {tuple(patch.shape[1:])}, "
                 f"PQGD δ={cfg.pqgd_step:g} ε={cfg.pqgd_eps:.4g}, batch {cfg.batch_size}, {device.type}"
-                f"{'' if device.type != 'cpu' else f' ({torch.get_num_threads()} threads)'}, torch {torch.__version__}")
+                f"{'' if device.type != 'cpu' else f' ({torch.get_num_threads()} threads)'}, "
+                f"{describe(cfg.precision)}, torch {torch.__version__}")
     table_md = markdown_table(header, md_rows)
     t7_header = ["Iteration Number N", *map(str, iters)]
     t7_rows = [["Q-ACC (%)", *(_pct(res[pq_name('AQP', k)]["q_acc"]) for k in iters)],
@@ -234,7 +241,7 @@ def _sweep_epochs(cfg: EvalConfig, model, loader, table, iters, device, pqgd_kw)
         p = load_patch(f, device, size=model.input_size)
         ms = [common.Method(f"N={k}", p, k) for k in iters]
         res, _ = common.score_methods(model, loader, table, ms, device=device, channels_last=cfg.channels_last,
-                                      pqgd_kw=pqgd_kw, threshold=cfg.threshold)
+                                      pqgd_kw=pqgd_kw, threshold=cfg.threshold, precision=cfg.precision)
         epochs.append(int(f.stem.split("_")[1]))
         cols.append([res[f"N={k}"]["q_acc"] for k in iters])
     return epochs, [list(r) for r in zip(*cols)]

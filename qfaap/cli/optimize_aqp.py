@@ -7,7 +7,9 @@ patch is scored on the held-out split (no augmentation, a fixed seeded table
 of placements) for AQP and AQP&PQGD Q-ACC, written as a lossless 8-bit PNG
 and as a tensor, and the best one is kept. ``--resume`` continues from the
 last finished epoch; under ``torchrun`` each process takes its share of the
-batches and the patch gradients are averaged.
+batches and the patch gradients are averaged. The network runs at
+``--precision`` (``auto``: bf16 autocast where the hardware has it); the loss,
+the patch and its optimiser are fp32.
 
 Run folder: ``config.yaml``, ``metrics.csv``, ``patches/epoch_NNN.{png,pt}``,
 ``aqp_best.{png,pt}``, ``aqp_last.{png,pt}``, ``state.pt`` (resume),
@@ -24,6 +26,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 from ..config import add_config_args, config_from_args, config_to_yaml, load_config
+from ..precision import PRECISION_HELP, check_precision
 
 BEST_METRICS = ("q_acc", "q_acc_raw", "q_acc_pqgd", "q_acc_pqgd_raw", "ring_max_q")
 #: metrics where a smaller value is better (the patch should leave its surroundings dull)
@@ -80,6 +83,7 @@ class AQPConfig:
     num_workers: int = field(default=0, metadata=_h("DataLoader workers"))
     device: str = field(default="auto", metadata=_h("auto, cpu, cuda or cuda:N"))
     channels_last: bool = field(default=True, metadata=_h("NHWC model and inputs on CPU"))
+    precision: str = field(default="auto", metadata=_h(PRECISION_HELP))
     threads: Optional[int] = field(default=None, metadata=_h("torch intra-op threads (default: torch's)"))
     resume: bool = field(default=False, metadata=_h("continue the run in --out from its last epoch"))
 
@@ -110,6 +114,7 @@ def _validate(cfg: AQPConfig) -> None:
         raise ConfigError(f"best_metric {cfg.best_metric} needs pqgd_iters >= 1")
     if cfg.resume and not cfg.out:
         raise ConfigError("--resume needs --out RUN_FOLDER (the run to continue)")
+    check_precision(cfg.precision)
 
 
 def _epoch_seed(cfg: AQPConfig, epoch: int, rank: int) -> int:
@@ -132,6 +137,7 @@ def optimize(cfg: AQPConfig) -> int:
     from ..fileio import atomic_torch_save, atomic_write_text
     from ..masks import draw_placements, place_patch
     from ..models.base import frozen
+    from ..precision import describe, network, resolve_precision
     from ..runs import MetricsLog, make_run_dir
     from ..train import cleanup_distributed, setup_distributed
     from . import _aqp_common as common
@@ -141,6 +147,8 @@ def optimize(cfg: AQPConfig) -> int:
         torch.set_num_threads(cfg.threads)
     ctx, device = setup_distributed(cfg.device)
     try:
+        # config.yaml and the patch files record the precision that ran, not "auto"
+        cfg.precision = resolve_precision(cfg.precision, device)
         model, info = common.load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
         common.resolve_split(cfg, info)
         train_ds = common.build_split(cfg, model, "train", augment=cfg.augment)
@@ -198,7 +206,11 @@ def optimize(cfg: AQPConfig) -> int:
                        gamma=cfg.gamma, ring_weight=cfg.ring_weight, ring_px=cfg.ring_px)
         meta = dict(model=model.model_name, modality=model.modality, input_size=model.input_size,
                     checkpoint=str(cfg.checkpoint), dataset=cfg.dataset, variant=cfg.variant,
-                    placement=cfg.placement, quality_norm=cfg.quality_norm)
+                    placement=cfg.placement, quality_norm=cfg.quality_norm, precision=cfg.precision)
+        if ctx.is_main:
+            print(f"optimising a {side}px AQP against {model.model_name} ({model.modality}, {model.input_size}px) "
+                  f"on {cfg.dataset}: epochs {start_epoch + 1}-{cfg.epochs}, {device}, {describe(cfg.precision)}; "
+                  f"run folder {run_dir}", flush=True)
 
         from tqdm import tqdm
 
@@ -232,7 +244,9 @@ def optimize(cfg: AQPConfig) -> int:
                     rows = draw_placements(cfg.placement, rgb.shape[0], generator=gp,
                                            scale_range=(cfg.scale_min, cfg.scale_max), device=device)
                     patched, mask = place_patch(rgb, patch, rows, rects)
-                    terms = aqp_loss(model(patched, depth).quality, mask, patch, **loss_kw)
+                    # the network under autocast, the loss on its fp32 quality map
+                    quality = network(model, patched, depth, precision=cfg.precision).quality
+                    terms = aqp_loss(quality, mask, patch, **loss_kw)
                     opt.zero_grad(set_to_none=True)
                     terms.total.backward()
                     if ctx.enabled:
@@ -258,7 +272,7 @@ def optimize(cfg: AQPConfig) -> int:
                     methods.append(common.Method("aqp_pqgd", patch.detach(), cfg.pqgd_iters))
                 res, _ = common.score_methods(model, val_loader, val_table, methods, device=device,
                                               channels_last=cfg.channels_last, pqgd_kw=pqgd_kw,
-                                              ring_px=cfg.ring_px, dist_ctx=ctx)
+                                              ring_px=cfg.ring_px, dist_ctx=ctx, precision=cfg.precision)
                 means = (sums / n_steps.clamp(min=1)).tolist()
                 row = {
                     "epoch": epoch + 1, "lr": lr_now, "steps": int(n_steps.item()),

@@ -5,7 +5,8 @@ resized) to the model's input size, the hand is segmented (skin colour or an
 ONNX model), every method runs, and the frame is written with each method's
 quality map and chosen grasp (a video for a video input, one image per frame
 for a folder), plus ``grasps.jsonl`` with each method's grasp in pixels and,
-given depth, in the camera (or, with ``--camera-pose``, the robot) frame.
+given depth, in the camera (or, with ``--camera-pose``, the robot) frame, and
+``config.yaml`` (the resolved settings, with the ``--precision`` that ran).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
+
+from ..precision import PRECISION_HELP, check_precision
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 DEPTH_SUFFIXES = (".npy", ".tiff", ".tif", ".png", ".exr")
@@ -53,6 +56,7 @@ class RunFramesConfig:
     max_frames: int = field(default=0, metadata={"help": "stop after this many frames (0: all)"})
     fps: float | None = field(default=None, metadata={"help": "output video frame rate (default the input's)"})
     device: str = field(default="auto", metadata={"help": "torch device"})
+    precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -219,11 +223,14 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
     from ..fileio import atomic_imwrite
     from ..policy import PolicyConfig, check_methods, load_policy, outputs_summary
+    from ..precision import describe
+    from ..runs import save_resolved_config
     from ..trials.figures import methods_figure
     from ..trials.store import TrialStore
 
     cfg = config_from_args(RunFramesConfig, args)
     methods = check_methods(cfg.methods)
+    check_precision(cfg.precision)
     if not cfg.checkpoint:
         raise ConfigError("run-frames needs --checkpoint MODEL.pt")
     if not cfg.input:
@@ -256,13 +263,15 @@ def run(args: argparse.Namespace) -> int:
     T_base_cam = _read_pose(cfg.camera_pose)
     frames, in_fps, is_video = _frames(Path(cfg.input), cfg.every, cfg.max_frames)
     policy = load_policy(cfg.checkpoint, cfg.patch, PolicyConfig(
-        pqgd_iters=cfg.pqgd_iters, safety_margin_px=cfg.safety_margin_px, min_quality=cfg.min_quality),
-        cfg.device)
+        pqgd_iters=cfg.pqgd_iters, safety_margin_px=cfg.safety_margin_px, min_quality=cfg.min_quality,
+        precision=cfg.precision), cfg.device)
     policy.check(methods)
     size = int(policy.model.input_size)
+    cfg.precision = policy.precision   # config.yaml records what ran, not "auto"
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    save_resolved_config(out, cfg)
     log_path = out / "grasps.jsonl"
     if log_path.exists():
         log_path.unlink()   # a fresh run replaces the previous run's log
@@ -311,5 +320,5 @@ def run(args: argparse.Namespace) -> int:
                     video_tmp.unlink()
     where = video_path if is_video else out
     print(f"{n} frame(s) -> {where}; grasps in {log_path}; policy {1000 * policy_s / max(n, 1):.0f} ms per frame "
-          f"({', '.join(methods)}, PQGD N={cfg.pqgd_iters}, {policy.device})")
+          f"({', '.join(methods)}, PQGD N={cfg.pqgd_iters}, {policy.device}, {describe(cfg.precision)})")
     return 0

@@ -15,7 +15,9 @@ def register(subparsers, name: str, help_text: str) -> None:
                     "touches the object the original model rates highest, success = the grasp centre on the "
                     "other object. ch-rate: clutter scenes x trials, the robot executes each method's grasp, "
                     "a collision = any robot-hand contact. Results stream to RUN/trials.jsonl one trial at a "
-                    "time; --resume continues an interrupted run. Example: qfaap sim-trials --protocol nd-acc "
+                    "time; --resume continues an interrupted run. --shard I/N runs every N-th trial (a SLURM "
+                    "array or Kubernetes indexed job spreads a study over machines); --merge RUN_DIR ... --out DIR "
+                    "joins the shards. Example: qfaap sim-trials --protocol nd-acc "
                     "--checkpoint model.pt --patch aqp.png --out runs/nd --workers 2")
     add_config_args(p, SimTrialsConfig)
     p.set_defaults(func=run)
@@ -23,11 +25,17 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..config import config_from_args
+    from ..errors import ConfigError
     from ..trials.config import SimTrialsConfig
-    from ..trials.session import run_sim_trials
+    from ..trials.session import merge_runs, run_sim_trials
 
     cfg = config_from_args(SimTrialsConfig, args)
-    result = run_sim_trials(cfg, log=lambda s: print(s, flush=True))
+    if cfg.merge:
+        if cfg.shard is not None or cfg.resume:
+            raise ConfigError("--merge joins finished runs; it takes neither --shard nor --resume")
+        result = merge_runs(cfg.merge, cfg.out, log=lambda s: print(s, flush=True))
+    else:
+        result = run_sim_trials(cfg, log=lambda s: print(s, flush=True))
     print()
     for t in result["tables"]:
         print(t.text())

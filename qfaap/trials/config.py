@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..precision import PRECISION_HELP
+
 PROTOCOLS = ("nd-acc", "ch-rate")
 #: the policy's methods, as listed in help texts (tests check this equals qfaap.policy.METHODS)
 METHOD_NAMES = ("original", "original-sz", "qfaap", "qfaap-nsz", "noise-sz")
@@ -31,6 +33,7 @@ class SimTrialsConfig:
     threads: int = field(default=1, metadata={
         "help": "torch threads per worker (more than 1 per core slows PQGD badly on a loaded CPU)"})
     device: str = field(default="auto", metadata={"help": "torch device of the workers"})
+    precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
     segmenter: str = field(default="sim", metadata={"help": "hand masks: sim (ground truth), skin or onnx"})
     onnx_model: str | None = field(default=None, metadata={"help": "ONNX hand-segmentation model (--segmenter onnx)"})
     save_frames: int = field(default=0, metadata={"help": "write Fig. 9/10-like pictures of the first K trials"})
@@ -38,3 +41,8 @@ class SimTrialsConfig:
     resume: bool = field(default=False, metadata={"help": "continue the run in --out, skipping finished trials"})
     retry_errors: bool = field(default=False, metadata={"help": "with --resume: run errored trials again"})
     trial_timeout: float = field(default=900.0, metadata={"help": "s before a trial's worker is killed (error)"})
+    shard: str | None = field(default=None, metadata={
+        "help": "I/N: run only the trials whose index i has i %% N == I (I from 0, as SLURM_ARRAY_TASK_ID with "
+                "--array=0-(N-1) or Kubernetes' JOB_COMPLETION_INDEX); join the shards with --merge"})
+    merge: list[str] | None = field(default=None, metadata={
+        "help": "RUN_DIR ...: join these runs' (shards') trials into --out instead of running trials"})

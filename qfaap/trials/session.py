@@ -1,29 +1,39 @@
 """One ``sim-trials`` run: check the inputs, run the missing trials, write the tables.
 
 A run folder holds ``run.json`` (what the trials depend on: protocol, seed,
-methods, policy settings, checkpoint and patch hashes), ``trials.jsonl`` (one
-record per trial), ``config.yaml`` (the resolved config), the tables
-(``table.md``, ``table.csv``, ...) and ``frames/`` with ``--save-frames``.
-``--resume`` reruns only what the log lacks and refuses a folder made with
-different settings; the numbers of pairs, scenes and trials may grow.
+methods, policy settings, precision, checkpoint and patch hashes; and the
+shard and the numbers of units and trials), ``trials.jsonl`` (one record per
+trial), ``config.yaml`` (the resolved config), the tables (``table.md``,
+``table.csv``, ...) and ``frames/`` with ``--save-frames``. ``--resume``
+reruns only what the log lacks and refuses a folder made with different
+settings; the numbers of pairs, scenes and trials may grow.
+
+Trials are fixed by (seed, index), so a study can be split: ``--shard I/N``
+runs the trials whose index (position in the run, unit by unit) is I modulo
+N, and :func:`merge_runs` (``--merge RUN_DIR ... --out DIR``) joins the
+shards' logs into one run folder whose ``trials.jsonl`` equals the unsharded
+run's, trial for trial.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import re
+import shutil
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 from ..errors import ConfigError
 from ..fileio import atomic_write_text, write_csv
 from ..policy import METHOD_SPECS, check_methods
+from ..precision import check_precision
 from .config import SimTrialsConfig
 from .protocols import TrialContext, TrialSettings, check_protocol, make_tasks
 from .runner import run_tasks
-from .store import TrialsError, TrialStore
+from .store import TrialsError, TrialStore, record_line
 from .tables import METHOD_LABELS, Table, protocol_tables
 
 Log = Callable[[str], None]
@@ -44,8 +54,41 @@ def _policy_settings(cfg: SimTrialsConfig) -> dict:
             "grasp_depth": cfg.grasp_depth}
 
 
+#: run.json keys that describe a run's extent, not what its trials depend on (shards differ in them)
+EXTENT_KEYS = ("shard", "units", "trials", "merged_from")
+#: identity keys that older run folders lack, with the value those runs had
+LEGACY_IDENTITY = {"precision": "fp32"}
+
+
+def parse_shard(text: str | None) -> tuple[int, int] | None:
+    """``"I/N"`` -> ``(I, N)`` with 0 <= I < N; None stays None. A malformed shard is a one-line error."""
+    if text is None:
+        return None
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", str(text))
+    if not m:
+        raise ConfigError(f"--shard {text!r} must be I/N with whole numbers 0 <= I < N (e.g. 0/4)")
+    i, n = int(m.group(1)), int(m.group(2))
+    if n < 1:
+        raise ConfigError(f"--shard {text!r}: the number of shards N must be >= 1")
+    if i >= n:
+        raise ConfigError(f"--shard {text!r}: the index I counts from 0 and must be below N (0/{n} ... {n - 1}/{n})")
+    return i, n
+
+
+def shard_tasks(tasks: Sequence, shard: tuple[int, int] | None) -> list:
+    """The tasks of shard ``(I, N)``: those whose index in the whole run is I modulo N (all for None)."""
+    if shard is None:
+        return list(tasks)
+    i, n = shard
+    return [t for t in tasks if t.order % n == i]
+
+
 def validate(cfg: SimTrialsConfig) -> tuple[list[str], int]:
     """Check the config; returns (methods, number of units). Errors are one line naming the value."""
+    if cfg.merge:
+        raise ConfigError("--merge joins finished runs: call merge_runs (the CLI does) rather than running trials")
+    parse_shard(cfg.shard)
+    check_precision(cfg.precision)
     check_protocol(cfg.protocol)
     methods = check_methods(cfg.methods)
     if not cfg.checkpoint:
@@ -84,17 +127,32 @@ def validate(cfg: SimTrialsConfig) -> tuple[list[str], int]:
     return methods, n_units
 
 
-def run_identity(cfg: SimTrialsConfig, methods: list[str]) -> dict:
-    """What the trial outcomes depend on; a resumed run must match it."""
+def run_identity(cfg: SimTrialsConfig, methods: list[str], precision: str = "fp32") -> dict:
+    """What the trial outcomes depend on (``precision``: the resolved one); a resumed run must match it."""
     return {
         "protocol": cfg.protocol, "seed": cfg.seed, "methods": methods, "policy": _policy_settings(cfg),
+        "precision": precision,
         "checkpoint_sha256": _sha256(cfg.checkpoint), "patch_sha256": _sha256(cfg.patch) if cfg.patch else None,
         "objects_per_scene": cfg.objects_per_scene if cfg.protocol == "ch-rate" else None,
         "segmenter": cfg.segmenter, "onnx_sha256": _sha256(cfg.onnx_model) if cfg.segmenter == "onnx" else None,
     }
 
 
-def _check_resume(run_dir: Path, identity: dict, resume: bool) -> None:
+def _identity_value(meta: dict, key: str):
+    return meta.get(key, LEGACY_IDENTITY.get(key))
+
+
+def _read_run_json(path: Path) -> dict:
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        raise TrialsError(f"{path} is not valid JSON") from None
+    if not isinstance(meta, dict):
+        raise TrialsError(f"{path} does not hold a run description")
+    return meta
+
+
+def _check_resume(run_dir: Path, identity: dict, resume: bool, shard: tuple[int, int] | None = None) -> None:
     meta = run_dir / "run.json"
     log = run_dir / "trials.jsonl"
     if not resume:
@@ -105,14 +163,16 @@ def _check_resume(run_dir: Path, identity: dict, resume: bool) -> None:
         if log.exists() and log.stat().st_size > 0:
             raise TrialsError(f"{run_dir} has trials but no run.json; cannot check it was made with these settings")
         return
-    try:
-        old = json.loads(meta.read_text())
-    except json.JSONDecodeError:
-        raise TrialsError(f"{meta} is not valid JSON") from None
-    diff = [k for k in identity if old.get(k) != identity[k]]
+    old = _read_run_json(meta)
+    diff = [k for k in identity if _identity_value(old, k) != identity[k]]
     if diff:
         k = diff[0]
-        raise TrialsError(f"cannot resume {run_dir}: {k} was {old.get(k)!r}, now {identity[k]!r}")
+        raise TrialsError(f"cannot resume {run_dir}: {k} was {_identity_value(old, k)!r}, now {identity[k]!r}")
+    old_shard = tuple(old["shard"]) if old.get("shard") else None
+    if old_shard != shard:
+        was = "the whole run" if old_shard is None else f"shard {old_shard[0]}/{old_shard[1]}"
+        now = "the whole run" if shard is None else f"shard {shard[0]}/{shard[1]}"
+        raise TrialsError(f"cannot resume {run_dir}: it ran {was}, now {now}")
 
 
 def _progress(rec: dict, done: int, total: int) -> str:
@@ -159,15 +219,21 @@ def write_tables(run_dir: Path, protocol: str, records: list[dict], methods: lis
 
 def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
     """Run (or resume) a protocol; returns ``{"run_dir", "records", "tables", "ran", "seconds"}``."""
+    from ..device import resolve_device
+    from ..precision import describe, resolve_precision
     from ..runs import make_run_dir, save_resolved_config
 
     methods, n_units = validate(cfg)
+    shard = parse_shard(cfg.shard)
+    # resolved here, once: the workers run what run.json records (no second detection or timing in each)
+    precision = resolve_precision(cfg.precision, resolve_device(cfg.device))
     run_dir = make_run_dir(cfg.out, "sim-trials", cfg.protocol)
-    identity = run_identity(cfg, methods)
-    _check_resume(run_dir, identity, cfg.resume)
+    identity = run_identity(cfg, methods, precision)
+    _check_resume(run_dir, identity, cfg.resume, shard)
     frames_dir = run_dir / "frames" if cfg.save_frames else None
     settings = TrialSettings(
-        checkpoint=cfg.checkpoint, patch=cfg.patch, methods=methods, policy=_policy_settings(cfg),
+        checkpoint=cfg.checkpoint, patch=cfg.patch, methods=methods,
+        policy={**_policy_settings(cfg), "precision": precision},
         device=cfg.device, segmenter=cfg.segmenter, onnx_model=cfg.onnx_model,
         objects_per_scene=cfg.objects_per_scene, frames_dir=str(frames_dir) if frames_dir else None,
         save_frames=cfg.save_frames, threads=cfg.threads)
@@ -175,19 +241,23 @@ def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
     context = TrialContext(settings)
     if cfg.workers > 0:
         context = None   # the workers load their own; do not hold a second copy (or a CUDA context) here
-    atomic_write_text(run_dir / "run.json", json.dumps(identity, indent=1) + "\n")
-    save_resolved_config(run_dir, cfg)
+    extent = {"shard": list(shard) if shard else None, "units": n_units, "trials": cfg.trials}
+    atomic_write_text(run_dir / "run.json", json.dumps({**identity, **extent}, indent=1) + "\n")
+    save_resolved_config(run_dir, replace(cfg, precision=precision))
     store = TrialStore(run_dir / "trials.jsonl")
-    tasks = make_tasks(cfg.protocol, n_units, cfg.trials, cfg.seed)
+    store.path.touch()   # present even in a shard that holds no trial
+    everything = make_tasks(cfg.protocol, n_units, cfg.trials, cfg.seed)
+    tasks = shard_tasks(everything, shard)
 
     def needed(key: str) -> bool:
         rec = store.get(key)
         return rec is None or (cfg.retry_errors and rec.get("status") != "ok")
 
     todo = [t for t in tasks if needed(t.key)]
-    log(f"{cfg.protocol}: {len(tasks)} trials ({n_units} {'pairs' if cfg.protocol == 'nd-acc' else 'scenes'} x "
-        f"{cfg.trials}), {len(tasks) - len(todo)} already in {store.path}, {len(todo)} to run "
-        f"with {cfg.workers} worker(s)")
+    part = "" if shard is None else f", shard {shard[0]}/{shard[1]}: {len(tasks)} of them"
+    log(f"{cfg.protocol}: {len(everything)} trials ({n_units} {'pairs' if cfg.protocol == 'nd-acc' else 'scenes'} x "
+        f"{cfg.trials}){part}, {len(tasks) - len(todo)} already in {store.path}, {len(todo)} to run "
+        f"with {cfg.workers} worker(s), {describe(precision)}")
     count = [len(tasks) - len(todo)]
 
     def on_record(rec: dict) -> None:
@@ -212,4 +282,101 @@ def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
     if ran:
         log(f"ran {ran} trial(s) in {elapsed:.1f} s: {elapsed / ran:.2f} s per trial with {cfg.workers} worker(s)")
     return {"run_dir": run_dir, "records": records, "tables": tables, "ran": ran, "seconds": elapsed,
-            "config": asdict(cfg)}
+            "config": asdict(cfg), "precision": precision, "shard": shard}
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def merge_runs(run_dirs: Sequence[str | Path], out: str | Path | None, log: Log = lambda s: None) -> dict:
+    """Join the trial logs of ``run_dirs`` (the shards of one study) into the run folder ``out``.
+
+    Refuses runs whose ``run.json`` disagree on anything the trials depend on
+    (protocol, seed, methods, policy settings, precision, checkpoint, patch,
+    segmenter, ...). The expected trials are those of the largest numbers of
+    units and trials among the runs; missing trials (no record in any run)
+    and duplicate ones (a record in more than one run: the first run's is
+    kept, or the one that is not an error) are logged and returned. The
+    merged ``trials.jsonl`` lists the trials in the run's order, so it equals
+    an unsharded run's line for line (timings aside). Returns ``{"run_dir",
+    "records", "tables", "missing", "duplicates"}``.
+    """
+    from ..config import load_config
+    from ..runs import make_run_dir, save_resolved_config
+
+    if not run_dirs:
+        raise ConfigError("--merge needs at least one RUN_DIR")
+    if not out:
+        raise ConfigError("--merge needs --out DIR (the folder of the joined run)")
+    dirs = [Path(d) for d in run_dirs]
+    out = Path(out)
+    metas: list[dict] = []
+    for d in dirs:
+        if not (d / "run.json").is_file():
+            raise TrialsError(f"{d} has no run.json: not a sim-trials run folder")
+        if out.resolve() == d.resolve():
+            raise ConfigError(f"--out {out} is one of the runs to merge; choose a new folder")
+        meta = _read_run_json(d / "run.json")
+        lacking = [k for k in ("protocol", "seed", "methods") if k not in meta]
+        if lacking:
+            raise TrialsError(f"{d / 'run.json'} lacks {', '.join(lacking)}: not a sim-trials run description")
+        metas.append(meta)
+    ref, ref_dir = metas[0], dirs[0]
+    keys = list(dict.fromkeys(k for m in metas for k in m if k not in EXTENT_KEYS))
+    for d, meta in zip(dirs[1:], metas[1:]):
+        for k in keys:
+            a, b = _identity_value(ref, k), _identity_value(meta, k)
+            if a != b:
+                raise TrialsError(f"cannot merge {d} with {ref_dir}: {k} is {_short(b)} there but {_short(a)} in "
+                                  f"{ref_dir}")
+    protocol, seed = check_protocol(ref["protocol"]), int(ref["seed"])
+
+    merged: dict[str, dict] = {}
+    source: dict[str, Path] = {}
+    duplicates: list[str] = []
+    for d in dirs:
+        for rec in TrialStore(d / "trials.jsonl", repair=False).records():   # none: a shard of no trial
+            key = rec["key"]
+            if key in merged:
+                duplicates.append(key)
+                if merged[key].get("status") == "ok" or rec.get("status") != "ok":
+                    continue
+            merged[key] = rec
+            source[key] = d
+    parsed = [tuple(int(v) for v in k.split("/")[1:]) for k in merged if k.count("/") == 2]
+    n_units = max([int(m.get("units") or 0) for m in metas] + [u + 1 for u, _ in parsed] + [1])
+    n_trials = max([int(m.get("trials") or 0) for m in metas] + [t + 1 for _, t in parsed] + [1])
+    expected = [t.key for t in make_tasks(protocol, n_units, n_trials, seed)]
+    missing = [k for k in expected if k not in merged]
+    order = expected + sorted(k for k in merged if k not in set(expected))
+    records = [merged[k] for k in order if k in merged]
+
+    run_dir = make_run_dir(out, "sim-trials", protocol)
+    target = run_dir / "trials.jsonl"
+    if target.exists() and target.stat().st_size > 0:
+        raise TrialsError(f"{run_dir} already holds trials; merge into a new --out folder")
+    meta = {**{k: ref[k] for k in keys if k in ref}, "precision": _identity_value(ref, "precision"),
+            "shard": None, "units": n_units, "trials": n_trials, "merged_from": [str(d) for d in dirs]}
+    atomic_write_text(run_dir / "run.json", json.dumps(meta, indent=1) + "\n")
+    atomic_write_text(target, "".join(record_line(r) for r in records))
+    if (ref_dir / "config.yaml").is_file():
+        cfg = load_config(SimTrialsConfig, ref_dir / "config.yaml")
+        counts = {"pairs": n_units} if protocol == "nd-acc" else {"scenes": n_units}
+        save_resolved_config(run_dir, replace(cfg, shard=None, merge=[str(d) for d in dirs], out=str(run_dir),
+                                              resume=False, trials=n_trials, **counts))
+    for d in dirs:   # the pictures of the first --save-frames trials live in whichever shard ran them
+        for png in sorted((d / "frames").glob("*.png")):
+            (run_dir / "frames").mkdir(exist_ok=True)
+            shutil.copy2(png, run_dir / "frames" / png.name)
+    tables = write_tables(run_dir, protocol, records, list(ref["methods"]), n_units)
+    log(f"merged {len(records)} trial(s) of {len(expected)} from {len(dirs)} run(s) into {target}")
+    if missing:
+        log(f"missing {len(missing)} trial(s): {', '.join(missing[:10])}{' ...' if len(missing) > 10 else ''} "
+            "(rerun their shard with --resume, then merge again)")
+    if duplicates:
+        log(f"duplicate {len(duplicates)} trial(s) (in more than one run; one kept): {', '.join(duplicates[:10])}"
+            f"{' ...' if len(duplicates) > 10 else ''}")
+    return {"run_dir": run_dir, "records": records, "tables": tables, "missing": missing,
+            "duplicates": duplicates}

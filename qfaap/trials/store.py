@@ -43,11 +43,24 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
-class TrialStore:
-    """``trials.jsonl`` of a run: :meth:`append` one record per finished trial, :meth:`records` to read back."""
+def record_line(record: Mapping[str, Any]) -> str:
+    """One record as its log line (strict JSON, compact, newline-terminated)."""
+    rec = json_safe(dict(record))
+    if "key" not in rec:
+        raise TrialsError("a trial record needs a 'key'")
+    return json.dumps(rec, separators=(",", ":"), allow_nan=False) + "\n"
 
-    def __init__(self, path: str | os.PathLike):
+
+class TrialStore:
+    """``trials.jsonl`` of a run: :meth:`append` one record per finished trial, :meth:`records` to read back.
+
+    With ``repair=False`` (reading another run's log, as ``--merge`` does) a
+    torn last line is skipped but left in the file.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, repair: bool = True):
         self.path = Path(path)
+        self.repair = repair
         self._records: dict[str, dict] = {}
         self._load()
 
@@ -76,7 +89,7 @@ class TrialStore:
                 self._records[str(rec["key"])] = rec
             pos = nl + 1
             good_end = pos
-        if good_end < len(data):
+        if good_end < len(data) and self.repair:
             with open(self.path, "r+b") as fh:
                 fh.truncate(good_end)
                 fh.flush()
@@ -99,10 +112,8 @@ class TrialStore:
 
     def append(self, record: Mapping[str, Any]) -> None:
         """Write one record as one line and make it durable before returning."""
-        rec = json_safe(dict(record))
-        if "key" not in rec:
-            raise TrialsError("a trial record needs a 'key'")
-        line = json.dumps(rec, separators=(",", ":"), allow_nan=False) + "\n"
+        line = record_line(record)
+        rec = json.loads(line)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "ab") as fh:
             fh.write(line.encode("utf-8"))

@@ -45,6 +45,8 @@ def test_prints_table_and_writes_results(aqp_run, capsys):
     out = base / "ev"
     assert main(_eval(root, ckpt, run / "aqp_best.png", out, "--pqgd-iters", "1", "3")) == 0
     text = capsys.readouterr().out
+    assert ", fp32, torch " in text.splitlines()[0]   # the header line names the precision that ran
+    assert "precision: fp32" in (out / "config.yaml").read_text()
     for name in ("| Method", "O-ACC (%)", "Q-ACC (%)", "Q-ACC-raw (%)", "Speed (s/image)", "Ring max Q (8 px)",
                  "| original",
                  "| noise ", "| noise&PQGD (N=1)", "| AQP ", "| AQP&PQGD (N=1)", "| AQP&PQGD (N=3)",

@@ -45,7 +45,8 @@ def test_writes_patches_metrics_and_resumes_exactly(fixture_run, capsys):
     full, part = base / "full", base / "part"
     assert main(_args(root, ckpt, full, "--epochs", "3")) == 0
     out = capsys.readouterr().out
-    assert "Q-ACC" in out and "epoch 3/3" in out
+    assert "Q-ACC" in out and "epoch 3/3" in out and ", fp32; run folder" in out
+    assert "precision: fp32" in (full / "config.yaml").read_text()
     for e in (1, 2, 3):
         png, pt = full / "patches" / f"epoch_{e:03d}.png", full / "patches" / f"epoch_{e:03d}.pt"
         assert png.is_file() and pt.is_file()

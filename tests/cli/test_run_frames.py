@@ -50,7 +50,9 @@ def test_video_with_depth(assets, tmp_path, capsys):
     assert main(["run-frames", "--checkpoint", str(model), "--patch", str(patch), "--input", str(video),
                  "--depth", str(tmp_path / "depth"), "--out", str(out), "--min-quality=-1e9",
                  "--pqgd-iters", "1", "--methods", "original", "qfaap"]) == 0
-    assert "3 frame(s)" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "3 frame(s)" in printed and ", fp32)" in printed   # the precision that ran (auto -> fp32 in tests)
+    assert "precision: fp32" in (out / "config.yaml").read_text()
     cap = cv2.VideoCapture(str(out / "clip_qfaap.mp4"))
     n = 0
     while cap.read()[0]:
