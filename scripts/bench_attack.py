@@ -1,24 +1,43 @@
 #!/usr/bin/env python3
-"""Time the attack loops on CPU (or CUDA): one PQGD iteration against its floor and a naive step; AQP steps/s.
+"""Time the attack loops on CPU (or CUDA), and each network pass at fp32 against bf16 autocast.
 
-Per model, in one run, median of ``--repeats`` after ``--warmup`` untimed calls;
-the three batch-1 cases are timed round-robin (so load drift on a shared host
-hits them alike), the AQP step afterwards on its own:
+Per model, in one run, median of ``--repeats`` after ``--warmup`` untimed calls.
 
-* ``pqgd``         — one iteration of ``qfaap.pqgd.pqgd`` (frozen parameters, ``autograd.grad`` on the input);
-* ``fwd+in-bwd``   — forward + input-only backward of the same objective alone, nothing else
-                     (the floor a PQGD iteration cannot beat);
-* ``weight-grads`` — the same step with trainable parameters and ``loss.backward()``, as the
-                     reference code does it (what a naive implementation pays);
-* ``aqp-step``     — one optimisation step of ``optimize-aqp`` at ``--aqp-batch`` (paste at random
-                     placements, forward, paper loss, backward to the patch, AMSGrad Adam, clamp),
-                     reported as steps per second.
+1. The attack loops at fp32 (``--no-floor`` skips them). The three batch-1
+   cases are timed round-robin (so load drift on a shared host hits them
+   alike), the AQP step afterwards on its own:
 
-Printed ratios: ``pqgd / fwd+in-bwd`` (target <= 1.05) and ``weight-grads / pqgd``
-(target >= 1.4). Untrained weights (timing does not depend on them); each
-model at its own input size; ``channels_last`` as the CLI uses on CPU.
+   * ``pqgd``         — one iteration of ``qfaap.pqgd.pqgd`` (frozen parameters, ``autograd.grad`` on the input);
+   * ``fwd+in-bwd``   — forward + input-only backward of the same objective alone, nothing else
+                        (the floor a PQGD iteration cannot beat);
+   * ``weight-grads`` — the same step with trainable parameters and ``loss.backward()``, as the
+                        reference code does it (what a naive implementation pays);
+   * ``aqp-step``     — one optimisation step of ``optimize-aqp`` at ``--aqp-batch`` (paste at random
+                        placements, forward, paper loss, backward to the patch, AMSGrad Adam, clamp),
+                        reported as steps per second.
 
-    OMP_NUM_THREADS=1 python scripts/bench_attack.py --threads 1
+   Printed ratios: ``pqgd / fwd+in-bwd`` (target <= 1.05) and ``weight-grads / pqgd``
+   (target >= 1.4).
+
+2. Precision (``--precisions``, default ``fp32 bf16``; ``auto`` is resolved
+   and named): milliseconds of a PQGD step at ``--batch``, an AQP step at
+   ``--aqp-batch``, a training step (``qfaap.train.train_step``) at
+   ``--train-batch``, one policy frame with the four methods original,
+   original-sz, qfaap and noise-sz at N = ``--policy-iters``, and the deployed
+   policy (qfaap alone) at the same N, each with the speed-up of every
+   precision over the first one. The precisions of one case are timed
+   round-robin.
+
+3. With CUDA: AQP&PQGD at N = 1 (paste, one PQGD step, prediction) in seconds
+   per frame on the GPU for GR-ConvNet, batch 1, at fp32 and at ``auto``
+   (the goal is 0.010 s; the paper reports 0.031 s on an RTX 4090).
+
+Untrained weights (timing does not depend on them); each model at its own
+input size unless ``--size``; ``channels_last`` as the CLI uses on CPU.
+``--quick`` shrinks everything (48 px, narrow models, one repeat) to check
+that the script runs, not to measure.
+
+    OMP_NUM_THREADS=2 python scripts/bench_attack.py --threads 2
 """
 
 from __future__ import annotations
@@ -27,13 +46,23 @@ import argparse
 import statistics
 import time
 
+import copy
+import math
+from typing import Sequence
+
+import numpy as np
 import torch
 
-from qfaap.aqp import aqp_loss, masked_mean, normalize_quality, sample_placements, apply_patch
+from qfaap.aqp import aqp_loss, apply_patch, masked_mean, normalize_quality, paste_in_mask, sample_placements
 from qfaap.device import resolve_device
 from qfaap.models import create_model, list_models
 from qfaap.models.base import frozen
+from qfaap.policy import PolicyConfig, QfaapPolicy
 from qfaap.pqgd import pqgd
+from qfaap.precision import PRECISIONS, describe, network, resolve_precision
+from qfaap.train import train_step
+
+FOUR_METHODS = ("original", "original-sz", "qfaap", "noise-sz")
 
 
 def _sync(device: torch.device) -> None:
@@ -79,12 +108,19 @@ def time_cases(cases: dict, device: torch.device, warmup: int, repeats: int) -> 
     return {k: statistics.median(v) for k, v in times.items()}
 
 
-def bench_model(name: str, device: torch.device, *, batch: int, aqp_batch: int, channels_last: bool,
-                warmup: int, repeats: int) -> dict[str, float]:
+def _model(name: str, device: torch.device, size: int | None, channel_size: int | None, fmt):
     torch.manual_seed(0)
-    model = create_model(name, in_channels=3).to(device).eval()
+    kw = {} if size is None else {"input_size": size}
+    if channel_size is not None:
+        kw["channel_size"] = channel_size
+    return create_model(name, in_channels=3, **kw).to(device).eval().to(memory_format=fmt)
+
+
+def bench_model(name: str, device: torch.device, *, batch: int, aqp_batch: int, channels_last: bool,
+                warmup: int, repeats: int, size: int | None = None, channel_size: int | None = None
+                ) -> dict[str, float]:
     fmt = torch.channels_last if channels_last else torch.contiguous_format
-    model = model.to(memory_format=fmt)
+    model = _model(name, device, size, channel_size, fmt)
     s = model.input_size
     g = torch.Generator().manual_seed(0)
     rgb = torch.rand(batch, 3, s, s, generator=g).to(device).contiguous(memory_format=fmt)
@@ -121,34 +157,161 @@ def bench_model(name: str, device: torch.device, *, batch: int, aqp_batch: int, 
     return {"size": s, **res}
 
 
-def main() -> int:
+def _frame(s: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A grey table with a few coloured blocks and a disc-shaped hand: ``(rgb uint8, hand mask)``."""
+    rng = np.random.default_rng(seed)
+    img = np.full((s, s, 3), 110, np.uint8)
+    for _ in range(4):
+        r, c = rng.integers(0, s - s // 5, size=2)
+        img[r:r + s // 5, c:c + s // 5] = rng.integers(0, 255, size=3)
+    rr, cc = np.mgrid[:s, :s]
+    return img, (rr - s // 2) ** 2 + (cc - s // 3) ** 2 <= (s // 8) ** 2
+
+
+def bench_precisions(name: str, device: torch.device, precisions: Sequence[str], *, batch: int, aqp_batch: int,
+                     train_batch: int, policy_iters: int, channels_last: bool, warmup: int, repeats: int,
+                     size: int | None = None, channel_size: int | None = None
+                     ) -> tuple[int, dict[str, dict[str, float]]]:
+    """The input side, and the median seconds of each case (rows) at each resolved precision (columns)."""
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    model = _model(name, device, size, channel_size, fmt)
+    s = model.input_size
+    g = torch.Generator().manual_seed(0)
+    rgb = torch.rand(batch, 3, s, s, generator=g).to(device).contiguous(memory_format=fmt)
+    mask = torch.zeros(batch, 1, s, s, dtype=torch.bool, device=device)
+    mask[:, :, s // 4: 3 * s // 4, s // 4: 3 * s // 4] = True
+    images = torch.rand(aqp_batch, 3, s, s, generator=g).to(device).contiguous(memory_format=fmt)
+    patch = torch.rand(3, s, s, generator=g).to(device).requires_grad_(True)
+    opt = torch.optim.Adam([patch], lr=0.03, amsgrad=True)
+    gp = torch.Generator().manual_seed(1)
+    net = copy.deepcopy(model).train()
+    net_opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    t_rgb = torch.rand(train_batch, 3, s, s, generator=g).to(device).contiguous(memory_format=fmt)
+    t_target = torch.rand(train_batch, 4, s, s, generator=g).to(device)
+    frame, hand = _frame(s)
+    policies = {p: QfaapPolicy(model, patch.detach(), PolicyConfig(pqgd_iters=policy_iters, precision=p,
+                                                                   min_quality=-math.inf), device=device)
+                for p in precisions}
+
+    def aqp_step(p: str):
+        with frozen(model):
+            patched, m = apply_patch(images, patch, sample_placements(aqp_batch, generator=gp).to(device))
+            loss = aqp_loss(network(model, patched.contiguous(memory_format=fmt), precision=p).quality, m,
+                            patch).total
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            with torch.no_grad():
+                patch.clamp_(0.0, 1.0)
+
+    makers = {
+        f"PQGD step (batch {batch})": lambda p: (lambda: pqgd(model, rgb, mask, iters=1, precision=p)),
+        f"AQP step (batch {aqp_batch})": lambda p: (lambda: aqp_step(p)),
+        f"training step (batch {train_batch})": lambda p: (
+            lambda: train_step(net, net_opt, t_rgb, None, t_target, precision=p)),
+        f"policy frame, 4 methods, N={policy_iters}": lambda p: (
+            lambda: policies[p].run(frame, None, hand, methods=FOUR_METHODS)),
+        f"policy frame, qfaap, N={policy_iters}": lambda p: (
+            lambda: policies[p].run(frame, None, hand, methods=("qfaap",))),
+    }
+    return s, {case: time_cases({p: make(p) for p in precisions}, device, warmup, repeats)
+               for case, make in makers.items()}
+
+
+def gpu_frame_seconds(device: torch.device, precisions: Sequence[str], *, size: int | None, channel_size: int | None,
+                      warmup: int, repeats: int) -> dict[str, float]:
+    """AQP&PQGD N=1 (paste, one PQGD step, prediction), batch 1, GR-ConvNet on ``device``: seconds per frame."""
+    model = _model("grconvnet", device, size, channel_size, torch.contiguous_format)
+    s = model.input_size
+    g = torch.Generator().manual_seed(0)
+    rgb = torch.rand(1, 3, s, s, generator=g).to(device)
+    patch = torch.rand(3, s, s, generator=g).to(device)
+    mask = torch.zeros(1, 1, s, s, dtype=torch.bool, device=device)
+    mask[:, :, s // 4: 3 * s // 4, s // 4: 3 * s // 4] = True
+
+    def frame(p: str):
+        def run():
+            x = pqgd(model, paste_in_mask(rgb, patch, mask), mask, iters=1, precision=p)
+            with torch.inference_mode():
+                return network(model, x, precision=p).quality
+        return run
+
+    return time_cases({p: frame(p) for p in precisions}, device, warmup, repeats)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--models", nargs="+", default=["grconvnet", "ggcnn"], choices=list_models())
     ap.add_argument("--batch", type=int, default=1, help="batch of the PQGD cases")
     ap.add_argument("--aqp-batch", type=int, default=8, help="batch of the AQP optimisation step")
+    ap.add_argument("--train-batch", type=int, default=8, help="batch of the training step")
+    ap.add_argument("--policy-iters", type=int, default=5, help="PQGD iterations N of the policy frames")
+    ap.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=PRECISIONS,
+                    help="precisions to compare (auto is resolved on this machine); the first is the reference")
+    ap.add_argument("--size", type=int, default=None, help="input side of every model (default: each model's own)")
+    ap.add_argument("--channel-size", type=int, default=None, help="width of the models (default: theirs)")
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--nchw", action="store_true", help="keep NCHW (default: channels_last, as the CLI)")
+    ap.add_argument("--no-floor", action="store_true", help="skip section 1 (the fp32 attack-loop floor)")
+    ap.add_argument("--quick", action="store_true",
+                    help="a tiny run that proves the script works: 48 px, channel size 8, no warm-up, one repeat")
     ap.add_argument("--device", default="auto")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.size, args.channel_size = args.size or 48, args.channel_size or 8
+        args.warmup, args.repeats = 0, 1
     if args.threads:
         torch.set_num_threads(args.threads)
     device = resolve_device(args.device)
     layout = "nchw" if args.nchw else "channels_last"
+    auto = resolve_precision("auto", device)
+    precisions = list(dict.fromkeys(resolve_precision(p, device) for p in args.precisions))
     print(f"torch {torch.__version__}, device {device}, threads {torch.get_num_threads()}, {layout}, "
-          f"PQGD batch {args.batch}, AQP batch {args.aqp_batch}, median of {args.repeats}")
-    header = (f"{'model':<10} {'size':>4} {'pqgd ms':>9} {'fwd+in-bwd ms':>14} {'weight-grads ms':>16} "
-              f"{'pqgd/floor':>10} {'wgrad/pqgd':>10} {'AQP steps/s':>11}")
-    print(header)
-    print("-" * len(header))
+          f"PQGD batch {args.batch}, AQP batch {args.aqp_batch}, median of {args.repeats}; "
+          f"--precision auto picks {describe(auto)} here")
+    if not args.no_floor:
+        header = (f"{'model':<10} {'size':>4} {'pqgd ms':>9} {'fwd+in-bwd ms':>14} {'weight-grads ms':>16} "
+                  f"{'pqgd/floor':>10} {'wgrad/pqgd':>10} {'AQP steps/s':>11}")
+        print(header)
+        print("-" * len(header))
+        for name in args.models:
+            r = bench_model(name, device, batch=args.batch, aqp_batch=args.aqp_batch, channels_last=not args.nchw,
+                            warmup=args.warmup, repeats=args.repeats, size=args.size,
+                            channel_size=args.channel_size)
+            print(f"{name:<10} {r['size']:>4} {1000 * r['pqgd']:>9.1f} {1000 * r['fwd+in-bwd']:>14.1f} "
+                  f"{1000 * r['weight-grads']:>16.1f} {r['pqgd'] / r['fwd+in-bwd']:>10.3f} "
+                  f"{r['weight-grads'] / r['pqgd']:>10.2f} {1 / r['aqp-step']:>11.3f}", flush=True)
+        print("targets: pqgd/floor <= 1.05, wgrad/pqgd >= 1.4")
+
+    ref = precisions[0]
     for name in args.models:
-        r = bench_model(name, device, batch=args.batch, aqp_batch=args.aqp_batch, channels_last=not args.nchw,
-                        warmup=args.warmup, repeats=args.repeats)
-        print(f"{name:<10} {r['size']:>4} {1000 * r['pqgd']:>9.1f} {1000 * r['fwd+in-bwd']:>14.1f} "
-              f"{1000 * r['weight-grads']:>16.1f} {r['pqgd'] / r['fwd+in-bwd']:>10.3f} "
-              f"{r['weight-grads'] / r['pqgd']:>10.2f} {1 / r['aqp-step']:>11.3f}", flush=True)
-    print("targets: pqgd/floor <= 1.05, wgrad/pqgd >= 1.4")
+        size, res = bench_precisions(name, device, precisions, batch=args.batch, aqp_batch=args.aqp_batch,
+                                     train_batch=args.train_batch, policy_iters=args.policy_iters,
+                                     channels_last=not args.nchw, warmup=args.warmup, repeats=args.repeats,
+                                     size=args.size, channel_size=args.channel_size)
+        cols = "".join(f" {p + ' ms':>10}" for p in precisions)
+        ratios = "".join(f" {ref + '/' + p:>10}" for p in precisions[1:])
+        header = f"{name + f' ({size} px)':<38}{cols}{ratios}"
+        print()
+        print(header)
+        print("-" * len(header))
+        for case, t in res.items():
+            print(f"{case:<38}" + "".join(f" {1000 * t[p]:>10.1f}" for p in precisions)
+                  + "".join(f" {t[ref] / t[p]:>10.2f}" for p in precisions[1:]), flush=True)
+    print("targets (CPU with native bf16, GR-ConvNet 224 px, 2 cores): PQGD step fp32/bf16 >= 3; deployed "
+          "policy (qfaap, N=5) <= 300 ms; four-method frame <= 800 ms")
+
+    if torch.cuda.is_available():
+        gpu = torch.device("cuda")
+        gpu_precisions = list(dict.fromkeys(["fp32", resolve_precision("auto", gpu)]))
+        res = gpu_frame_seconds(gpu, gpu_precisions, size=args.size, channel_size=args.channel_size,
+                                warmup=max(args.warmup, 3), repeats=max(args.repeats, 10))
+        print()
+        print(f"GPU {torch.cuda.get_device_name(gpu)}: GR-ConvNet AQP&PQGD N=1, batch 1: "
+              + ", ".join(f"{describe(p)} {res[p]:.4f} s/frame" for p in gpu_precisions)
+              + " (goal <= 0.010 s; the paper: 0.031 s on an RTX 4090)")
     return 0
 
 
