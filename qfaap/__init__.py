@@ -9,6 +9,7 @@ Modules, one concept each:
     aqp       Adversarial Quality Patch placement and loss
     masks     procedural hand silhouettes for patch placement
     pqgd      Projected Quality Gradient Descent
+    precision fp32 / bf16 autocast of the network passes (``auto``: from the hardware)
     policy    the QFAAP grasp policy
     sim       the PyBullet cobot, camera and synthetic hand
     trials    the ND-ACC and CH-Rate protocols
