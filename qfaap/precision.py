@@ -52,17 +52,18 @@ def check_precision(name: Any) -> str:
     raise ConfigError(f"unknown precision {name!r}; use {', '.join(PRECISIONS)}{hint}")
 
 
-def _proc_cpuinfo_flags(path: str | Path = "/proc/cpuinfo") -> set[str]:
+@functools.lru_cache(maxsize=None)   # read once per process: the policy resolves ``auto`` every frame
+def _proc_cpuinfo_flags(path: str | Path = "/proc/cpuinfo") -> frozenset[str]:
     """The ``flags`` of the first processor in ``/proc/cpuinfo`` (empty where the file does not exist)."""
     try:
         text = Path(path).read_text(errors="replace")
     except OSError:
-        return set()
+        return frozenset()
     for line in text.splitlines():
         key, _, value = line.partition(":")
         if key.strip() in ("flags", "Features"):
-            return set(value.split())
-    return set()
+            return frozenset(value.split())
+    return frozenset()
 
 
 def cpu_bf16_flags() -> set[str]:
@@ -139,7 +140,15 @@ def cuda_supports_bf16(device: Any) -> bool:
     """Native bf16 on this CUDA device (Ampere or newer); emulated bf16 does not count."""
     import torch
 
-    with torch.cuda.device(device):
+    dev = _device_of(device)
+    return _cuda_bf16(dev.index if dev.index is not None else torch.cuda.current_device())
+
+
+@functools.lru_cache(maxsize=None)
+def _cuda_bf16(index: int) -> bool:
+    import torch
+
+    with torch.cuda.device(index):
         try:
             return bool(torch.cuda.is_bf16_supported(including_emulation=False))
         except TypeError:   # a torch without the keyword

@@ -218,7 +218,8 @@ def write_tables(run_dir: Path, protocol: str, records: list[dict], methods: lis
 
 
 def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
-    """Run (or resume) a protocol; returns ``{"run_dir", "records", "tables", "ran", "seconds"}``."""
+    """Run (or resume) a protocol, or one shard of it; returns ``{"run_dir", "records", "tables", "ran",
+    "seconds", "config", "precision", "shard"}`` (``precision``: the resolved one)."""
     from ..device import resolve_device
     from ..precision import describe, resolve_precision
     from ..runs import make_run_dir, save_resolved_config
