@@ -110,7 +110,7 @@ def load_run(path: str | Path, name: str | None = None, *, keys: Collection[str]
     log = folder / "trials.jsonl" if folder.is_dir() else folder
     if not log.is_file():
         raise TrialsError(f"no trial log at {log} (expected RUN_DIR/trials.jsonl)")
-    records = TrialStore(log).records()
+    records = TrialStore(log, repair=False).records()   # a report only reads; it never cuts a torn line
     if keys is not None:
         records = [r for r in records if r["key"] in keys]
     if not records:
