@@ -25,10 +25,15 @@ qfaap-adjacent-sz   AQP              yes    yes              yes (needs depth)
 What touches the hand is grown from the mask over the depth image
 (:func:`qfaap.tabletop.adjacent_region`: pixels above the fitted table plane,
 depth-continuous), once per frame. Methods that share a network input share
-one forward pass (``original``, ``original-sz`` and ``adjacent-sz``;
-``qfaap``, ``qfaap-nsz`` and ``qfaap-adjacent-sz``). Each input runs alone
-(batch 1), so a method's result does not depend on which other methods are
-asked for.
+it (``original``, ``original-sz`` and ``adjacent-sz``; ``qfaap``,
+``qfaap-nsz`` and ``qfaap-adjacent-sz``). One frame makes one batch: the
+inputs that PQGD refines (the AQP and the noise patch, and any patch kind
+added later) are refined in one ``pqgd`` call, and every distinct input then
+runs through the network in one forward pass. Every sample of a batch is
+computed on its own (per-image normalisation, eval-mode layers, per-image PQGD
+loss terms), so a method's result does not depend on which other methods are
+asked for. The network runs at ``PolicyConfig.precision``
+(:mod:`qfaap.precision`); the smoothing, zeroing and argmax are fp32.
 
 The gripper clearance (``clearance_mm`` > 0, any method) takes the top
 ``candidates`` local maxima of the map the method's argmax sees, best first,
@@ -59,6 +64,7 @@ from .clearance import pad_extent, pad_hand_distance
 from .errors import QfaapError
 from .grasp import decode_grasps, smooth_maps
 from .pqgd import pqgd
+from .precision import PRECISION_HELP, check_precision, network, resolve_precision
 from .sim.camera import Camera, Intrinsics
 
 __all__ = [
@@ -149,8 +155,13 @@ class PolicyConfig:
         "help": "adjacent-sz: a depth step larger than this (mm) between neighbours stops the growth"})
     adjacent_touch_mm: float = field(default=15.0, metadata={
         "help": "adjacent-sz: what stands above the table this close (mm) to the hand touches it"})
+    precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
 
     def __post_init__(self) -> None:
+        try:
+            check_precision(self.precision)
+        except QfaapError as exc:
+            raise PolicyError(str(exc)) from None
         if isinstance(self.pqgd_iters, bool) or not isinstance(self.pqgd_iters, int) or self.pqgd_iters < 0:
             raise PolicyError(f"pqgd_iters must be an integer >= 0, got {self.pqgd_iters!r}")
         if self.safety_margin_px < 0:
@@ -228,7 +239,7 @@ class PolicyOutput:
     clearance_depth: str | None = None           # None: no clearance check ran
     no_grasp_reason: str | None = None
     adjacent: np.ndarray | None = None
-    seconds: float = float("nan")   # this method's own work on the frame (its input and forward, its decision)
+    decide_seconds: float = float("nan")   # this method's own work after the shared batched forward pass
 
 
 # --------------------------------------------------------------------------- geometry (Eq. 15-17)
@@ -342,15 +353,42 @@ class QfaapPolicy:
                 raise PolicyError(f"method {m!r} needs an AQP (pass --patch)")
         return methods
 
-    def _input(self, kind: PatchKind, rgb: Tensor, depth: Tensor | None, mask: Tensor | None) -> Tensor:
-        if kind == "none" or mask is None or not bool(mask.any()):
-            return rgb
-        patch = self.patch if kind == "aqp" else self.noise_patch
-        x1 = paste_in_mask(rgb, patch, mask)
-        if self.cfg.pqgd_iters == 0:
-            return x1
-        return pqgd(self.model, x1, mask, depth if self.modality == "rgbd" else None, iters=self.cfg.pqgd_iters,
-                    step=self.cfg.pqgd_step, eps=self.cfg.pqgd_eps, quality_norm=self.cfg.quality_norm)
+    @property
+    def precision(self) -> str:
+        """The resolved precision of the network passes (``fp32`` or ``bf16``) on this policy's device."""
+        try:
+            return resolve_precision(self.cfg.precision, self.device)
+        except QfaapError as exc:
+            raise PolicyError(str(exc)) from None
+
+    def _patch_of(self, kind: PatchKind) -> Tensor:
+        return {"aqp": self.patch, "noise": self.noise_patch}[kind]
+
+    def _inputs(self, keys: Sequence[tuple[PatchKind, bool]], rgb: Tensor, depth: Tensor | None,
+                mask: Tensor | None, precision: str) -> dict[tuple[PatchKind, bool], Tensor]:
+        """The network input (1×3×H×W) of each ``(patch kind, PQGD)`` key; every PQGD input in one batch."""
+        inputs: dict[tuple[PatchKind, bool], Tensor] = {}
+        refine: list[tuple[PatchKind, bool]] = []
+        has_hand = mask is not None and bool(mask.any())
+        for key in keys:
+            kind, use_pqgd = key
+            if kind == "none" or not has_hand:
+                inputs[key] = rgb
+                continue
+            inputs[key] = paste_in_mask(rgb, self._patch_of(kind), mask)
+            if use_pqgd and self.cfg.pqgd_iters > 0:
+                refine.append(key)
+        if refine:
+            # per-image loss terms make this batch equal to one pqgd call per input (tests/test_policy.py)
+            x1 = torch.cat([inputs[k] for k in refine])
+            d = None
+            if self.modality == "rgbd" and depth is not None:
+                d = depth.expand(len(refine), -1, -1, -1)
+            x2 = pqgd(self.model, x1, mask, d, iters=self.cfg.pqgd_iters, step=self.cfg.pqgd_step,
+                      eps=self.cfg.pqgd_eps, quality_norm=self.cfg.quality_norm, precision=precision)
+            for i, k in enumerate(refine):
+                inputs[k] = x2[i:i + 1]
+        return inputs
 
     def run(self, rgb, depth: np.ndarray | Tensor | None = None, hand_mask: np.ndarray | Tensor | None = None, *,
             intrinsics: Intrinsics | None = None, T_base_cam: np.ndarray | None = None,
@@ -401,26 +439,27 @@ class QfaapPolicy:
                                         self.cfg.safety_margin_px)
             adjacent_seconds = time.perf_counter() - t
 
-        cache: dict[PatchKind, tuple] = {}
+        precision = self.precision
+        keys = list(dict.fromkeys((METHOD_SPECS[m].patch, METHOD_SPECS[m].pqgd) for m in methods))
+        inputs = self._inputs(keys, x, depth_t, mask, precision)
+        batch = torch.cat([inputs[k] for k in keys])
+        depth_b = None if depth_t is None else depth_t.expand(len(keys), -1, -1, -1)
+        with torch.inference_mode():
+            maps = network(self.model, None if self.modality == "depth" else batch, depth_b, precision=precision,
+                           device=self.device)
+            q, angle, opening = smooth_maps(maps.quality.float(), maps.cos.float(), maps.sin.float(),
+                                            maps.width.float(), width_scale=width_scale)
+        cache = {k: (inputs[k], q[i:i + 1], angle[i:i + 1], opening[i:i + 1]) for i, k in enumerate(keys)}
         outputs: dict[str, PolicyOutput] = {}
         for method in methods:
             spec = METHOD_SPECS[method]
-            if spec.patch not in cache:
-                t = time.perf_counter()
-                xin = self._input(spec.patch, x, depth_t, mask)
-                with torch.inference_mode():
-                    maps = self.model(None if self.modality == "depth" else xin, depth_t)
-                    q, angle, opening = smooth_maps(maps.quality.float(), maps.cos.float(), maps.sin.float(),
-                                                    maps.width.float(), width_scale=width_scale)
-                _sync(self.device)
-                cache[spec.patch] = (xin, q, angle, opening, time.perf_counter() - t)
-            xin, q, angle, opening, input_seconds = cache[spec.patch]
+            xin, q, angle, opening = cache[(spec.patch, spec.pqgd)]
             t = time.perf_counter()
             out = self._decide(method, spec, xin, q, angle, opening, mask,
                                adjacent_zero if spec.zero_adjacent else zero_region, depth_np,
                                intrinsics, T_base_cam, width_scale)
-            # what this method would cost alone: its input and forward (even when shared), its decision
-            out.seconds = input_seconds + time.perf_counter() - t + (adjacent_seconds if spec.zero_adjacent else 0.0)
+            # the method's own work after the frame's shared batch: its decision, and the growth it needs
+            out.decide_seconds = time.perf_counter() - t + (adjacent_seconds if spec.zero_adjacent else 0.0)
             if spec.zero_adjacent:
                 out.adjacent = adjacent
             outputs[method] = out
@@ -533,12 +572,6 @@ class QfaapPolicy:
             network_input=xin[0].permute(1, 2, 0).cpu().numpy(), hand_quality_max=hand_max,
             hand_distance_px=hand_dist, candidates_rejected=rejected, pad_hand_distance_mm=pad_mm,
             clearance_depth=depth_source, no_grasp_reason=reason)
-
-
-def _sync(device: torch.device) -> None:
-    """Wait for queued GPU work, so a timing covers it."""
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def region_max(quality: np.ndarray, region: np.ndarray) -> float:

@@ -14,16 +14,19 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
+from .cards import headline
 from .errors import ConfigError
+from .precision import PRECISION_HELP, check_precision
+from .shipped import ASSETS, CARD_FILE, CHECKPOINT_FILE, DEFAULT_MODEL, PATCH_FILE, shipped_model, shipped_names
 
-ASSETS = Path(__file__).resolve().parent / "assets"
-DEFAULT_CHECKPOINT = ASSETS / "default_model.pt"
-DEFAULT_PATCH = ASSETS / "default_aqp.png"
-DEFAULT_CARD = ASSETS / "default.json"
+# the default shipped model's files (qfaap.shipped resolves any shipped model by name)
+DEFAULT_CHECKPOINT = ASSETS / DEFAULT_MODEL / CHECKPOINT_FILE
+DEFAULT_PATCH = ASSETS / DEFAULT_MODEL / PATCH_FILE
+DEFAULT_CARD = ASSETS / DEFAULT_MODEL / CARD_FILE
 
 Log = Callable[[str], None]
 
@@ -33,6 +36,8 @@ class QuickstartConfig:
     out: str | None = field(default=None, metadata={"help": "report folder (default runs/quickstart/<time>)"})
     from_scratch: bool = field(default=False, metadata={
         "help": "render a training set, train a model and optimise its AQP first (small budgets)"})
+    model: str | None = field(default=None, metadata={
+        "help": f"shipped model to use: {', '.join(shipped_names()) or 'none shipped'} (default {DEFAULT_MODEL})"})
     checkpoint: str | None = field(default=None, metadata={"help": "model to use (default: the shipped one)"})
     patch: str | None = field(default=None, metadata={"help": "AQP to use (default: the shipped one)"})
     test_scenes: int = field(default=16, metadata={"help": "clutter scenes of novel objects in the test set"})
@@ -51,6 +56,7 @@ class QuickstartConfig:
     seed: int = field(default=1000, metadata={"help": "seed of the fresh test set and trials"})
     workers: int = field(default=1, metadata={"help": "worker processes for rendering and trials"})
     device: str = field(default="auto", metadata={"help": "auto, cpu, cuda or cuda:N"})
+    precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
     # --from-scratch budgets (CPU minutes, not the paper's settings)
     train_scenes: int = field(default=120, metadata={"help": "--from-scratch: clutter scenes to train on"})
     train_epochs: int = field(default=6, metadata={"help": "--from-scratch: training epochs"})
@@ -60,11 +66,27 @@ class QuickstartConfig:
     progress: bool = field(default=True, metadata={"help": "progress bars"})
 
 
-def shipped_card() -> dict:
-    """What the shipped assets are: commands, config and measured metrics (``assets/default.json``)."""
-    if not DEFAULT_CARD.is_file():
+def shipped_card(name: str | None = None) -> dict:
+    """The card of a shipped model (default: the default one): commands, config, measured metrics."""
+    path = ASSETS / (name or DEFAULT_MODEL) / CARD_FILE
+    if not path.is_file():
         return {}
-    return json.loads(DEFAULT_CARD.read_text())
+    return json.loads(path.read_text())
+
+
+def resolve_assets(cfg: QuickstartConfig) -> tuple[Path, Path, dict]:
+    """``(checkpoint, patch, card)`` the quickstart uses without ``--from-scratch``.
+
+    ``--model`` (default: the shipped default) picks a shipped model; ``--checkpoint``
+    and ``--patch`` replace its files one by one, and the report then calls the assets user-supplied.
+    """
+    shipped = shipped_model(cfg.model) if not (cfg.checkpoint and cfg.patch) else None
+    checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else shipped.checkpoint
+    patch = Path(cfg.patch) if cfg.patch else shipped.patch
+    if cfg.checkpoint or cfg.patch:
+        return checkpoint, patch, {"source": "user-supplied"}
+    readme = shipped.readme.relative_to(ASSETS.parents[1])     # qfaap/assets/<name>/README.md, installed or not
+    return checkpoint, patch, {"source": f"shipped model `{shipped.name}` ({readme})", "summary": headline(shipped.card)}
 
 
 def _validate(cfg: QuickstartConfig) -> None:
@@ -74,6 +96,11 @@ def _validate(cfg: QuickstartConfig) -> None:
             raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(cfg, name)}")
     if cfg.workers < 0:
         raise ConfigError(f"--workers must not be negative, got {cfg.workers}")
+    check_precision(cfg.precision)
+    if cfg.model is not None:
+        if cfg.from_scratch:
+            raise ConfigError("--model picks a shipped model; --from-scratch trains its own: use one of them")
+        shipped_model(cfg.model)   # a bad name is an error listing the shipped ones, before any work
 
 
 def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Path, Path]:
@@ -92,7 +119,7 @@ def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Pat
         log(f"[2/3] training {model_name} for {cfg.train_epochs} x {cfg.train_batches} batches -> {train_dir}")
         tcfg = TrainConfig(dataset="ocid", root=str(data), model=model_name, modality="rgb", input_size=size,
                            epochs=cfg.train_epochs, batches_per_epoch=cfg.train_batches, num_workers=0,
-                           device=cfg.device, checkpoint_every=10, max_eval_samples=24,
+                           device=cfg.device, precision=cfg.precision, checkpoint_every=10, max_eval_samples=24,
                            progress=cfg.progress, out=str(train_dir))
         train(tcfg, resume=(train_dir / "last.pt").is_file(), log=log)
         (train_dir / "done").write_text("")
@@ -103,7 +130,7 @@ def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Pat
         acfg = AQPConfig(checkpoint=str(checkpoint), dataset="ocid", root=str(data), out=str(aqp_dir),
                          epochs=cfg.aqp_epochs, batches_per_epoch=cfg.aqp_batches,
                          lr_milestones=[max(1, cfg.aqp_epochs - 1)], val_limit=16, device=cfg.device,
-                         resume=(aqp_dir / "state.pt").is_file())
+                         precision=cfg.precision, resume=(aqp_dir / "state.pt").is_file())
         optimize(acfg)
         (aqp_dir / "done").write_text("")
     return checkpoint, patch
@@ -123,17 +150,21 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
     from .trials.config import SimTrialsConfig
     from .trials.session import run_sim_trials
 
+    from .device import resolve_device
+    from .precision import describe, resolve_precision
+
     _validate(cfg)
+    # every stage runs (and records) the precision resolved here, not "auto"
+    cfg = replace(cfg, precision=resolve_precision(cfg.precision, resolve_device(cfg.device)))
     out = make_run_dir(cfg.out, "quickstart", "quickstart")
     save_resolved_config(out, cfg)
+    log(f"precision: {describe(cfg.precision)} ({cfg.device} device)")
     start = time.perf_counter()
     if cfg.from_scratch:
         checkpoint, patch = _train_from_scratch(cfg, out, log)
         card = {"source": f"trained from scratch in {out}"}
     else:
-        checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else DEFAULT_CHECKPOINT
-        patch = Path(cfg.patch) if cfg.patch else DEFAULT_PATCH
-        card = shipped_card() if not (cfg.checkpoint or cfg.patch) else {"source": "user-supplied"}
+        checkpoint, patch, card = resolve_assets(cfg)
     for path, what in ((checkpoint, "checkpoint"), (patch, "patch")):
         if not Path(path).is_file():
             raise ConfigError(f"{what} not found: {path}")
@@ -150,7 +181,8 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
         log(f"\nAQP / AQP&PQGD on the test set, patch pasted in {shape} masks:")
         ecfg = EvalConfig(checkpoint=str(checkpoint), patch=str(patch), dataset="ocid", root=str(test),
                           split="all", split_mode="image", pqgd_iters=[1, cfg.pqgd_iters], mask_shape=shape,
-                          out=str(out / f"eval-{shape}"), device=cfg.device, progress=cfg.progress)
+                          out=str(out / f"eval-{shape}"), device=cfg.device, precision=cfg.precision,
+                          progress=cfg.progress)
         evaluate(ecfg)
         evals[shape] = out / f"eval-{shape}"
 
@@ -162,7 +194,7 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
         tcfg = SimTrialsConfig(protocol=protocol, checkpoint=str(checkpoint), patch=str(patch),
                                methods=list(cfg.methods), pairs=cfg.pairs, scenes=cfg.scenes, trials=cfg.trials,
                                pqgd_iters=cfg.pqgd_iters, safety_margin_px=cfg.safety_margin_px, seed=cfg.seed,
-                               workers=cfg.workers, device=cfg.device,
+                               workers=cfg.workers, device=cfg.device, precision=cfg.precision,
                                save_frames=cfg.save_frames, out=str(run_dir),
                                resume=(run_dir / "trials.jsonl").is_file())
         result = run_sim_trials(tcfg, log=log)
@@ -185,12 +217,11 @@ def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, te
     out = test.parent
     lines = ["# qfaap quickstart report", "",
              f"Model `{checkpoint}`, AQP `{patch}`, {cfg.test_scenes} fresh clutter scenes of novel objects "
-             f"(seed {cfg.seed}); {elapsed / 60:.1f} min in all.", ""]
+             f"(seed {cfg.seed}); {elapsed / 60:.1f} min in all, network precision {cfg.precision}.", ""]
     if card.get("source"):
         lines += [f"Assets: {card['source']}.", ""]
-    if card.get("metrics"):
-        lines += ["Recorded when the shipped assets were made: " +
-                  ", ".join(f"{k} {v}" for k, v in card["metrics"].items()), ""]
+    if card.get("summary"):
+        lines += [f"Recorded in its card when it was shipped: {card['summary']}.", ""]
     for shape, folder in evals.items():
         lines += [f"## Dataset evaluation, patch in {shape} masks (Tables I-VII layout)", "",
                   _read(folder / "results.md"), "", *_figures(folder, out), ""]
@@ -201,7 +232,7 @@ def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, te
     lines += [f"The trials zero the quality in the hand mask and a band of {cfg.safety_margin_px} px around it "
               "(`--safety-margin-px`; 0 is the paper's Eq. 14). The paper's real-robot figures: ND-ACC 13 / 15 / 88 % "
               "and CH-Rate 62 / 58 / 16 % for original / original-SZ / QFAAP. These runs are a few trials in "
-              "simulation, so a difference of one or two trials is noise. For the shipped model (a small "
-              "CPU-trained GG-CNN), docs/sim-trials.md (\"Results with the shipped model\") has the 10 x 10 tables, "
+              "simulation, so a difference of one or two trials is noise. For the shipped GG-CNN (a small "
+              "CPU-trained model), docs/sim-trials.md (\"Results with the shipped model\") has the 10 x 10 tables, "
               "with and without the margin, and what limits QFAAP with it.", ""]
     return "\n".join(lines)

@@ -48,7 +48,7 @@ from qfaap.aqp import ring_masks
 from qfaap.diagnostics import hand_pixel_attack
 from qfaap.fileio import atomic_write_text
 from qfaap.policy import dilate_mask, region_max
-from qfaap.quickstart import DEFAULT_CHECKPOINT, DEFAULT_PATCH
+from qfaap.shipped import shipped_model
 from qfaap.sim.scene import Scene
 from qfaap.trials.protocols import TrialContext, TrialSettings, make_tasks
 from qfaap.trials.store import TrialStore
@@ -61,8 +61,8 @@ LABELS = ("other", "approached", "table", "hand", "none")
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
-    ap.add_argument("--patch", default=str(DEFAULT_PATCH), help="the AQP (only the qfaap condition reads it)")
+    ap.add_argument("--checkpoint", default=None, help="grasp model (default: the shipped default's)")
+    ap.add_argument("--patch", default=None, help="the AQP, read by the qfaap condition only (default: the shipped one)")
     ap.add_argument("--pairs", type=int, default=10)
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
@@ -76,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
+    if args.checkpoint is None or args.patch is None:
+        shipped = shipped_model()
+        args.checkpoint = args.checkpoint or str(shipped.checkpoint)
+        args.patch = args.patch or str(shipped.patch)
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -17,7 +17,9 @@ def register(subparsers, name: str, help_text: str) -> None:
                     "a collision = any robot-hand contact, over the executed grasps (no grasp, no depth or out of "
                     "reach: not executed, counted apart). Results stream to RUN/trials.jsonl one trial at a "
                     "time; --resume continues an interrupted run; the report (as qfaap trials-report) ends the "
-                    "run. Example: qfaap sim-trials --protocol nd-acc "
+                    "run. --shard I/N runs every N-th trial (a SLURM array or Kubernetes indexed job spreads a "
+                    "study over machines); --merge RUN_DIR ... --out DIR joins the shards. "
+                    "Example: qfaap sim-trials --protocol nd-acc "
                     "--checkpoint model.pt --patch aqp.png --out runs/nd --workers 2")
     add_config_args(p, SimTrialsConfig)
     p.set_defaults(func=run)
@@ -25,16 +27,23 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..config import config_from_args
+    from ..errors import ConfigError
     from ..trials.config import SimTrialsConfig
     from ..trials.report import build_report, load_run
-    from ..trials.session import run_sim_trials
+    from ..trials.session import merge_runs, run_sim_trials
 
     cfg = config_from_args(SimTrialsConfig, args)
-    result = run_sim_trials(cfg, log=lambda s: print(s, flush=True))
+    if cfg.merge:
+        if cfg.shard is not None or cfg.resume:
+            raise ConfigError("--merge joins finished runs; it takes neither --shard nor --resume")
+        result = merge_runs(cfg.merge, cfg.out, log=lambda s: print(s, flush=True))
+        n_units = None   # the merged run.json holds the study's size
+    else:
+        result = run_sim_trials(cfg, log=lambda s: print(s, flush=True))
+        n_units = cfg.pairs if cfg.protocol == "nd-acc" else cfg.scenes
     run_dir = result["run_dir"]
     # the same report as `qfaap trials-report RUN_DIR`, over this run's trials only
-    report = build_report([load_run(run_dir, keys={r["key"] for r in result["records"]},
-                                    n_units=cfg.pairs if cfg.protocol == "nd-acc" else cfg.scenes)])
+    report = build_report([load_run(run_dir, keys={r["key"] for r in result["records"]}, n_units=n_units)])
     report.write(run_dir / "report")
     print()
     print(report.text())

@@ -24,7 +24,7 @@ distance, the quality margin between the approached object and the best
 other object under ``original`` (with and without the hand), and each
 method's largest quality on the hand, how many grasp candidates the gripper
 clearance rejected (and why there was no grasp), and under ``timing``
-``method_seconds``, what each method would cost alone on the frame.
+``decide_seconds``, each method's own work after the frame's shared batch.
 With an ``adjacent-sz`` method, ``adjacent_truth`` scores the region grown
 from the hand against the objects that touch it (:func:`adjacent_truth`).
 """
@@ -295,8 +295,8 @@ class TrialContext:
                 self._execute(sc, hand.body, outs, methods, approached, bodies)
                 timing["robot"] = time.perf_counter() - t
             rec["methods"] = methods
-            # what each method would cost alone on this frame (shared forward passes counted for each)
-            timing["method_seconds"] = {m: outs[m].seconds for m in self.methods}
+            # each method's own work after the frame's shared batched forward pass (timing["policy"])
+            timing["decide_seconds"] = {m: outs[m].decide_seconds for m in self.methods}
             rec["timing"] = timing
             if picture:
                 self._save_figure(task, f1.rgb, mask, {m: outs[m] for m in shown}, rec)

@@ -14,7 +14,7 @@
   run tested against it on the common trials;
 * each run's tables in the paper's layout (:mod:`qfaap.trials.tables`), the
   median qualities that explain them (on the hand, the approached and the
-  other objects), and, where recorded, seconds per frame and what the
+  other objects), and, where recorded, each method's own seconds and what the
   safeguards did (:func:`safeguards_table`).
 
 Trials pair only when they are the same trial: the same key
@@ -113,7 +113,7 @@ def load_run(path: str | Path, name: str | None = None, *, keys: Collection[str]
     log = folder / "trials.jsonl" if folder.is_dir() else folder
     if not log.is_file():
         raise TrialsError(f"no trial log at {log} (expected RUN_DIR/trials.jsonl)")
-    records = TrialStore(log).records()
+    records = TrialStore(log, repair=False).records()   # a report only reads; it never cuts a torn line
     if keys is not None:
         records = [r for r in records if r["key"] in keys]
     if not records:
@@ -339,17 +339,21 @@ def quality_table(run: RunData) -> Table:
 def safeguards_table(run: RunData) -> Table | None:
     """Seconds per frame and what the safeguards did, per method (None for runs that recorded neither).
 
-    Seconds are the median of ``timing.method_seconds`` (a method's input,
-    forward pass and decision alone on the frame); ``candidates rejected`` the
+    Seconds are the median of ``timing.decide_seconds``: a method's own work
+    after the frame's shared batched forward pass (its zeroing, top-K and
+    clearance; the growth from the hand for the adjacent-sz methods). The
+    whole frame is ``timing.policy``; a method alone on a frame:
+    ``scripts/bench_methods.py``. ``candidates rejected`` the
     mean number of grasp candidates the gripper clearance turned down; ``no
     grasp (clearance)`` the trials where every candidate came too close to the
     hand. The note gives the medians of ``adjacent_truth`` (the region grown
     from the hand against the simulator's truth).
     """
     ok = [r for r in run.records if r.get("status") == "ok"]
-    secs = {m: [float(r["timing"]["method_seconds"][m]) for r in ok
-                if isinstance(r.get("timing", {}).get("method_seconds", {}).get(m), (int, float))]
+    secs = {m: [float(r["timing"]["decide_seconds"][m]) for r in ok
+                if isinstance(r.get("timing", {}).get("decide_seconds", {}).get(m), (int, float))]
             for m in run.methods}
+    frame = [float(r["timing"]["policy"]) for r in ok if isinstance(r.get("timing", {}).get("policy"), (int, float))]
     truths = [r["adjacent_truth"] for r in ok if isinstance(r.get("adjacent_truth"), dict)]
     if not any(secs.values()) and not truths:
         return None
@@ -369,7 +373,10 @@ def safeguards_table(run: RunData) -> Table | None:
             parts.append(f"{key} {_median(vals):.2f}" if vals else f"{key} -")
         note = (f"Region grown from the hand against the touching objects (median over {len(truths)} trials): "
                 + ", ".join(parts) + ".")
-    return Table("Seconds per frame and safeguards", ["Method", "seconds per frame (median)",
+    if frame:
+        note = f"The policy call on the frame with the hand (all methods, one batch): median {_median(frame):.3f} s. " \
+            + note
+    return Table("Seconds and safeguards", ["Method", "own seconds per frame (median)",
                                                       "candidates rejected (mean)", "no grasp (clearance)", "trials"],
                  rows, note, name="safeguards")
 

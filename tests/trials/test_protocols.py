@@ -305,7 +305,7 @@ def test_adjacent_sz_in_a_sim_trial_leaves_the_touched_object(tiny_assets):
         assert truth["approached_cover"] > 0.9 and truth["spill"] < 0.5
         for m in ("adjacent-sz", "qfaap-adjacent-sz"):
             assert rec["methods"][m]["label"] not in ("approached", "hand"), (trial, m)
-            assert rec["timing"]["method_seconds"][m] > 0
+            assert rec["timing"]["decide_seconds"][m] > 0
         # the same frame again: the grown region holds every pixel of the approached object the map zeroed
         with Scene(ctx.size) as sc:
             obs = ctx.observe(sc, task)

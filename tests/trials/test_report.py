@@ -183,10 +183,10 @@ def test_safeguards_table_seconds_rejections_and_region():
                                                                    "10 mm of the hand"), (0.3, 1, None)]):
         r = _nd(t, {"adjacent-sz": "other"})
         r["methods"]["adjacent-sz"].update(candidates_rejected=rej, no_grasp_reason=reason)
-        r["timing"] = {"method_seconds": {"adjacent-sz": sec}}
+        r["timing"] = {"decide_seconds": {"adjacent-sz": sec}, "policy": 1.0 + t}
         r["adjacent_truth"] = {"iou": [0.5, 0.9, 0.7][t], "approached_cover": 1.0, "spill": 0.1}
         recs.append(r)
     t = _table(build_report([run_from_records("s", recs)]), "safeguards")
     assert t.rows == [["Adjacent-SZ", "0.300", "1.33", "1", "3"]]
-    assert "iou 0.70" in t.note and "over 3 trials" in t.note
+    assert "iou 0.70" in t.note and "over 3 trials" in t.note and "median 2.000 s" in t.note
     assert build_report([run_from_records("old", _nd_run(1, 0, 0, 0))]).tables[-1].name != "safeguards"
