@@ -10,6 +10,9 @@ Placement is split into *drawing* (:func:`sample_placements`, a table of
 fractions from a generator, independent of image and patch size) and *applying*
 (:func:`apply_patch`), so that an evaluation can draw one fixed table for its
 whole test set and get the same placements whatever the batch size.
+
+The optimisation loop, :func:`optimize_aqp` with its :class:`AQPConfig`, is
+exported here from :mod:`qfaap.aqp_optimize`.
 """
 
 from __future__ import annotations
@@ -446,3 +449,11 @@ def load_patch(path, device: torch.device | str | None = None, *, size: int | No
         raise AttackError(f"{path}: a patch must be square, got {h}×{w}")
     patch = patch.clamp(0, 1)
     return patch.to(device) if device is not None else patch
+
+
+# --------------------------------------------------------------------------- the optimiser
+# It lives in qfaap.aqp_optimize (it builds on everything above, and its config must import without
+# torch for ``qfaap --help``); exported here, so ``from qfaap.aqp import optimize_aqp, AQPConfig`` is
+# the one import a notebook needs.
+from .aqp_config import AQPConfig  # noqa: E402
+from .aqp_optimize import AQPResult, optimize_aqp  # noqa: E402

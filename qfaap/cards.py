@@ -6,7 +6,9 @@ every figure is read from a run folder (``config.yaml``, ``results.csv``,
 ``trials.jsonl``, ``metrics.csv``) or from the checkpoint itself, never typed
 in, and every run is cited by its folder relative to the script's ``$RUNS``.
 :func:`card_mismatches` resolves the embedded commands with the real command
-parsers and lists every cited run or field that they do not produce;
+parser (the command line's ``build_parser()``, passed in by the caller, so
+that the library never imports its command line) and lists every cited run or field
+that they do not produce;
 :func:`card_markdown` renders the card as its README.
 
 The card leads with the O-ACC on a test set of novel objects that no step used
@@ -43,8 +45,8 @@ SELECTION_LABEL = ("held-out split of the training scenes, the figure that picke
                    "(optimistic: chosen as the best of the epochs on these images)")
 # the config class each embedded command resolves to (make-dataset has plain flags)
 _CONFIGS = {"train-model": ("qfaap.train_config", "TrainConfig"),
-            "optimize-aqp": ("qfaap.cli.optimize_aqp", "AQPConfig"),
-            "eval": ("qfaap.cli.evaluate", "EvalConfig"),
+            "optimize-aqp": ("qfaap.aqp_config", "AQPConfig"),
+            "eval": ("qfaap.evaluate", "EvalConfig"),
             "sim-trials": ("qfaap.trials.config", "SimTrialsConfig")}
 # fields of a run that its card entry records (and the checker compares with the command)
 EVAL_FIELDS = ("mask_shape", "pqgd_iters", "split", "split_mode", "seed", "scale_min", "scale_max", "ring_px")
@@ -114,7 +116,7 @@ def eval_entry(run_dir: Path, runs_root: Path) -> dict[str, Any]:
 
 def _hash_of(path: str | None, run_dir: Path, patch: bool = False) -> str:
     if patch and path and Path(path).is_dir():
-        from .cli.evaluate import resolve_patch_path
+        from .evaluate import resolve_patch_path
 
         path = str(resolve_patch_path(path))   # eval read the run folder's best patch
     if not path or not Path(path).is_file():
@@ -253,15 +255,14 @@ def _substitute(token: str, defaults: dict[str, str]) -> str:
     return re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}|\$([A-Za-z_][A-Za-z0-9_]*)", sub, token)
 
 
-def script_commands(text: str, repo: Path) -> list[ScriptCommand]:
+def script_commands(text: str, repo: Path, parser: argparse.ArgumentParser) -> list[ScriptCommand]:
     """Every ``qfaap ...`` and ``python scripts/ship_model.py ...`` line of a commands file, parsed.
 
-    Folder variables stay symbolic (``$RUNS/train``); other variables take their
-    defaults. ``--config`` files are read relative to ``repo``.
+    ``parser`` is the ``qfaap`` command line's (its ``build_parser()``), so
+    each command resolves exactly as the CLI resolves it. Folder variables stay
+    symbolic (``$RUNS/train``); other variables take their defaults. ``--config``
+    files are read relative to ``repo``.
     """
-    from .cli import build_parser
-
-    parser = build_parser()
     defaults = _defaults(text)
     lines = re.sub(r"\\\n", " ", text).splitlines()
     commands = []
@@ -335,11 +336,14 @@ def _folder_of(value: str | None, var: str) -> str | None:
     return value[len(var) + 1:]
 
 
-def card_mismatches(card: dict[str, Any], repo: Path) -> list[str]:
-    """Everything the card cites that its embedded commands do not produce (empty: the card matches)."""
+def card_mismatches(card: dict[str, Any], repo: Path, parser: argparse.ArgumentParser) -> list[str]:
+    """Everything the card cites that its embedded commands do not produce (empty: the card matches).
+
+    ``parser``: the ``qfaap`` command line's (its ``build_parser()``), as :func:`script_commands`.
+    """
     problems: list[str] = []
     try:
-        commands = script_commands(card.get("commands", ""), repo)
+        commands = script_commands(card.get("commands", ""), repo, parser)
     except ConfigError as exc:
         return [str(exc)]
     by_run = {_folder_of(c.out, RUNS_VAR): c for c in commands if _folder_of(c.out, RUNS_VAR)}

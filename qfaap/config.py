@@ -19,6 +19,7 @@ from typing import Any, Literal, Mapping, TypeVar, get_args, get_origin
 import yaml
 
 from .errors import ConfigError
+from .precision import PRECISION_HELP
 
 T = TypeVar("T")
 
@@ -178,3 +179,68 @@ def config_from_args(cls: type[T], args: argparse.Namespace) -> T:
 def config_to_yaml(cfg: Any) -> str:
     """The resolved config as YAML (what a run folder records)."""
     return yaml.safe_dump(dataclasses.asdict(cfg), sort_keys=False)
+
+
+# --------------------------------------------------------------------------- fields several configs share
+# One definition of each setting that more than one command's config carries (type alias, default, help),
+# so the commands cannot drift apart. Each function returns a dataclass ``field``; use it as
+# ``device: str = device_field()``. A config whose setting means something narrower passes its own help.
+
+#: the dataset loaders (``qfaap.data.build_dataset``)
+DatasetName = Literal["cornell", "jacquard", "ocid"]
+#: the held-out split kinds of the loaders
+SplitMode = Literal["image", "object", "official"]
+DEVICE_HELP = "auto, cpu, cuda or cuda:N"
+
+
+def setting(default: Any, help: str, **metadata: Any) -> Any:
+    """A config field with a default (a list default is copied per instance) and its ``--flag`` help."""
+    meta = {"help": help, **metadata}
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def device_field(help: str = DEVICE_HELP) -> Any:
+    """``device``: ``auto`` (CUDA when available, else CPU), ``cpu``, ``cuda`` or ``cuda:N``."""
+    return setting("auto", help)
+
+
+def precision_field() -> Any:
+    """``precision``: ``auto``, ``fp32`` or ``bf16`` of the network passes (:mod:`qfaap.precision`)."""
+    return setting("auto", PRECISION_HELP)
+
+
+def threads_field(default: int | None = None, help: str = "torch intra-op threads (default: torch's)") -> Any:
+    """``threads``: torch intra-op threads of the command's process (None: leave torch's choice)."""
+    return setting(default, help)
+
+
+def num_workers_field(default: int = 0, help: str = "DataLoader workers") -> Any:
+    return setting(default, help)
+
+
+def channels_last_field(help: str = "NHWC model and inputs on CPU") -> Any:
+    return setting(True, help)
+
+
+# A frozen model is scored on the split it was held out from: these default to None, meaning "the
+# checkpoint's training config" (qfaap.scoring.resolve_split fills them in).
+def checkpoint_dataset_field() -> Any:
+    return setting(None, "dataset loader (default: the checkpoint's training dataset)")
+
+
+def checkpoint_root_field() -> Any:
+    return setting(None, "dataset folder (default: the checkpoint's)")
+
+
+def checkpoint_split_mode_field() -> Any:
+    return setting(None, "train/test split (default: the checkpoint's, else image)")
+
+
+def checkpoint_split_ratio_field() -> Any:
+    return setting(None, "training fraction (default: the checkpoint's, else 0.9)")
+
+
+def checkpoint_split_seed_field() -> Any:
+    return setting(None, "split shuffle seed (default: the checkpoint's, else 123)")

@@ -5,7 +5,7 @@ objects, prints the AQP / AQP&PQGD table (with the noise control), runs a short
 ND-ACC and CH-Rate trial set, and writes everything into one folder with a
 ``report.md``. With ``from_scratch`` it first renders a training set, trains a
 model and optimises its AQP with small budgets. Every stage reuses the
-library's commands (make-dataset, train-model, optimize-aqp, eval,
+library functions behind the commands (make-dataset, train-model, optimize-aqp, eval,
 sim-trials), so the quickstart shows exactly what a user would run by hand.
 Re-running with the same ``out`` resumes: finished stages are skipped.
 """
@@ -104,7 +104,7 @@ def _validate(cfg: QuickstartConfig) -> None:
 
 
 def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Path, Path]:
-    from .cli.optimize_aqp import AQPConfig, optimize
+    from .aqp import AQPConfig, optimize_aqp
     from .sim.dataset import DatasetSpec, make_dataset
     from .train import TrainConfig, train
 
@@ -131,7 +131,7 @@ def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Pat
                          epochs=cfg.aqp_epochs, batches_per_epoch=cfg.aqp_batches,
                          lr_milestones=[max(1, cfg.aqp_epochs - 1)], val_limit=16, device=cfg.device,
                          precision=cfg.precision, resume=(aqp_dir / "state.pt").is_file())
-        optimize(acfg)
+        optimize_aqp(acfg, save=True, progress=log)
         (aqp_dir / "done").write_text("")
     return checkpoint, patch
 
@@ -142,7 +142,7 @@ def _read(path: Path) -> str:
 
 def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
     """Run the whole demonstration; returns the report folder."""
-    from .cli.evaluate import EvalConfig, evaluate
+    from .evaluate import EvalConfig, evaluate
     from .fileio import atomic_write_text
     from .models.checkpoint import read_checkpoint
     from .runs import make_run_dir, save_resolved_config
@@ -183,8 +183,10 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
                           split="all", split_mode="image", pqgd_iters=[1, cfg.pqgd_iters], mask_shape=shape,
                           out=str(out / f"eval-{shape}"), device=cfg.device, precision=cfg.precision,
                           progress=cfg.progress)
-        evaluate(ecfg)
-        evals[shape] = out / f"eval-{shape}"
+        result = evaluate(ecfg, log=log)
+        evals[shape] = result.write()
+        log(result.text())
+        log(f"\nresults in {evals[shape]}")
 
     trials = {}
     for protocol in ("nd-acc", "ch-rate"):

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from .errors import ConfigError
 
@@ -74,3 +74,52 @@ def shipped_model(name: str | None = None) -> ShippedModel:
     except ValueError as exc:
         raise ConfigError(f"{folder / CARD_FILE} is not valid JSON ({exc})") from None
     return ShippedModel(name=name, checkpoint=folder / CHECKPOINT_FILE, patch=folder / PATCH_FILE, card=card)
+
+
+def shipped_model_of(checkpoint: str | Path) -> ShippedModel | None:
+    """The shipped model whose checkpoint ``checkpoint`` is (the same file, or a byte-identical copy); else None."""
+    path = Path(checkpoint)
+    if not path.is_file():
+        return None
+    digest = None
+    for name in shipped_names():
+        try:
+            m = shipped_model(name)
+        except ConfigError:
+            continue
+        if path.resolve() == m.checkpoint.resolve():
+            return m
+        if path.stat().st_size == m.checkpoint.stat().st_size:
+            from .fileio import sha256_file
+
+            digest = digest or sha256_file(path)
+            if digest == sha256_file(m.checkpoint):
+                return m
+    return None
+
+
+def resolve_model_files(checkpoint: str | Path | None, patch: str | Path | None, *, needs_patch: bool,
+                        log: Callable[[str], None] | None = None) -> tuple[str, Any]:
+    """``(checkpoint, patch)`` a command runs on, with the shipped defaults filled in and reported.
+
+    No ``checkpoint``: the shipped default model's (:func:`shipped_model`). No ``patch`` where
+    ``needs_patch``: the shipped AQP of that model, but only when the checkpoint *is* a shipped model
+    (:func:`shipped_model_of`). An AQP is optimised against one network, so a user's own checkpoint
+    is never paired with another model's patch: ``patch`` then stays as given (empty), and the
+    command reports that it needs ``--patch``. ``log`` receives one line per default taken.
+    """
+    say = log or (lambda s: None)
+    shipped = None
+    if not checkpoint:
+        try:
+            shipped = shipped_model()
+        except ConfigError as exc:
+            raise ConfigError(f"no --checkpoint given and no shipped default: {exc}") from None
+        checkpoint = shipped.checkpoint
+        say(f"checkpoint: the shipped model {shipped.name!r} ({checkpoint}); --checkpoint picks another")
+    if needs_patch and not patch:
+        shipped = shipped or shipped_model_of(checkpoint)
+        if shipped is not None:
+            patch = str(shipped.patch)
+            say(f"patch: the shipped AQP of {shipped.name!r} ({patch}); --patch picks another")
+    return str(checkpoint), patch

@@ -132,7 +132,9 @@ def ship(args) -> dict:
         "test": ({k: eval_entries[0][k] for k in ("run", "o_acc", "images", "dataset")} if eval_entries else None),
         "eval": eval_entries, "trials": trial_entries, "note": args.note,
     }
-    problems = card_mismatches(card, REPO)
+    from qfaap.cli import build_parser
+
+    problems = card_mismatches(card, REPO, build_parser())
     if problems:
         raise CardError(f"the card would not match {args.commands}: " + "; ".join(problems))
     seed = card["test"]["dataset"]["seed"] if card["test"] else DEFAULT_TEST_SEED

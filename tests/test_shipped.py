@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from qfaap.cards import card_markdown, card_mismatches, eval_o_acc, fill_argv
-from qfaap.cli import main
+from qfaap.cli import build_parser, main
 from qfaap.errors import ConfigError
 from qfaap.quickstart import QuickstartConfig, resolve_assets
 from qfaap.shipped import ASSETS, DEFAULT_MODEL, shipped_model, shipped_names
@@ -76,7 +76,7 @@ def test_every_run_folder_the_card_cites_is_written_by_its_commands(name):
     cited += [x for x in (card["training"]["run"], card["aqp"]["run"]) if x]
     assert cited, "the card cites no run at all"
     assert set(cited) <= _runs_written_by(card["commands"])
-    assert card_mismatches(card, REPO) == []
+    assert card_mismatches(card, REPO, build_parser()) == []
 
 
 def test_card_mismatches_catches_what_the_commands_do_not_make():
@@ -86,7 +86,7 @@ def test_card_mismatches_catches_what_the_commands_do_not_make():
     def problems(edit) -> str:
         c = copy.deepcopy(card)
         edit(c)
-        return " | ".join(card_mismatches(c, REPO))
+        return " | ".join(card_mismatches(c, REPO, build_parser()))
 
     # the folder names of the old card (issue 15), not written by its commands
     assert "'eval_final_square'" in problems(lambda c: c["eval"][0].update(run="eval_final_square"))

@@ -12,7 +12,7 @@ import torch
 import qfaap.cards
 import qfaap.shipped
 from qfaap.cards import card_markdown, card_mismatches, eval_o_acc, fill_argv
-from qfaap.cli import main
+from qfaap.cli import build_parser, main
 from qfaap.models import create_model, save_checkpoint
 from qfaap.train_config import TrainConfig
 from helpers import write_tiny_assets
@@ -126,7 +126,7 @@ def test_the_card_holds_what_the_run_folders_hold(shipped_world, capsys):
         assert main(a) == 0
     assert eval_o_acc(tmp / "chk-eval") == (card["check"]["o_acc"], card["check"]["images"])
 
-    assert card_mismatches(card, tmp) == []
+    assert card_mismatches(card, tmp, build_parser()) == []
     assert (folder / "README.md").read_text() == card_markdown(card)
     assert card["commands"] == script.read_text()
 

@@ -1,9 +1,10 @@
-"""Pieces shared by ``qfaap optimize-aqp`` and ``qfaap eval``.
+"""Scoring patches on a held-out split: what :func:`qfaap.aqp.optimize_aqp` and :func:`qfaap.evaluate.evaluate` share.
 
-Loading the frozen model for an attack, building the held-out split with a
-fixed table of placements, the scoring pass over a test set (Q-ACC,
-Q-ACC-raw, O-ACC, speed per image for each method), and the torchrun
-process-group helpers.
+Loading the frozen model for an attack, building the split it was held out
+from (the checkpoint's own by default), the loader of a test set in a fixed
+order, and the scoring pass over it with a fixed table of placements: Q-ACC,
+Q-ACC-raw, O-ACC, ring max Q and speed per image for each :class:`Method`,
+summed over torchrun ranks.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any, Sequence
 import torch
 from torch import Tensor
 
-from ..errors import CheckpointError, ConfigError
+from .errors import CheckpointError, ConfigError
 
 # ----------------------------------------------------------------------------- distributed
 # The process group is train-model's (qfaap.train.setup_distributed / cleanup_distributed).
@@ -35,7 +36,7 @@ def all_reduce_sum(t: Tensor, ctx) -> Tensor:
 
 def load_attack_model(checkpoint: str, device: torch.device, *, channels_last: bool = True):
     """The checkpoint's model, frozen-ready in eval mode on ``device`` (NHWC on CPU when asked)."""
-    from ..models.checkpoint import load_checkpoint
+    from .models.checkpoint import load_checkpoint
 
     if not checkpoint:
         raise ConfigError("--checkpoint MODEL.pt is required")
@@ -67,11 +68,11 @@ def resolve_split(cfg: Any, info: dict) -> None:
 
 def build_split(cfg: Any, model, split: str, *, augment: bool):
     """``cfg.dataset`` at the model's modality and input size (cfg: dataset, root, split_*)."""
-    from ..data import build_dataset
+    from .data import build_dataset
 
     if not cfg.root:
         raise ConfigError("--root DATASET_FOLDER is required (the checkpoint does not name one)")
-    from ..errors import DatasetError
+    from .errors import DatasetError
 
     ds = build_dataset(cfg.dataset, cfg.root, split=split, modality=model.modality,
                        input_size=model.input_size, augment=augment, split_mode=cfg.split_mode,
@@ -102,7 +103,7 @@ class IndexedSubset(torch.utils.data.Dataset):
 
 
 def collate_indexed(items: list[dict]) -> dict:
-    from ..data import collate_grasp_batch
+    from .data import collate_grasp_batch
 
     batch = collate_grasp_batch(items)
     batch["index"] = torch.tensor([it["index"] for it in items], dtype=torch.long)
@@ -177,9 +178,9 @@ def run_method(model, method: Method, rgb: Tensor, depth: Tensor, rows, rects, *
 
     The network passes run at ``precision`` (resolved, :mod:`qfaap.precision`); the maps come back fp32.
     """
-    from ..masks import place_patch
-    from ..pqgd import pqgd
-    from ..precision import network
+    from .masks import place_patch
+    from .pqgd import pqgd
+    from .precision import network
 
     if method.patch is None:
         x, mask = rgb, clean_mask
@@ -210,9 +211,9 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
     reduced over ranks. Returns per-method rows and, for the first
     ``keep_examples`` images, the images, masks and quality maps.
     """
-    from ..aqp import masked_max, ring_masks
-    from ..masks import place_patch
-    from ..metrics import grasp_success, q_acc_per_image
+    from .aqp import masked_max, ring_masks
+    from .masks import place_patch
+    from .metrics import grasp_success, q_acc_per_image
 
     scores = {m.name: MethodScore() for m in methods}
     examples: list[dict] = []
@@ -260,7 +261,7 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
                     s.ring_sum += float(masked_max(maps.quality, band)[has].sum())
                     s.n_ring += int(has.sum())
             if m.name in o_acc_for:
-                from ..grasp import decode_grasps
+                from .grasp import decode_grasps
 
                 preds = decode_grasps(*maps, width_scale=rgb.shape[-1] / 2, k=1)
                 s.hits += sum(grasp_success(p[:, :5], r.cpu().numpy()) for p, r in zip(preds, batch["rects"]))
