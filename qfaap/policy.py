@@ -40,6 +40,10 @@ The gripper clearance (``clearance_mm`` > 0, any method) takes the top
 draws each one's two xArm finger pads (:mod:`qfaap.clearance`) at its depth
 and Eq. 17 stroke, and keeps the first whose pads stay more than
 ``clearance_mm`` from the hand mask; when none does there is no grasp.
+``min_object_height_mm`` > 0 (any method) excludes every pixel that stands
+less than that above the table plane fitted to the depth image
+(:mod:`qfaap.tabletop`, fitted once per frame and shared with the
+``adjacent-sz`` growth): the bare table is never chosen.
 
 The policy needs only a frame, a mask and the camera model, so the same code
 runs in the simulator and on recorded frames. The camera model is the
@@ -155,6 +159,9 @@ class PolicyConfig:
         "help": "adjacent-sz: a depth step larger than this (mm) between neighbours stops the growth"})
     adjacent_touch_mm: float = field(default=15.0, metadata={
         "help": "adjacent-sz: what stands above the table this close (mm) to the hand touches it"})
+    min_object_height_mm: float = field(default=0.0, metadata={
+        "help": "only grasp where the surface stands at least this many mm above the table plane fitted to the "
+                "depth image (0: off; any method): a grasp on the bare table grasps nothing"})
     precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
 
     def __post_init__(self) -> None:
@@ -178,7 +185,7 @@ class PolicyConfig:
             raise PolicyError(f"candidate_spacing_px must be >= 1, got {self.candidate_spacing_px}")
         if self.clearance_depth_m is not None and not self.clearance_depth_m > 0:
             raise PolicyError(f"clearance_depth_m must be > 0 m when set, got {self.clearance_depth_m}")
-        for name in ("adjacent_height_mm", "adjacent_jump_mm", "adjacent_touch_mm"):
+        for name in ("adjacent_height_mm", "adjacent_jump_mm", "adjacent_touch_mm", "min_object_height_mm"):
             if not getattr(self, name) >= 0:
                 raise PolicyError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -429,12 +436,25 @@ class QfaapPolicy:
         width_scale = min(h, w) / 2.0
         zero_region = None if mask is None else dilate_mask(mask, self.cfg.safety_margin_px)
         self._check_frame_needs(methods, depth_np, intrinsics)
-        # What touches the hand depends only on the depth and the mask: grown once per frame.
+        # The table plane, what stands off it and what touches the hand depend only on the depth and the
+        # mask: found once per frame.
+        needs_adjacent = mask is not None and any(METHOD_SPECS[m].zero_adjacent for m in methods)
+        plane = None
+        off_object = None
+        if self.cfg.min_object_height_mm > 0 or needs_adjacent:
+            plane = self._plane(depth_np, mask, intrinsics,
+                                "adjacent-sz" if needs_adjacent else "min_object_height_mm")
+        if self.cfg.min_object_height_mm > 0:
+            from .tabletop import height_above_plane
+
+            height = np.nan_to_num(height_above_plane(depth_np, intrinsics, plane), nan=-np.inf)
+            off_object = torch.from_numpy(height < self.cfg.min_object_height_mm / 1000.0).to(
+                self.device).view(1, 1, h, w)
         adjacent = adjacent_zero = None
         adjacent_seconds = 0.0
-        if mask is not None and any(METHOD_SPECS[m].zero_adjacent for m in methods):
+        if needs_adjacent:
             t = time.perf_counter()
-            adjacent = self._adjacent(depth_np, mask, intrinsics)
+            adjacent = self._adjacent(depth_np, mask, intrinsics, plane)
             adjacent_zero = dilate_mask(mask | torch.from_numpy(adjacent).to(mask.device).view_as(mask),
                                         self.cfg.safety_margin_px)
             adjacent_seconds = time.perf_counter() - t
@@ -457,7 +477,7 @@ class QfaapPolicy:
             t = time.perf_counter()
             out = self._decide(method, spec, xin, q, angle, opening, mask,
                                adjacent_zero if spec.zero_adjacent else zero_region, depth_np,
-                               intrinsics, T_base_cam, width_scale)
+                               intrinsics, T_base_cam, width_scale, off_object)
             # the method's own work after the frame's shared batch: its decision, and the growth it needs
             out.decide_seconds = time.perf_counter() - t + (adjacent_seconds if spec.zero_adjacent else 0.0)
             if spec.zero_adjacent:
@@ -475,6 +495,9 @@ class QfaapPolicy:
                                       "the frame needs a depth image")
                 if intrinsics is None:
                     raise PolicyError(f"method {m!r} fits the table plane: it needs the camera intrinsics")
+        if self.cfg.min_object_height_mm > 0 and (depth is None or intrinsics is None):
+            raise PolicyError("min_object_height_mm > 0 fits the table plane: the frame needs a depth image and "
+                              "the camera intrinsics")
         if self.cfg.clearance_mm > 0:
             if intrinsics is None:
                 raise PolicyError("the gripper clearance (clearance_mm > 0) needs the camera intrinsics")
@@ -482,14 +505,26 @@ class QfaapPolicy:
                 raise PolicyError("the gripper clearance (clearance_mm > 0) needs a depth image or "
                                   "clearance_depth_m (the depth to assume)")
 
-    def _adjacent(self, depth: np.ndarray, mask: Tensor, intrinsics: Intrinsics) -> np.ndarray:
+    @staticmethod
+    def _plane(depth: np.ndarray, mask: Tensor | None, intrinsics: Intrinsics, needed_by: str):
+        """The table plane of the frame (:func:`qfaap.tabletop.fit_table_plane`), the hand left out; a frame
+        without one is an error naming what ``needed_by`` it."""
+        from .tabletop import TabletopError, fit_table_plane
+
+        try:
+            return fit_table_plane(depth, intrinsics, exclude=None if mask is None else mask[0, 0].cpu().numpy())
+        except TabletopError as exc:
+            raise PolicyError(f"{needed_by}: {exc}") from None
+
+    def _adjacent(self, depth: np.ndarray, mask: Tensor, intrinsics: Intrinsics, plane=None) -> np.ndarray:
         """H×W bool: what touches the hand (:func:`qfaap.tabletop.adjacent_region`), the hand excluded."""
         from .tabletop import TabletopError, adjacent_region
 
         hand = mask[0, 0].cpu().numpy()
         try:
             return adjacent_region(depth, hand, intrinsics, height=self.cfg.adjacent_height_mm / 1000.0,
-                                   jump=self.cfg.adjacent_jump_mm / 1000.0, touch=self.cfg.adjacent_touch_mm / 1000.0)
+                                   jump=self.cfg.adjacent_jump_mm / 1000.0, touch=self.cfg.adjacent_touch_mm / 1000.0,
+                                   plane=plane)
         except TabletopError as exc:
             raise PolicyError(f"adjacent-sz: {exc}") from None
 
@@ -522,12 +557,16 @@ class QfaapPolicy:
 
     def _decide(self, method: str, spec: MethodSpec, xin: Tensor, q: Tensor, angle: Tensor, opening: Tensor,
                 mask: Tensor | None, zero_region: Tensor | None, depth: np.ndarray | None,
-                intrinsics: Intrinsics | None, T_base_cam: np.ndarray | None, width_scale: float) -> PolicyOutput:
-        if spec.zero_hand and zero_region is not None:
-            q_shown = torch.where(zero_region, torch.zeros_like(q), q)
+                intrinsics: Intrinsics | None, T_base_cam: np.ndarray | None, width_scale: float,
+                off_object: Tensor | None = None) -> PolicyOutput:
+        excluded = zero_region if spec.zero_hand else None
+        if off_object is not None:   # min_object_height_mm: the bare table is no grasp, for every method
+            excluded = off_object if excluded is None else excluded | off_object
+        if excluded is not None:
+            q_shown = torch.where(excluded, torch.zeros_like(q), q)
             # Eq. 14 zeroes Q in the hand; the argmax must also never land there when every
             # pixel outside is below zero (an untrained net), so the region is excluded outright.
-            q_pick = torch.where(zero_region, torch.full_like(q, -math.inf), q)
+            q_pick = torch.where(excluded, torch.full_like(q, -math.inf), q)
         else:
             q_shown = q_pick = q
         has_hand = mask is not None and bool(mask.any())

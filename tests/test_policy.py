@@ -294,3 +294,33 @@ def test_adjacent_sz_needs_depth_and_intrinsics(model):
     with pytest.raises(PolicyError, match="adjacent-sz: .*valid pixels"):
         policy.run(_frame(0), np.zeros((SIZE, SIZE), np.float32), hand, intrinsics=Intrinsics.centred(SIZE),
                    methods=["adjacent-sz"])
+
+
+def test_min_object_height_grasps_only_what_stands_off_the_table(model):
+    intr = Intrinsics.centred(SIZE)
+    plain = QfaapPolicy(model, None, PolicyConfig(min_quality=-math.inf))
+    policy = QfaapPolicy(model, None, PolicyConfig(min_quality=-math.inf, min_object_height_mm=10))
+    rr, cc = np.mgrid[:SIZE, :SIZE]
+    for seed in range(3):
+        rgb = _frame(seed)
+        x, y = (int(v) for v in plain.run(rgb, methods=["original"])["original"].grasp[:2])
+        # a 3 cm box in the corner farthest from the unconstrained best pixel; everything else is the table
+        by, bx = (SIZE - 10 if y < SIZE // 2 else 2), (SIZE - 10 if x < SIZE // 2 else 2)
+        box = (rr >= by) & (rr < by + 8) & (cc >= bx) & (cc < bx + 8)
+        depth = np.full((SIZE, SIZE), 0.6, np.float32)
+        depth[box] = 0.57
+        hand = _disc(SIZE // 2, SIZE // 2, 3) & ~box
+        depth[hand] = 0.58
+        free = plain.run(rgb, depth, hand, intrinsics=intr, methods=["original"])["original"]
+        assert not _inside(box, free.grasp)          # the constraint is what moves it
+        for m, o in policy.run(rgb, depth, hand, intrinsics=intr, methods=["original", "original-sz"]).items():
+            # the best smoothed quality among the box's pixels (the hand, 2 cm up, is off the table too but
+            # original-sz zeroes it)
+            allowed = box if m == "original-sz" else box | hand
+            best = np.unravel_index(np.argmax(np.where(allowed, o.quality_raw, -np.inf)), allowed.shape)
+            assert (int(round(o.grasp[1])), int(round(o.grasp[0]))) == tuple(int(v) for v in best), m
+            assert np.all(o.quality[~allowed] == 0.0)
+    with pytest.raises(PolicyError, match="min_object_height_mm .* depth image"):
+        policy.run(_frame(0), None, None, intrinsics=intr, methods=["original"])
+    with pytest.raises(PolicyError, match="min_object_height_mm must be >= 0"):
+        PolicyConfig(min_object_height_mm=-1)

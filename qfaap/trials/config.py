@@ -41,6 +41,9 @@ class SimTrialsConfig:
         "help": "adjacent-sz: a depth step larger than this (mm) stops the growth from the hand"})
     adjacent_touch_mm: float = field(default=15.0, metadata={
         "help": "adjacent-sz: what stands above the table this close (mm) to the hand touches it"})
+    min_object_height_mm: float = field(default=0.0, metadata={
+        "help": "every method: only grasp where the surface stands this many mm above the fitted table plane "
+                "(0: off)"})
     seed: int = field(default=0, metadata={"help": "seed of layouts and hands (same seed+index = same trial)"})
     workers: int = field(default=1, metadata={"help": "worker processes (0: in this process)"})
     threads: int = field(default=1, metadata={

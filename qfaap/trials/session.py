@@ -52,7 +52,7 @@ def _sha256(path: str | None) -> str | None:
 #: policy settings added after runs were first recorded: run.json names them only when they differ from
 #: the default, so a run made before they existed still resumes
 _LATER_POLICY_SETTINGS = ("clearance_mm", "candidates", "candidate_spacing_px", "adjacent_height_mm",
-                          "adjacent_jump_mm", "adjacent_touch_mm")
+                          "adjacent_jump_mm", "adjacent_touch_mm", "min_object_height_mm")
 
 
 def _policy_settings(cfg: SimTrialsConfig) -> dict:
