@@ -8,6 +8,8 @@
 #   DOCS [docs/results/$MODEL]  where each script writes its Markdown table (SMALL=1: $RUNS/docs)
 #   PAIRS, SCENES, TRIALS [10, 10, 10]  OBJECTS [10] objects per clutter scene
 #   PQGD [5] PQGD iterations  STEPS [40] Adam steps of the ceiling probe  SEED [0]  WORKERS [1]
+#   METHODS [original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz]  the policies compared
+#                         on each trial (adding one to a finished run needs a fresh run folder)
 #   SMALL=1               a tiny run (1 pair / scene, 2 trials, 3 objects, PQGD 1, 2 steps) that only
 #                         shows the script works; its numbers mean nothing
 #   QFAAP [qfaap], PYTHON [python]  the commands to call (e.g. QFAAP="python -m qfaap")
@@ -29,6 +31,9 @@ else
   DOCS=${DOCS:-$ROOT/docs/results/$MODEL}
 fi
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+# The paper's rows and controls, then the geometric safeguard alone and combined with QFAAP (one trial
+# scores every method on the same scene, so the extra rows cost only their decision time).
+DEFAULT_METHODS="original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz"
 SCRIPT="scripts/results/$(basename "$0")"
 # What every table says about where it came from.
 NOTE="Made by \`$SCRIPT\` (seed $SEED, PQGD N = $PQGD, checkpoint \`$(basename "$CHECKPOINT")\`, patch \`$(basename "$PATCH")\`); re-run it to reproduce. Rates with Wilson 95 % intervals; paired comparisons with the exact McNemar test."
@@ -38,7 +43,7 @@ sim_trials() {
   local out=$1
   shift
   # shellcheck disable=SC2086 # QFAAP and METHODS are word lists on purpose
-  $QFAAP sim-trials --checkpoint "$CHECKPOINT" --patch "$PATCH" --methods ${METHODS:-original original-sz qfaap noise-sz} \
+  $QFAAP sim-trials --checkpoint "$CHECKPOINT" --patch "$PATCH" --methods ${METHODS:-$DEFAULT_METHODS} \
     --pairs "$PAIRS" --scenes "$SCENES" --objects-per-scene "$OBJECTS" --trials "$TRIALS" --pqgd-iters "$PQGD" \
     --seed "$SEED" --workers "$WORKERS" --out "$out" --resume "$@"
 }

@@ -55,3 +55,19 @@ def test_ceiling_script_reports_every_condition(tmp_path):
     for label in ("Original-SZ", "QFAAP", "Band", "Oracle-Suppress", "Oracle-Promote"):
         assert f"| ceiling probe | {label} | 0/1 |" in md or f"| ceiling probe | {label} | 1/1 |" in md
     assert "**Median best quality per condition**" in md and "| oracle-promote |" in md
+
+
+def test_safeguards_script_tests_every_column_against_original_sz(tmp_path):
+    runs = _run("safeguards.sh", tmp_path, METHODS="original-sz adjacent-sz", MIN_HEIGHT="5")
+    for proto, title in (("nd_acc", "nd-acc"), ("ch_rate", "ch-rate")):
+        md = (runs / "docs" / f"safeguards_{proto}.md").read_text()
+        assert md.startswith(f"# Safeguards, {title}, ggcnn, safety margin 8 px")
+        rep = json.loads((runs / f"safeguards_{proto}" / "report" / "report.json").read_text())
+        policies = [r["settings"]["policy"] for r in rep["runs"]]   # run.json records non-default settings
+        assert [(p.get("clearance_mm", 0), p.get("min_object_height_mm", 0)) for p in policies] == [
+            (0, 0), (10, 0), (10, 5)]
+        assert all(p["safety_margin_px"] == 8 for p in policies)
+        # the run without clearance is the margin-8 run that nd_acc.sh / ch_rate.sh share
+        assert (runs / proto / "margin8" / "trials.jsonl").is_file()
+        assert "| clearance 0 mm: Adjacent-SZ | clearance 10 mm: Original-SZ |" not in md   # baseline first
+        assert "| clearance 0 mm: Original-SZ | clearance 10 mm: Adjacent-SZ |" in md
