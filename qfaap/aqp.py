@@ -415,7 +415,6 @@ def load_patch(path, device: torch.device | str | None = None, *, size: int | No
     another side (or a non-square one) is resized (bilinear) to ``size``×``size``.
     Anything else that is not a patch raises :class:`AttackError`.
     """
-    import warnings
     from pathlib import Path
 
     path = Path(path)
@@ -438,15 +437,34 @@ def load_patch(path, device: torch.device | str | None = None, *, size: int | No
         if img is None:
             raise AttackError(f"cannot read patch image {path}")
         patch = _image_to_patch(img, path)
-    patch = patch.float()
+    return check_patch(patch, device, size=size, name=str(path), stacklevel=3)
+
+
+def check_patch(patch: Tensor, device: torch.device | str | None = None, *, size: int | None = None,
+                name: str = "patch", stacklevel: int = 2) -> Tensor:
+    """A patch tensor made ready for use: 3×S×S float in [0, 1] on ``device`` (a new tensor, detached).
+
+    What :func:`load_patch` does after reading a file, for a patch already in
+    memory (e.g. :attr:`qfaap.aqp.AQPResult.patch`): with ``size`` a patch of
+    another side is resized (bilinear, with a ``UserWarning``); a tensor that is
+    not 3×H×W, not square (without ``size``) or not finite raises
+    :class:`AttackError` naming ``name``.
+    """
+    import warnings
+
+    if not isinstance(patch, Tensor) or patch.dim() != 3 or patch.shape[0] != 3:
+        shape = tuple(patch.shape) if isinstance(patch, Tensor) else type(patch).__name__
+        raise AttackError(f"{name}: a patch tensor must be 3×S×S RGB, got {shape}")
+    patch = patch.detach().float().cpu()
     if not bool(torch.isfinite(patch).all()):
-        raise AttackError(f"{path}: the patch holds non-finite values")
+        raise AttackError(f"{name}: the patch holds non-finite values")
     h, w = patch.shape[1:]
     if size is not None and (h, w) != (size, size):
-        warnings.warn(f"{path}: patch {h}×{w} resized to {size}×{size} (bilinear)", UserWarning, stacklevel=2)
+        warnings.warn(f"{name}: patch {h}×{w} resized to {size}×{size} (bilinear)", UserWarning,
+                      stacklevel=stacklevel)
         patch = F.interpolate(patch.unsqueeze(0), size=(size, size), mode="bilinear", align_corners=False)[0]
     elif h != w:
-        raise AttackError(f"{path}: a patch must be square, got {h}×{w}")
+        raise AttackError(f"{name}: a patch must be square, got {h}×{w}")
     patch = patch.clamp(0, 1)
     return patch.to(device) if device is not None else patch
 

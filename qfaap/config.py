@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import types
 import typing
 from pathlib import Path
@@ -77,6 +78,8 @@ def _coerce(name: str, value: Any, tp: Any) -> Any:
         except (TypeError, ValueError):
             raise ConfigError(f"config key {name!r} must be a number, got {value!r}") from None
     if inner is str:
+        if isinstance(value, os.PathLike):   # a pathlib.Path from Python code is the path it names
+            value = os.fspath(value)
         if not isinstance(value, (str, int, float)) or isinstance(value, bool):
             raise ConfigError(f"config key {name!r} must be a string, got {value!r}")
         return str(value)

@@ -132,6 +132,8 @@ class EvalResult:
     sweep: tuple[list[int], list[list[float]]] | None = field(default=None, repr=False)
     #: images, masks and quality maps of the first ``overlays`` images (for overlays.png)
     examples: list[dict] = field(default_factory=list, repr=False)
+    #: the patch when it was given as a tensor (:meth:`write` saves it as ``aqp.{png,pt}``); else None
+    patch_tensor: Any = field(default=None, repr=False)
 
     @property
     def iters(self) -> list[int]:
@@ -186,6 +188,12 @@ class EvalResult:
 
         cfg = self.config
         run_dir = make_run_dir(out if out is not None else cfg.out, "eval", f"{self.model_name}-{cfg.dataset}")
+        if self.patch_tensor is not None:
+            from .aqp import save_patch
+
+            # a patch from memory is kept with the run, and config.yaml names it: the run can be repeated
+            save_patch(run_dir / "aqp", self.patch_tensor)
+            cfg = dataclasses.replace(cfg, patch=str(run_dir / "aqp.pt"))
         atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
         write_csv(run_dir / "results.csv", self.rows)
         write_csv(run_dir / "table7.csv", self.table7)
@@ -213,13 +221,14 @@ class EvalResult:
 def evaluate(cfg: EvalConfig | None = None, *, log: Log | None = None, **overrides: Any) -> EvalResult:
     """Score ``cfg`` (default :class:`EvalConfig`, then ``overrides``); returns the tables, writes nothing.
 
-    Without ``checkpoint`` the shipped default model is scored, and without
-    ``patch`` the shipped AQP of a shipped model; ``log`` receives a line for
-    each default taken. ``cfg`` is not modified.
+    ``patch`` (here or in ``overrides``) may also be a 3×S×S tensor in [0, 1],
+    e.g. :attr:`qfaap.aqp.AQPResult.patch`. Without ``checkpoint`` the shipped
+    default model is scored, and without ``patch`` the shipped AQP of a shipped
+    model; ``log`` receives a line for each default taken. ``cfg`` is not modified.
     """
     import torch
 
-    from .aqp import load_patch
+    from .aqp import check_patch, load_patch
     from .device import resolve_device
     from .masks import draw_placements
     from .models.base import frozen
@@ -227,22 +236,32 @@ def evaluate(cfg: EvalConfig | None = None, *, log: Log | None = None, **overrid
     from .scoring import Method, build_split, load_attack_model, resolve_split, score_methods, test_loader
     from .shipped import resolve_model_files
 
-    cfg = build_config(EvalConfig, {**dataclasses.asdict(cfg if cfg is not None else EvalConfig()), **overrides},
-                       source="evaluate")
+    values = {**dataclasses.asdict(cfg if cfg is not None else EvalConfig()), **overrides}
+    patch_tensor = values["patch"] if isinstance(values["patch"], torch.Tensor) else None
+    if patch_tensor is not None:
+        values["patch"] = ""
+    cfg = build_config(EvalConfig, values, source="evaluate")
+    if patch_tensor is not None and cfg.sweep_epochs:
+        raise ConfigError("sweep_epochs scores the epochs of an optimize-aqp run folder: give its folder as patch, "
+                          "not a tensor")
     if not cfg.pqgd_iters or any(n < 0 for n in cfg.pqgd_iters):
         raise ConfigError(f"--pqgd-iters takes integers >= 0 (0: the patch alone), got {cfg.pqgd_iters}")
     if cfg.batch_size < 1:
         raise ConfigError(f"--batch-size must be >= 1, got {cfg.batch_size}")
-    cfg.checkpoint, cfg.patch = resolve_model_files(cfg.checkpoint, cfg.patch, needs_patch=True, log=log)
+    cfg.checkpoint, cfg.patch = resolve_model_files(cfg.checkpoint, cfg.patch, needs_patch=patch_tensor is None,
+                                                    log=log)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     cfg.precision = resolve_precision(cfg.precision, device)   # config.yaml records what ran, not "auto"
-    patch_path = resolve_patch_path(cfg.patch)
+    patch_path = resolve_patch_path(cfg.patch) if patch_tensor is None else None
     model, info = load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
     resolve_split(cfg, info)
     # a gray/RGBA image or a patch of another side is converted with a warning (SPEC §3: S = input size)
-    patch = load_patch(patch_path, device, size=model.input_size)
+    if patch_tensor is None:
+        patch = load_patch(patch_path, device, size=model.input_size)
+    else:
+        patch = check_patch(patch_tensor, device, size=model.input_size, name="evaluate(patch=tensor)")
     dataset = build_split(cfg, model, cfg.split, augment=False)
     loader, n = test_loader(dataset, limit=cfg.limit, batch_size=cfg.batch_size, num_workers=cfg.num_workers)
     g = torch.Generator(device=device).manual_seed(cfg.seed)
@@ -275,12 +294,12 @@ def evaluate(cfg: EvalConfig | None = None, *, log: Log | None = None, **overrid
                "q_acc_raw": res[pq_name("AQP", k)]["q_acc_raw"]} for k in iters]
     protocol = (f"{model.model_name} ({model.modality}, {model.input_size}px) on {cfg.dataset} {cfg.split} split "
                 f"({cfg.split_mode}-wise, seed {cfg.split_seed}), {n} images, {cfg.mask_shape} masks "
-                f"(placement seed {cfg.seed}), patch {patch_path.name} {tuple(patch.shape[1:])}, "
+                f"(placement seed {cfg.seed}), patch {patch_path.name if patch_path else 'tensor'} {tuple(patch.shape[1:])}, "
                 f"PQGD δ={cfg.pqgd_step:g} ε={cfg.pqgd_eps:.4g}, batch {cfg.batch_size}, {device.type}"
                 f"{'' if device.type != 'cpu' else f' ({torch.get_num_threads()} threads)'}, "
                 f"{describe(cfg.precision)}, torch {torch.__version__}")
     return EvalResult(rows=rows, table7=table7, protocol=protocol, config=cfg, model_name=model.model_name, sweep=sweep,
-                      examples=examples)
+                      examples=examples, patch_tensor=None if patch_tensor is None else patch.detach().cpu())
 
 
 def write_eval(result: EvalResult, out: str | Path | None = None) -> Path:
