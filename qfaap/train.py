@@ -310,18 +310,44 @@ def _load_init(model, cfg: TrainConfig, input_size: int, device: torch.device) -
                           ) from None
 
 
-def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Train ``cfg.model`` on ``cfg.dataset``; returns a summary (run folder, steps, metrics).
+@dataclass
+class TrainRun:
+    """A training run in progress: what its steps share (settings, model, optimiser, data, state, run folder)."""
 
-    With ``resume=True`` the run continues from ``<out>/last.pt``: model,
-    optimiser, RNG, epoch and position inside the epoch. Without it, a run
-    folder that already holds a ``last.pt`` is refused (so a finished run is
-    never overwritten by accident).
-    """
-    from .models import create_model, save_checkpoint
-    from .models.checkpoint import read_checkpoint
+    cfg: TrainConfig               # the settings, with the precision that runs in place of "auto"
+    ctx: DistContext
+    device: torch.device
+    run_dir: Path
+    model: nn.Module
+    net: nn.Module                 # the model, wrapped in DistributedDataParallel under torchrun
+    optimizer: torch.optim.Optimizer
+    sampler: ResumableDistributedSampler
+    train_loader: DataLoader
+    val_loader: DataLoader
+    n_train: int                   # training images
+    n_val: int                     # held-out images (before max_eval_samples)
+    use_cl: bool                   # channels_last inputs and weights
+    state: TrainState
+    say: Callable[[str], None]     # the log (silent on ranks other than 0)
 
-    from .precision import describe, resolve_precision
+    @property
+    def last_path(self) -> Path:
+        return self.run_dir / "last.pt"
+
+    @property
+    def best_path(self) -> Path:
+        return self.run_dir / "best.pt"
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return self.sampler.steps
+
+
+def setup_training(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] | None = None) -> TrainRun:
+    """Step 1 of :func:`train`: check ``cfg``, build the model, data and optimiser, restore ``last.pt`` when
+    resuming, and prepare the run folder (``config.yaml``, ``metrics.csv`` cut back to ``last.pt``)."""
+    from .models import create_model
+    from .precision import resolve_precision
 
     validate_config(cfg)
     ctx, device = setup_distributed(cfg.device)
@@ -332,10 +358,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
     if resume and cfg.out is None:
         raise ConfigError("--resume needs the run folder: pass --out RUN_DIR (the folder holding last.pt)")
     run_dir = Path(cfg.out) if cfg.out is not None else _broadcast_object(default_run_dir(cfg), ctx)
-    last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
-    if resume and not last_path.is_file():
-        raise CheckpointError(f"cannot resume: {last_path} does not exist")
-    if not resume and last_path.exists():
+    if resume and not (run_dir / "last.pt").is_file():
+        raise CheckpointError(f"cannot resume: {run_dir / 'last.pt'} does not exist")
+    if not resume and (run_dir / "last.pt").exists():
         raise ConfigError(f"{run_dir} already holds a run (last.pt); pass --resume to continue it or choose "
                           "another --out")
 
@@ -344,46 +369,18 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
                          channel_size=cfg.channel_size, dropout=cfg.dropout)
     input_size = model.input_size  # the model refuses sizes its arithmetic cannot return
     train_ds, val_ds, sampler, train_loader, val_loader = _build_data(cfg, input_size, ctx, device)
-    steps_per_epoch = sampler.steps
 
     model.to(device)
     use_cl = cfg.channels_last and model.size_multiple != 32  # TF-Grasp works on tokens
     if use_cl:
         model.to(memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    state = TrainState()
+    run = TrainRun(cfg=cfg, ctx=ctx, device=device, run_dir=run_dir, model=model, net=model, optimizer=optimizer,
+                   sampler=sampler, train_loader=train_loader, val_loader=val_loader, n_train=len(train_ds),
+                   n_val=len(val_ds), use_cl=use_cl, state=TrainState(), say=say)
 
     if resume:
-        data = read_checkpoint(last_path, map_location=device)
-        trainer = data.get("trainer")
-        if not isinstance(trainer, dict) or "optimizer" not in data:
-            raise CheckpointError(f"{last_path} is not a training checkpoint (no trainer/optimizer state)")
-        if data["model_name"] != cfg.model or data["modality"] != cfg.modality:
-            raise ConfigError(f"{last_path} trained {data['model_name']} ({data['modality']}), "
-                              f"but the config asks for {cfg.model} ({cfg.modality})")
-        if data["input_size"] != input_size:
-            raise ConfigError(f"{last_path} trained at {data['input_size']} px, the config asks for {input_size} px")
-        if trainer.get("world_size", 1) != ctx.world_size:
-            raise ConfigError(f"{last_path} was trained by {trainer.get('world_size', 1)} process(es), this run has "
-                              f"{ctx.world_size}: resume with the same number of processes")
-        if trainer.get("steps_per_epoch") != steps_per_epoch:
-            raise ConfigError(f"{last_path} has {trainer.get('steps_per_epoch')} steps per epoch, this config "
-                              f"{steps_per_epoch}: resume with the same dataset, batch size and world size")
-        model.load_state_dict(data["state_dict"])
-        optimizer.load_state_dict(data["optimizer"])
-        for group in optimizer.param_groups:  # the config decides the hyper-parameters, not the old run
-            group["lr"], group["weight_decay"] = cfg.lr, cfg.weight_decay
-        state = TrainState(**{f.name: trainer[f.name] for f in dataclasses.fields(TrainState)})
-        if ctx.is_main:
-            set_rng_state(data["rng"])
-        else:
-            seed_everything(cfg.seed + 10_007 * ctx.rank + state.global_step)
-        if best_path.is_file():  # best.pt may be newer than last.pt if a kill fell between the two writes
-            best = read_checkpoint(best_path).get("metrics", {})
-            if best.get("o_acc", -1.0) > state.best_o_acc:
-                state.best_o_acc, state.best_epoch = float(best["o_acc"]), int(best.get("epoch", -1))
-        say(f"resuming {run_dir} at epoch {state.epoch + 1}, step {state.step_in_epoch}/{steps_per_epoch} "
-            f"({state.global_step} optimiser steps done)")
+        _restore(run)
     else:
         if cfg.init:
             _load_init(model, cfg, input_size, device)
@@ -396,81 +393,176 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
         for stale in run_dir.glob(".*.tmp"):  # left by a save that a kill interrupted; never a finished file
             stale.unlink(missing_ok=True)
         atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
-        if state.history or resume:
-            write_csv(run_dir / "metrics.csv", state.history)  # drop rows newer than last.pt
+        if run.state.history or resume:
+            write_csv(run_dir / "metrics.csv", run.state.history)  # drop rows newer than last.pt
     _barrier(ctx)
 
-    net: nn.Module = model
     if ctx.enabled:
-        net = nn.parallel.DistributedDataParallel(
+        run.net = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
+    return run
 
-    def save_last() -> None:
-        if ctx.is_main:
-            save_checkpoint(last_path, model, metrics=state.history[-1] if state.history else {},
-                            **_checkpoint_extra(cfg, state, optimizer, steps_per_epoch, ctx.world_size))
 
-    say(f"training {cfg.model} ({cfg.modality}, {input_size}px) on {cfg.dataset}: {len(train_ds)} train / "
-        f"{len(val_ds)} held-out images, {steps_per_epoch} steps × {cfg.epochs} epochs, "
-        f"batch {cfg.batch_size}×{ctx.world_size}, {device}, {describe(cfg.precision)}; run folder {run_dir}")
+def _restore(run: TrainRun) -> None:
+    """Continue from ``last.pt``: model, optimiser, RNG, epoch and position inside the epoch, the best O-ACC."""
+    from .models.checkpoint import read_checkpoint
+
+    cfg, ctx, last_path = run.cfg, run.ctx, run.last_path
+    data = read_checkpoint(last_path, map_location=run.device)
+    trainer = data.get("trainer")
+    if not isinstance(trainer, dict) or "optimizer" not in data:
+        raise CheckpointError(f"{last_path} is not a training checkpoint (no trainer/optimizer state)")
+    if data["model_name"] != cfg.model or data["modality"] != cfg.modality:
+        raise ConfigError(f"{last_path} trained {data['model_name']} ({data['modality']}), "
+                          f"but the config asks for {cfg.model} ({cfg.modality})")
+    if data["input_size"] != run.model.input_size:
+        raise ConfigError(f"{last_path} trained at {data['input_size']} px, the config asks for "
+                          f"{run.model.input_size} px")
+    if trainer.get("world_size", 1) != ctx.world_size:
+        raise ConfigError(f"{last_path} was trained by {trainer.get('world_size', 1)} process(es), this run has "
+                          f"{ctx.world_size}: resume with the same number of processes")
+    if trainer.get("steps_per_epoch") != run.steps_per_epoch:
+        raise ConfigError(f"{last_path} has {trainer.get('steps_per_epoch')} steps per epoch, this config "
+                          f"{run.steps_per_epoch}: resume with the same dataset, batch size and world size")
+    run.model.load_state_dict(data["state_dict"])
+    run.optimizer.load_state_dict(data["optimizer"])
+    for group in run.optimizer.param_groups:  # the config decides the hyper-parameters, not the old run
+        group["lr"], group["weight_decay"] = cfg.lr, cfg.weight_decay
+    state = run.state = TrainState(**{f.name: trainer[f.name] for f in dataclasses.fields(TrainState)})
+    if ctx.is_main:
+        set_rng_state(data["rng"])
+    else:
+        seed_everything(cfg.seed + 10_007 * ctx.rank + state.global_step)
+    if run.best_path.is_file():  # best.pt may be newer than last.pt if a kill fell between the two writes
+        best = read_checkpoint(run.best_path).get("metrics", {})
+        if best.get("o_acc", -1.0) > state.best_o_acc:
+            state.best_o_acc, state.best_epoch = float(best["o_acc"]), int(best.get("epoch", -1))
+    run.say(f"resuming {run.run_dir} at epoch {state.epoch + 1}, step {state.step_in_epoch}/{run.steps_per_epoch} "
+            f"({state.global_step} optimiser steps done)")
+
+
+def save_last(run: TrainRun) -> None:
+    """Write ``last.pt`` (rank 0): the weights with the optimiser, RNG and trainer state that resume needs."""
+    from .models import save_checkpoint
+
+    if run.ctx.is_main:
+        state = run.state
+        save_checkpoint(run.last_path, run.model, metrics=state.history[-1] if state.history else {},
+                        **_checkpoint_extra(run.cfg, state, run.optimizer, run.steps_per_epoch, run.ctx.world_size))
+
+
+def train_epoch(run: TrainRun) -> list[float]:
+    """Step 2 of :func:`train`: the optimiser steps of the current epoch, from where it stands (mid-epoch
+    after a resume), writing ``last.pt`` every ``checkpoint_every`` steps.
+
+    Returns the epoch's loss sums (total, then each term of ``LOSS_TERMS``) and
+    its step count, summed over the ranks: ``[total, *terms, steps]``.
+    """
     from tqdm.auto import tqdm
 
     from .models.base import LOSS_TERMS
 
-    while state.epoch < cfg.epochs:
-        epoch = state.epoch
-        sampler.set_epoch(epoch, state.step_in_epoch)
-        net.train()
-        t0 = time.perf_counter()
-        sums = torch.zeros(len(LOSS_TERMS) + 1, dtype=torch.float64, device=device)
-        n_steps = 0
-        if state.epoch_steps and ctx.is_main:  # resumed mid-epoch: the steps before the kill count too
-            sums += torch.tensor(state.epoch_sums, dtype=torch.float64, device=device)
-            n_steps = state.epoch_steps
-        bar = tqdm(total=steps_per_epoch, initial=state.step_in_epoch, desc=f"epoch {epoch + 1}/{cfg.epochs}",
-                   # None: tqdm turns itself off when stderr is not a terminal (logs stay readable)
-                   disable=True if not (ctx.is_main and cfg.progress) else None, dynamic_ncols=True, leave=False)
-        for batch in train_loader:
-            rgb, depth, target = _to_device(batch, device, use_cl)
-            losses = train_step(net, optimizer, rgb, depth, target, loss=cfg.loss, precision=cfg.precision)
-            sums += torch.stack([losses["loss"].detach()] + [losses[k].detach() for k in LOSS_TERMS]).double()
-            n_steps += 1
-            state.step_in_epoch += 1
-            state.global_step += 1
-            bar.update(1)
-            if ctx.is_main and cfg.progress and n_steps % 10 == 0:
-                bar.set_postfix(loss=f"{float(sums[0]) / n_steps:.4f}")
-            if cfg.checkpoint_every and state.global_step % cfg.checkpoint_every == 0:
-                state.epoch_sums, state.epoch_steps = sums.tolist(), n_steps
-                save_last()
-        bar.close()
-        # epoch end: reduce the training loss, score the held-out split, then write best, last, metrics
-        totals = _all_reduce_sum(sums.tolist() + [float(n_steps)], ctx, device)
-        denom = max(totals[-1], 1.0)
-        scores = evaluate(model, val_loader, device, loss=cfg.loss, ctx=ctx, channels_last=use_cl,
-                          precision=cfg.precision)
-        row = {"epoch": epoch + 1, "step": state.global_step, "train_loss": totals[0] / denom,
-               **{f"train_{k}": totals[1 + i] / denom for i, k in enumerate(LOSS_TERMS)},
-               **scores, "lr": optimizer.param_groups[0]["lr"], "seconds": round(time.perf_counter() - t0, 2)}
-        state.epoch, state.step_in_epoch = epoch + 1, 0
-        state.epoch_sums, state.epoch_steps = [], 0
-        state.history.append(row)
-        if scores["o_acc"] > state.best_o_acc:
-            state.best_o_acc, state.best_epoch = scores["o_acc"], epoch + 1
-            if ctx.is_main:
-                save_checkpoint(best_path, model, metrics=row, **_checkpoint_extra(cfg, state, optimizer,
-                                                                                  steps_per_epoch, ctx.world_size))
-        save_last()
+    cfg, ctx, state, device = run.cfg, run.ctx, run.state, run.device
+    epoch = state.epoch
+    run.sampler.set_epoch(epoch, state.step_in_epoch)
+    run.net.train()
+    sums = torch.zeros(len(LOSS_TERMS) + 1, dtype=torch.float64, device=device)
+    n_steps = 0
+    if state.epoch_steps and ctx.is_main:  # resumed mid-epoch: the steps before the kill count too
+        sums += torch.tensor(state.epoch_sums, dtype=torch.float64, device=device)
+        n_steps = state.epoch_steps
+    bar = tqdm(total=run.steps_per_epoch, initial=state.step_in_epoch, desc=f"epoch {epoch + 1}/{cfg.epochs}",
+               # None: tqdm turns itself off when stderr is not a terminal (logs stay readable)
+               disable=True if not (ctx.is_main and cfg.progress) else None, dynamic_ncols=True, leave=False)
+    for batch in run.train_loader:
+        rgb, depth, target = _to_device(batch, device, run.use_cl)
+        losses = train_step(run.net, run.optimizer, rgb, depth, target, loss=cfg.loss, precision=cfg.precision)
+        sums += torch.stack([losses["loss"].detach()] + [losses[k].detach() for k in LOSS_TERMS]).double()
+        n_steps += 1
+        state.step_in_epoch += 1
+        state.global_step += 1
+        bar.update(1)
+        if ctx.is_main and cfg.progress and n_steps % 10 == 0:
+            bar.set_postfix(loss=f"{float(sums[0]) / n_steps:.4f}")
+        if cfg.checkpoint_every and state.global_step % cfg.checkpoint_every == 0:
+            state.epoch_sums, state.epoch_steps = sums.tolist(), n_steps
+            save_last(run)
+    bar.close()
+    return _all_reduce_sum(sums.tolist() + [float(n_steps)], ctx, device)
+
+
+def evaluate_epoch(run: TrainRun, totals: list[float], t0: float) -> dict[str, Any]:
+    """Step 3 of :func:`train`: score the held-out split after an epoch and close the epoch in the state.
+
+    ``totals`` is :func:`train_epoch`'s return, ``t0`` when the epoch started.
+    Returns the epoch's ``metrics.csv`` row (appended to ``run.state.history``).
+    """
+    from .models.base import LOSS_TERMS
+
+    state = run.state
+    epoch = state.epoch
+    denom = max(totals[-1], 1.0)
+    scores = evaluate(run.model, run.val_loader, run.device, loss=run.cfg.loss, ctx=run.ctx,
+                      channels_last=run.use_cl, precision=run.cfg.precision)
+    row = {"epoch": epoch + 1, "step": state.global_step, "train_loss": totals[0] / denom,
+           **{f"train_{k}": totals[1 + i] / denom for i, k in enumerate(LOSS_TERMS)},
+           **scores, "lr": run.optimizer.param_groups[0]["lr"], "seconds": round(time.perf_counter() - t0, 2)}
+    state.epoch, state.step_in_epoch = epoch + 1, 0
+    state.epoch_sums, state.epoch_steps = [], 0
+    state.history.append(row)
+    return row
+
+
+def save_epoch(run: TrainRun, row: dict[str, Any]) -> bool:
+    """Step 4 of :func:`train`: ``best.pt`` when the epoch's O-ACC is the best so far, then ``last.pt`` and
+    ``metrics.csv`` (rank 0 writes). Returns whether the epoch was the best."""
+    from .models import save_checkpoint
+
+    state, ctx = run.state, run.ctx
+    improved = row["o_acc"] > state.best_o_acc
+    if improved:
+        state.best_o_acc, state.best_epoch = row["o_acc"], row["epoch"]
         if ctx.is_main:
-            write_csv(run_dir / "metrics.csv", state.history)
-        say(f"epoch {epoch + 1}/{cfg.epochs}: train loss {row['train_loss']:.4f}, val loss {row['val_loss']:.4f}, "
-            f"O-ACC {row['o_acc']:.3f} ({row['val_images']} images), {row['seconds']:.1f} s")
+            save_checkpoint(run.best_path, run.model, metrics=row,
+                            **_checkpoint_extra(run.cfg, state, run.optimizer, run.steps_per_epoch, ctx.world_size))
+    save_last(run)
+    if ctx.is_main:
+        write_csv(run.run_dir / "metrics.csv", state.history)
+    return improved
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Train ``cfg.model`` on ``cfg.dataset``; returns a summary (run folder, steps, metrics).
+
+    With ``resume=True`` the run continues from ``<out>/last.pt``: model,
+    optimiser, RNG, epoch and position inside the epoch. Without it, a run
+    folder that already holds a ``last.pt`` is refused (so a finished run is
+    never overwritten by accident). The steps, in order: :func:`setup_training`,
+    then per epoch :func:`train_epoch`, :func:`evaluate_epoch` and :func:`save_epoch`.
+    """
+    from .precision import describe
+
+    run = setup_training(cfg, resume=resume, log=log)
+    cfg, ctx = run.cfg, run.ctx
+    run.say(f"training {cfg.model} ({cfg.modality}, {run.model.input_size}px) on {cfg.dataset}: {run.n_train} "
+            f"train / {run.n_val} held-out images, {run.steps_per_epoch} steps × {cfg.epochs} epochs, "
+            f"batch {cfg.batch_size}×{ctx.world_size}, {run.device}, {describe(cfg.precision)}; "
+            f"run folder {run.run_dir}")
+    while run.state.epoch < cfg.epochs:
+        t0 = time.perf_counter()
+        totals = train_epoch(run)
+        # epoch end: the reduced training loss, the held-out scores, then best, last and metrics
+        row = evaluate_epoch(run, totals, t0)
+        save_epoch(run, row)
+        run.say(f"epoch {row['epoch']}/{cfg.epochs}: train loss {row['train_loss']:.4f}, val loss "
+                f"{row['val_loss']:.4f}, O-ACC {row['o_acc']:.3f} ({row['val_images']} images), "
+                f"{row['seconds']:.1f} s")
         _barrier(ctx)
 
-    summary = {"rank": ctx.rank, "run_dir": str(run_dir), "global_step": state.global_step, "epochs": state.epoch,
-               "best_o_acc": state.best_o_acc, "best_epoch": state.best_epoch, "precision": cfg.precision,
-               "last": state.history[-1] if state.history else {}}
-    return summary
+    state = run.state
+    return {"rank": ctx.rank, "run_dir": str(run.run_dir), "global_step": state.global_step, "epochs": state.epoch,
+            "best_o_acc": state.best_o_acc, "best_epoch": state.best_epoch, "precision": cfg.precision,
+            "last": state.history[-1] if state.history else {}}
 
 
 def cleanup_distributed() -> None:
