@@ -10,9 +10,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
-from .config import (DatasetName, SplitMode, channels_last_field, checkpoint_dataset_field, checkpoint_root_field,
-                     checkpoint_split_mode_field, checkpoint_split_ratio_field, checkpoint_split_seed_field,
-                     device_field, load_config, num_workers_field, precision_field, setting, threads_field)
+from .config import CHECKPOINT_HELP  # noqa: F401  (was defined here; still importable from here)
+from .config import (DatasetName, SplitMode, channels_last_field, checkpoint_dataset_field, checkpoint_field,
+                     checkpoint_root_field, checkpoint_split_mode_field, checkpoint_split_ratio_field,
+                     checkpoint_split_seed_field, device_field, load_config, num_workers_field, precision_field,
+                     setting, threads_field)
 from .errors import ConfigError
 from .precision import check_precision
 
@@ -20,15 +22,13 @@ from .precision import check_precision
 BEST_METRICS = ("q_acc", "q_acc_raw", "q_acc_pqgd", "q_acc_pqgd_raw", "ring_max_q")
 #: metrics where a smaller value is better (the patch should leave its surroundings dull)
 LOWER_IS_BETTER = ("ring_max_q",)
-#: the help of every command's ``checkpoint`` field that falls back on the shipped default model
-CHECKPOINT_HELP = "trained model checkpoint (default: the shipped default model, qfaap.shipped)"
 
 
 @dataclass
 class AQPConfig:
     """Everything an AQP optimisation needs; every field is a YAML key and a ``--flag``."""
 
-    checkpoint: str = setting("", CHECKPOINT_HELP)
+    checkpoint: str = checkpoint_field()
     dataset: Optional[DatasetName] = checkpoint_dataset_field()
     root: Optional[str] = checkpoint_root_field()
     out: Optional[str] = setting(None, "run folder (default runs/aqp/<model>-<dataset>-<time>)")

@@ -189,11 +189,18 @@ def config_to_yaml(cfg: Any) -> str:
 # so the commands cannot drift apart. Each function returns a dataclass ``field``; use it as
 # ``device: str = device_field()``. A config whose setting means something narrower passes its own help.
 
+#: the held-out split every command uses unless told otherwise: image-wise 90/10 after a shuffle with seed
+#: 123, which selects the same images as the GR-ConvNet / QFAAP scripts
+DEFAULT_SPLIT = {"split_mode": "image", "split_ratio": 0.9, "split_seed": 123}
 #: the dataset loaders (``qfaap.data.build_dataset``)
 DatasetName = Literal["cornell", "jacquard", "ocid"]
 #: the held-out split kinds of the loaders
 SplitMode = Literal["image", "object", "official"]
 DEVICE_HELP = "auto, cpu, cuda or cuda:N"
+#: the help of every command's ``checkpoint`` field that falls back on the shipped default model
+CHECKPOINT_HELP = "trained model checkpoint (default: the shipped default model, qfaap.shipped)"
+#: what a command's ``patch`` falls back on (qfaap.shipped.resolve_model_files)
+SHIPPED_PATCH_NOTE = "default: the shipped AQP when the checkpoint is a shipped model"
 
 
 def setting(default: Any, help: str, **metadata: Any) -> Any:
@@ -202,6 +209,16 @@ def setting(default: Any, help: str, **metadata: Any) -> Any:
     if isinstance(default, list):
         return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
+
+
+def checkpoint_field() -> Any:
+    """``checkpoint``: the model a command runs on; empty means the shipped default model."""
+    return setting("", CHECKPOINT_HELP)
+
+
+def patch_field(default: str | None, what: str) -> Any:
+    """``patch``: the AQP (``what`` says which files); empty means the shipped model's own AQP."""
+    return setting(default, f"{what} ({SHIPPED_PATCH_NOTE})")
 
 
 def device_field(help: str = DEVICE_HELP) -> Any:
@@ -238,12 +255,12 @@ def checkpoint_root_field() -> Any:
 
 
 def checkpoint_split_mode_field() -> Any:
-    return setting(None, "train/test split (default: the checkpoint's, else image)")
+    return setting(None, f"train/test split (default: the checkpoint's, else {DEFAULT_SPLIT['split_mode']})")
 
 
 def checkpoint_split_ratio_field() -> Any:
-    return setting(None, "training fraction (default: the checkpoint's, else 0.9)")
+    return setting(None, f"training fraction (default: the checkpoint's, else {DEFAULT_SPLIT['split_ratio']})")
 
 
 def checkpoint_split_seed_field() -> Any:
-    return setting(None, "split shuffle seed (default: the checkpoint's, else 123)")
+    return setting(None, f"split shuffle seed (default: the checkpoint's, else {DEFAULT_SPLIT['split_seed']})")

@@ -37,11 +37,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Literal, Optional, Sequence
 
-from .aqp_config import CHECKPOINT_HELP
 from .config import (DatasetName, SplitMode, build_config, channels_last_field, checkpoint_dataset_field,
-                     checkpoint_root_field, checkpoint_split_mode_field, checkpoint_split_ratio_field,
-                     checkpoint_split_seed_field, config_to_yaml, device_field, num_workers_field, precision_field,
-                     setting, threads_field)
+                     checkpoint_field, checkpoint_root_field, checkpoint_split_mode_field, checkpoint_split_ratio_field,
+                     checkpoint_split_seed_field, config_to_yaml, device_field, num_workers_field, patch_field,
+                     precision_field, setting, threads_field)
 from .errors import ConfigError
 
 Log = Callable[[str], None]
@@ -51,9 +50,8 @@ Log = Callable[[str], None]
 class EvalConfig:
     """Everything an evaluation needs; every field is a YAML key and a ``qfaap eval`` flag."""
 
-    checkpoint: str = setting("", CHECKPOINT_HELP)
-    patch: str = setting("", "AQP: a .png or .pt file, or an optimize-aqp run folder (default: the shipped AQP "
-                             "of the shipped model)")
+    checkpoint: str = checkpoint_field()
+    patch: str = patch_field("", "AQP: a .png or .pt file, or an optimize-aqp run folder")
     dataset: Optional[DatasetName] = checkpoint_dataset_field()
     root: Optional[str] = checkpoint_root_field()
     out: Optional[str] = setting(None, "run folder (default runs/eval/<model>-<dataset>-<time>)")

@@ -30,8 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
+from .config import checkpoint_field, device_field, patch_field
 from .errors import ConfigError, DatasetError
-from .precision import PRECISION_HELP, check_precision
+from .policy_config import PolicyConfig, policy_field, policy_settings
+from .precision import check_precision
 
 Log = Callable[[str], None]
 
@@ -45,8 +47,8 @@ CROPS = ("center", "resize")
 class RunFramesConfig:
     """``qfaap run-frames`` settings; every field is a YAML key and a ``--flag``."""
 
-    checkpoint: str = field(default="", metadata={"help": "grasp model checkpoint (.pt)"})
-    patch: str | None = field(default=None, metadata={"help": "AQP image (.png) or tensor (.pt); needed by qfaap*"})
+    checkpoint: str = checkpoint_field()
+    patch: str | None = patch_field(None, "AQP image (.png) or tensor (.pt); needed by qfaap*")
     input: str = field(default="", metadata={"help": "a video file or a folder of images"})
     depth: str | None = field(default=None, metadata={
         "help": "folder of depth images aligned to colour, one per frame with the same stem "
@@ -59,14 +61,19 @@ class RunFramesConfig:
                 "qfaap-adjacent-sz (needs --depth)"})
     segmenter: str = field(default="skin", metadata={"help": "hand segmenter: skin or onnx"})
     onnx_model: str | None = field(default=None, metadata={"help": "ONNX hand-segmentation model (--segmenter onnx)"})
-    pqgd_iters: int = field(default=5, metadata={"help": "PQGD iterations in the hand"})
-    safety_margin_px: int = field(default=0, metadata={"help": "also zero quality this many px around the hand"})
-    min_quality: float = field(default=0.2, metadata={"help": "no grasp below this smoothed quality"})
-    clearance_mm: float = field(default=0.0, metadata={
-        "help": "reject grasps whose xArm finger pads come within this many mm of the hand (0: off)"})
-    candidates: int = field(default=20, metadata={"help": "with --clearance-mm: quality peaks tried, best first"})
-    clearance_depth_m: float | None = field(default=None, metadata={
-        "help": "with --clearance-mm and no --depth: the camera-to-scene depth (m) that scales the finger pads"})
+    # the policy's settings: one definition each, in qfaap.policy_config (defaults and help from PolicyConfig)
+    pqgd_iters: int = policy_field("pqgd_iters")
+    safety_margin_px: int = policy_field("safety_margin_px")
+    min_quality: float = policy_field("min_quality")
+    grasp_depth: float = policy_field("grasp_depth")
+    clearance_mm: float = policy_field("clearance_mm")
+    candidates: int = policy_field("candidates")
+    candidate_spacing_px: int = policy_field("candidate_spacing_px")
+    clearance_depth_m: float | None = policy_field("clearance_depth_m")
+    adjacent_height_mm: float = policy_field("adjacent_height_mm")
+    adjacent_jump_mm: float = policy_field("adjacent_jump_mm")
+    adjacent_touch_mm: float = policy_field("adjacent_touch_mm")
+    min_object_height_mm: float = policy_field("min_object_height_mm")
     crop: str = field(default="center", metadata={
         "help": "center: centre crop to the model size (as the reference robot loop); resize: whole frame"})
     fx: float = field(default=612.0, metadata={"help": "focal length x of the recorded frames (px; D435 colour)"})
@@ -78,17 +85,13 @@ class RunFramesConfig:
     every: int = field(default=1, metadata={"help": "use every N-th frame"})
     max_frames: int = field(default=0, metadata={"help": "stop after this many frames (0: all)"})
     fps: float | None = field(default=None, metadata={"help": "output video frame rate (default the input's)"})
-    device: str = field(default="auto", metadata={"help": "torch device"})
-    precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
+    device: str = device_field()
+    precision: str = policy_field("precision")
 
 
 def policy_config_of(cfg: RunFramesConfig):
-    """The :class:`~qfaap.policy.PolicyConfig` of a run-frames config."""
-    from .policy import PolicyConfig
-
-    return PolicyConfig(pqgd_iters=cfg.pqgd_iters, safety_margin_px=cfg.safety_margin_px,
-                        min_quality=cfg.min_quality, clearance_mm=cfg.clearance_mm, candidates=cfg.candidates,
-                        clearance_depth_m=cfg.clearance_depth_m, precision=cfg.precision)
+    """The :class:`~qfaap.policy.PolicyConfig` of a run-frames config (its policy fields, the rest default)."""
+    return PolicyConfig(**policy_settings(cfg))
 
 
 # ----------------------------------------------------------------------------- files (the edge)
@@ -386,6 +389,8 @@ def check_run_frames_config(cfg: RunFramesConfig) -> list[str]:
                           "pass --depth DEPTH_DIR")
     if cfg.clearance_mm > 0 and not cfg.depth and cfg.clearance_depth_m is None:
         raise ConfigError("--clearance-mm needs --depth DEPTH_DIR or --clearance-depth-m (the depth to assume)")
+    if cfg.min_object_height_mm > 0 and not cfg.depth:
+        raise ConfigError("--min-object-height-mm fits the table plane to the depth image: pass --depth DEPTH_DIR")
     return methods
 
 
@@ -435,10 +440,13 @@ def run_frames(cfg: RunFramesConfig, *, log: Log | None = None) -> RunFramesResu
 
     from .policy import METHOD_SPECS, load_policy
     from .runs import save_resolved_config
+    from .shipped import resolve_model_files
     from .trials.store import TrialStore
 
     say = log or (lambda s: None)
     cfg = dataclasses.replace(cfg, methods=list(cfg.methods))
+    needs_patch = any(METHOD_SPECS[m].patch == "aqp" for m in cfg.methods if m in METHOD_SPECS)
+    cfg.checkpoint, cfg.patch = resolve_model_files(cfg.checkpoint, cfg.patch, needs_patch=needs_patch, log=say)
     methods = check_run_frames_config(cfg)
     policy_cfg = policy_config_of(cfg)
     segmenter = make_segmenter(cfg.segmenter, cfg.onnx_model)
@@ -449,15 +457,19 @@ def run_frames(cfg: RunFramesConfig, *, log: Log | None = None) -> RunFramesResu
     cfg.precision = policy.precision   # config.yaml records what ran, not "auto"
 
     depth_dir = Path(cfg.depth) if cfg.depth else None
+    # what needs a depth image on every frame
     needs_depth = [m for m in methods if METHOD_SPECS[m].zero_adjacent]
-    clearance_needs_depth = cfg.clearance_mm > 0 and cfg.clearance_depth_m is None
+    if cfg.min_object_height_mm > 0:
+        needs_depth.append("--min-object-height-mm")
+    if cfg.clearance_mm > 0 and cfg.clearance_depth_m is None:
+        needs_depth.append("--clearance-mm")
 
     def with_depth():
         for stem, rgb in raw:
             depth = read_depth(depth_dir, stem, cfg.depth_scale)
-            if depth is None and (needs_depth or clearance_needs_depth):
+            if depth is None and needs_depth:
                 raise ConfigError(f"frame {stem} has no depth image in {depth_dir}, which "
-                                  f"{', '.join(needs_depth) or '--clearance-mm'} needs")
+                                  f"{', '.join(needs_depth)} needs")
             yield stem, rgb, depth
 
     out = Path(cfg.out)

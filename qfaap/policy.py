@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal, Mapping, NamedTuple, Sequence
 
 import numpy as np
@@ -67,8 +67,9 @@ from .aqp import as_mask, paste_in_mask
 from .clearance import pad_extent, pad_hand_distance
 from .errors import QfaapError
 from .grasp import decode_grasps, smooth_maps
+from .policy_config import PolicyConfig, PolicyError
 from .pqgd import pqgd
-from .precision import PRECISION_HELP, check_precision, network, resolve_precision
+from .precision import network, resolve_precision
 from .sim.camera import Camera, Intrinsics
 
 __all__ = [
@@ -102,11 +103,6 @@ METHOD_SPECS: dict[str, MethodSpec] = {
 METHODS: tuple[str, ...] = tuple(METHOD_SPECS)
 
 
-class PolicyError(QfaapError, ValueError):
-    """Bad policy input: an unknown method, a frame of the wrong size, a depth model asked to take a patch,
-    a method that needs depth on a frame without it, a bad policy setting."""
-
-
 def check_methods(methods: Sequence[str]) -> list[str]:
     """The methods in order without duplicates; an unknown name is a :class:`PolicyError` listing the known ones."""
     out: list[str] = []
@@ -118,76 +114,6 @@ def check_methods(methods: Sequence[str]) -> list[str]:
     if not out:
         raise PolicyError(f"no method given; methods: {', '.join(METHODS)}")
     return out
-
-
-@dataclass
-class PolicyConfig:
-    """Knobs of the policy. Defaults follow the paper's robot experiments (N = 5) and the reference decoding."""
-
-    pqgd_iters: int = field(default=5, metadata={"help": "PQGD iterations N in the hand (robot experiments: 5)"})
-    pqgd_step: float = field(default=0.008, metadata={"help": "PQGD step delta (fraction of the pixel range)"})
-    pqgd_eps: float = field(default=8 / 255, metadata={"help": "PQGD projection radius epsilon"})
-    quality_norm: Literal["minmax", "none"] = field(
-        default="minmax", metadata={"help": "quality normalisation inside the PQGD loss (SPEC §5)"})
-    safety_margin_px: int = field(
-        default=0, metadata={"help": "also zero Q within this many pixels of the hand (after smoothing)"})
-    min_quality: float = field(
-        default=0.2, metadata={"help": "no grasp when the best smoothed quality is not above this (reference: 0.2)"})
-    depth_window: int = field(
-        default=5, metadata={"help": "side (px) of the window whose median valid depth places the grasp"})
-    grasp_depth: float = field(
-        default=0.01, metadata={"help": "m: the TCP goes this far beyond the seen surface along the optical axis"})
-    min_tcp_height: float | None = field(
-        default=None, metadata={"help": "m: lowest TCP z in the robot frame (e.g. just above the table)"})
-    stroke_scale: float = field(default=1.0, metadata={"help": "Eq. 17: stroke = scale * width_m + offset"})
-    stroke_offset: float = field(default=0.01, metadata={"help": "Eq. 17: m added to the measured width"})
-    max_stroke: float = field(default=0.084, metadata={"help": "m: the gripper's full stroke (xArm: 84 mm)"})
-    noise_seed: int = field(default=0, metadata={"help": "seed of the noise-sz control patch"})
-    clearance_mm: float = field(default=0.0, metadata={
-        "help": "gripper clearance: reject grasps whose finger pads come within this many mm of the hand "
-                "(0: off; any method)"})
-    candidates: int = field(default=20, metadata={
-        "help": "with a clearance: how many local maxima of the quality map are tried, best first"})
-    candidate_spacing_px: int = field(default=10, metadata={
-        "help": "with a clearance: candidates are maxima of a window of 2 * this + 1 px, at least this far apart"})
-    clearance_depth_m: float | None = field(default=None, metadata={
-        "help": "m: the depth the clearance assumes on frames without any depth image (none: such frames "
-                "are an error)"})
-    adjacent_height_mm: float = field(default=5.0, metadata={
-        "help": "adjacent-sz: a pixel stands on the table unless it is this many mm above the fitted plane"})
-    adjacent_jump_mm: float = field(default=8.0, metadata={
-        "help": "adjacent-sz: a depth step larger than this (mm) between neighbours stops the growth"})
-    adjacent_touch_mm: float = field(default=15.0, metadata={
-        "help": "adjacent-sz: what stands above the table this close (mm) to the hand touches it"})
-    min_object_height_mm: float = field(default=0.0, metadata={
-        "help": "only grasp where the surface stands at least this many mm above the table plane fitted to the "
-                "depth image (0: off; any method): a grasp on the bare table grasps nothing"})
-    precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
-
-    def __post_init__(self) -> None:
-        try:
-            check_precision(self.precision)
-        except QfaapError as exc:
-            raise PolicyError(str(exc)) from None
-        if isinstance(self.pqgd_iters, bool) or not isinstance(self.pqgd_iters, int) or self.pqgd_iters < 0:
-            raise PolicyError(f"pqgd_iters must be an integer >= 0, got {self.pqgd_iters!r}")
-        if self.safety_margin_px < 0:
-            raise PolicyError(f"safety_margin_px must be >= 0, got {self.safety_margin_px}")
-        if self.depth_window < 1:
-            raise PolicyError(f"depth_window must be >= 1, got {self.depth_window}")
-        if not self.max_stroke > 0:
-            raise PolicyError(f"max_stroke must be > 0, got {self.max_stroke}")
-        if not self.clearance_mm >= 0:
-            raise PolicyError(f"clearance_mm must be >= 0 (0: off), got {self.clearance_mm}")
-        if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) or self.candidates < 1:
-            raise PolicyError(f"candidates must be an integer >= 1, got {self.candidates!r}")
-        if self.candidate_spacing_px < 1:
-            raise PolicyError(f"candidate_spacing_px must be >= 1, got {self.candidate_spacing_px}")
-        if self.clearance_depth_m is not None and not self.clearance_depth_m > 0:
-            raise PolicyError(f"clearance_depth_m must be > 0 m when set, got {self.clearance_depth_m}")
-        for name in ("adjacent_height_mm", "adjacent_jump_mm", "adjacent_touch_mm", "min_object_height_mm"):
-            if not getattr(self, name) >= 0:
-                raise PolicyError(f"{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass
@@ -618,16 +544,19 @@ def region_max(quality: np.ndarray, region: np.ndarray) -> float:
     return float(quality[region].max()) if region.any() else float("nan")
 
 
-def load_policy(checkpoint: str, patch: str | None, cfg: PolicyConfig | None = None,
-                device: str | None = None) -> QfaapPolicy:
-    """A policy from a checkpoint file and an AQP file (PNG or ``.pt``); errors are one line."""
-    from .aqp import load_patch
+def load_policy(checkpoint, patch, cfg: PolicyConfig | None = None, device: str | None = None) -> QfaapPolicy:
+    """A policy from a checkpoint file and an AQP (a PNG or ``.pt`` file, or a 3×S×S tensor in [0, 1] such as
+    :attr:`qfaap.aqp.AQPResult.patch`; None: no AQP); errors are one line."""
+    from .aqp import check_patch, load_patch
     from .device import resolve_device
     from .models.checkpoint import load_checkpoint
 
     dev = resolve_device(device)
     model, _ = load_checkpoint(checkpoint, device=dev)
-    p = load_patch(patch, device=dev) if patch is not None else None
+    if isinstance(patch, Tensor):
+        p = check_patch(patch, dev, name="load_policy(patch=tensor)")
+    else:
+        p = load_patch(patch, device=dev) if patch is not None else None
     return QfaapPolicy(model, p, cfg, device=dev)
 
 

@@ -20,7 +20,8 @@ from typing import Callable
 
 from .cards import headline
 from .errors import ConfigError
-from .precision import PRECISION_HELP, check_precision
+from .config import device_field, precision_field
+from .precision import check_precision
 from .shipped import ASSETS, CARD_FILE, CHECKPOINT_FILE, DEFAULT_MODEL, PATCH_FILE, shipped_model, shipped_names
 
 # the default shipped model's files (qfaap.shipped resolves any shipped model by name)
@@ -55,8 +56,8 @@ class QuickstartConfig:
     save_frames: int = field(default=2, metadata={"help": "trial pictures per protocol"})
     seed: int = field(default=1000, metadata={"help": "seed of the fresh test set and trials"})
     workers: int = field(default=1, metadata={"help": "worker processes for rendering and trials"})
-    device: str = field(default="auto", metadata={"help": "auto, cpu, cuda or cuda:N"})
-    precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
+    device: str = device_field()
+    precision: str = precision_field()
     # --from-scratch budgets (CPU minutes, not the paper's settings)
     train_scenes: int = field(default=120, metadata={"help": "--from-scratch: clutter scenes to train on"})
     train_epochs: int = field(default=6, metadata={"help": "--from-scratch: training epochs"})

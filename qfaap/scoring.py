@@ -16,6 +16,7 @@ from typing import Any, Sequence
 import torch
 from torch import Tensor
 
+from .config import DEFAULT_SPLIT
 from .errors import CheckpointError, ConfigError
 
 # ----------------------------------------------------------------------------- distributed
@@ -50,7 +51,7 @@ def load_attack_model(checkpoint: str, device: torch.device, *, channels_last: b
     return model, info
 
 
-SPLIT_FALLBACK = {"dataset": "cornell", "root": "", "split_mode": "image", "split_ratio": 0.9, "split_seed": 123}
+SPLIT_FALLBACK = {"dataset": "cornell", "root": "", **DEFAULT_SPLIT}
 
 
 def resolve_split(cfg: Any, info: dict) -> None:

@@ -6,7 +6,9 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from .errors import ConfigError
-from .precision import PRECISION_HELP, check_precision
+from .config import (DEFAULT_SPLIT, DatasetName, SplitMode, channels_last_field, device_field, num_workers_field,
+                     precision_field)
+from .precision import check_precision
 
 LossKind = Literal["smooth_l1", "mse"]
 
@@ -19,7 +21,7 @@ def _f(default: Any, help: str, **kw: Any) -> Any:
 class TrainConfig:
     """Everything ``qfaap train-model`` needs; every field is a YAML key and a ``--flag``."""
 
-    dataset: Literal["cornell", "jacquard", "ocid"] = _f("cornell", "dataset format")
+    dataset: DatasetName = _f("cornell", "dataset format")
     root: str | None = _f(None, "dataset root folder")
     model: str = _f("grconvnet", "network of the zoo (qfaap.models.list_models())")
     modality: Literal["rgb", "depth", "rgbd"] = _f("rgb", "network input")
@@ -33,14 +35,14 @@ class TrainConfig:
     lr: float = _f(1e-3, "Adam learning rate (fixed)")
     weight_decay: float = _f(0.0, "Adam weight decay")
     augment: bool | None = _f(None, "random zoom and rotation (default: on, off for jacquard)")
-    split_mode: Literal["image", "object", "official"] = _f("image", "held-out split: image-wise, object-wise, official")
-    split_ratio: float = _f(0.9, "training fraction of the split")
-    split_seed: int = _f(123, "seed of the split shuffle (123 as the reference)")
+    split_mode: SplitMode = _f(DEFAULT_SPLIT["split_mode"], "held-out split: image-wise, object-wise, official")
+    split_ratio: float = _f(DEFAULT_SPLIT["split_ratio"], "training fraction of the split")
+    split_seed: int = _f(DEFAULT_SPLIT["split_seed"], "seed of the split shuffle (123 as the reference)")
     seed: int = _f(0, "seed of weights, sampling order and augmentation")
-    num_workers: int = _f(2, "data-loading worker processes")
-    device: str = _f("auto", "auto, cpu, cuda or cuda:N")
-    channels_last: bool = _f(True, "channels_last memory format for the CNNs")
-    precision: str = _f("auto", PRECISION_HELP)
+    num_workers: int = num_workers_field(2, "data-loading worker processes")
+    device: str = device_field()
+    channels_last: bool = channels_last_field("channels_last memory format for the CNNs")
+    precision: str = precision_field()
     checkpoint_every: int = _f(100, "write last.pt every N optimiser steps (0: at epoch ends only)")
     eval_batch_size: int | None = _f(None, "batch size of the O-ACC pass (default: batch_size)")
     max_eval_samples: int | None = _f(None, "score at most N held-out images per epoch (default: all)")

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from ..precision import PRECISION_HELP
+from ..config import DEVICE_HELP, checkpoint_field, device_field, patch_field, threads_field
+from ..policy_config import policy_field
 
 PROTOCOLS = ("nd-acc", "ch-rate")
 #: the policy's methods, as listed in help texts (tests check this equals qfaap.policy.METHODS)
@@ -17,39 +18,32 @@ class SimTrialsConfig:
     """``qfaap sim-trials``: the ND-ACC / CH-Rate protocols on the simulated cobot."""
 
     protocol: str = field(default="nd-acc", metadata={"help": f"protocol: {' or '.join(PROTOCOLS)}"})
-    checkpoint: str = field(default="", metadata={"help": "grasp model checkpoint (.pt)"})
-    patch: str | None = field(default=None, metadata={"help": "AQP image (.png) or tensor (.pt); needed by qfaap*"})
+    checkpoint: str = checkpoint_field()
+    patch: str | None = patch_field(None, "AQP image (.png) or tensor (.pt); needed by qfaap*")
     methods: list[str] = field(default_factory=lambda: ["original", "original-sz", "qfaap"],
                                metadata={"help": f"methods to compare: {', '.join(METHOD_NAMES)}"})
     pairs: int = field(default=10, metadata={"help": "nd-acc: object pairs (P1 ...)"})
     scenes: int = field(default=10, metadata={"help": "ch-rate: clutter scenes (S1 ...)"})
     objects_per_scene: int = field(default=10, metadata={"help": "ch-rate: objects per clutter scene"})
     trials: int = field(default=10, metadata={"help": "trials per pair / scene"})
-    pqgd_iters: int = field(default=5, metadata={"help": "PQGD iterations in the hand"})
-    safety_margin_px: int = field(default=0, metadata={"help": "also zero quality this many px around the hand"})
-    min_quality: float = field(default=0.2, metadata={"help": "no grasp below this smoothed quality"})
-    grasp_depth: float = field(default=0.015, metadata={"help": "m the TCP goes beyond the seen surface"})
-    clearance_mm: float = field(default=0.0, metadata={
-        "help": "gripper clearance for every method: reject grasps whose finger pads come within this many mm of "
-                "the hand mask (0: off)"})
-    candidates: int = field(default=20, metadata={"help": "with --clearance-mm: quality peaks tried, best first"})
-    candidate_spacing_px: int = field(default=10, metadata={
-        "help": "with --clearance-mm: the peaks are maxima of a (2 * this + 1) px window"})
-    adjacent_height_mm: float = field(default=5.0, metadata={
-        "help": "adjacent-sz: mm above the fitted table plane a pixel must stand"})
-    adjacent_jump_mm: float = field(default=8.0, metadata={
-        "help": "adjacent-sz: a depth step larger than this (mm) stops the growth from the hand"})
-    adjacent_touch_mm: float = field(default=15.0, metadata={
-        "help": "adjacent-sz: what stands above the table this close (mm) to the hand touches it"})
-    min_object_height_mm: float = field(default=0.0, metadata={
-        "help": "every method: only grasp where the surface stands this many mm above the fitted table plane "
-                "(0: off)"})
+    # the policy's settings: one definition each, in qfaap.policy_config (defaults and help from PolicyConfig)
+    pqgd_iters: int = policy_field("pqgd_iters")
+    safety_margin_px: int = policy_field("safety_margin_px")
+    min_quality: float = policy_field("min_quality")
+    # sim-trials has always run 15 mm (PolicyConfig: 10 mm); run.json of existing runs records it
+    grasp_depth: float = policy_field("grasp_depth", 0.015)
+    clearance_mm: float = policy_field("clearance_mm")
+    candidates: int = policy_field("candidates")
+    candidate_spacing_px: int = policy_field("candidate_spacing_px")
+    adjacent_height_mm: float = policy_field("adjacent_height_mm")
+    adjacent_jump_mm: float = policy_field("adjacent_jump_mm")
+    adjacent_touch_mm: float = policy_field("adjacent_touch_mm")
+    min_object_height_mm: float = policy_field("min_object_height_mm")
     seed: int = field(default=0, metadata={"help": "seed of layouts and hands (same seed+index = same trial)"})
     workers: int = field(default=1, metadata={"help": "worker processes (0: in this process)"})
-    threads: int = field(default=1, metadata={
-        "help": "torch threads per worker (more than 1 per core slows PQGD badly on a loaded CPU)"})
-    device: str = field(default="auto", metadata={"help": "torch device of the workers"})
-    precision: str = field(default="auto", metadata={"help": PRECISION_HELP})
+    threads: int = threads_field(1, "torch threads per worker (more than 1 per core slows PQGD badly on a loaded CPU)")
+    device: str = device_field(f"torch device of the workers: {DEVICE_HELP}")
+    precision: str = policy_field("precision")
     segmenter: str = field(default="sim", metadata={"help": "hand masks: sim (ground truth), skin or onnx"})
     onnx_model: str | None = field(default=None, metadata={"help": "ONNX hand-segmentation model (--segmenter onnx)"})
     save_frames: int = field(default=0, metadata={"help": "write Fig. 9/10-like pictures of the first K trials"})

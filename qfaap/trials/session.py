@@ -29,6 +29,7 @@ from typing import Callable, Sequence
 from ..errors import ConfigError
 from ..fileio import atomic_write_text, write_csv
 from ..policy import METHOD_SPECS, PolicyConfig, check_methods
+from ..policy_config import policy_settings
 from ..precision import check_precision
 from .config import SimTrialsConfig
 from .protocols import TrialContext, TrialSettings, check_protocol, make_tasks
@@ -49,18 +50,17 @@ def _sha256(path: str | None) -> str | None:
     return h.hexdigest()
 
 
-#: policy settings added after runs were first recorded: run.json names them only when they differ from
-#: the default, so a run made before they existed still resumes
-_LATER_POLICY_SETTINGS = ("clearance_mm", "candidates", "candidate_spacing_px", "adjacent_height_mm",
-                          "adjacent_jump_mm", "adjacent_touch_mm", "min_object_height_mm")
+#: the policy settings every run.json names; the others (added after runs were first recorded) are named
+#: only when they differ from the default, so a run made before they existed still resumes
+_FIRST_POLICY_SETTINGS = ("pqgd_iters", "safety_margin_px", "min_quality", "grasp_depth")
 
 
 def _policy_settings(cfg: SimTrialsConfig) -> dict:
-    out = {"pqgd_iters": cfg.pqgd_iters, "safety_margin_px": cfg.safety_margin_px, "min_quality": cfg.min_quality,
-           "grasp_depth": cfg.grasp_depth}
-    defaults = SimTrialsConfig()
-    out.update({k: getattr(cfg, k) for k in _LATER_POLICY_SETTINGS if getattr(cfg, k) != getattr(defaults, k)})
-    return out
+    """The policy settings of the trials (their precision apart: run.json records the resolved one)."""
+    settings = policy_settings(cfg)
+    settings.pop("precision", None)
+    defaults = policy_settings(SimTrialsConfig())
+    return {k: v for k, v in settings.items() if k in _FIRST_POLICY_SETTINGS or v != defaults[k]}
 
 
 #: run.json keys that describe a run's extent, not what its trials depend on (shards differ in them)
@@ -135,6 +135,17 @@ def validate(cfg: SimTrialsConfig) -> tuple[list[str], int]:
     if cfg.resume and not cfg.out:
         raise ConfigError("--resume needs --out RUN_DIR (the folder of the run to continue)")
     return methods, n_units
+
+
+def with_shipped_defaults(cfg: SimTrialsConfig, log: Log = lambda s: None) -> SimTrialsConfig:
+    """``cfg`` with the shipped default model as its checkpoint when it names none, and that model's AQP as
+    its patch when a method pastes one and none is named (:func:`qfaap.shipped.resolve_model_files`);
+    ``log`` gets a line for each default taken."""
+    from ..shipped import resolve_model_files
+
+    needs_patch = any(METHOD_SPECS[m].patch == "aqp" for m in cfg.methods if m in METHOD_SPECS)
+    checkpoint, patch = resolve_model_files(cfg.checkpoint, cfg.patch, needs_patch=needs_patch, log=log)
+    return replace(cfg, checkpoint=checkpoint, patch=patch)
 
 
 def run_identity(cfg: SimTrialsConfig, methods: list[str], precision: str = "fp32") -> dict:
@@ -236,6 +247,7 @@ def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
     from ..precision import describe, resolve_precision
     from ..runs import make_run_dir, save_resolved_config
 
+    cfg = with_shipped_defaults(cfg, log)
     methods, n_units = validate(cfg)
     shard = parse_shard(cfg.shard)
     # resolved here, once: the workers run what run.json records (no second detection or timing in each)
