@@ -41,16 +41,16 @@ qfaap eval --checkpoint "$CHECKPOINT" --patch "$PATCH" --dataset ocid --root "$D
 
 # Tables VIII and IX in simulation: 10 pairs / scenes x 10 trials, seed 0, PQGD N = 5, margins 0 and 8 px.
 qfaap sim-trials --protocol nd-acc --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 0 \
+  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 0 \
   --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/nd_acc/margin0"
 qfaap sim-trials --protocol nd-acc --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8 \
+  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8 \
   --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/nd_acc/margin8"
 qfaap sim-trials --protocol ch-rate --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz --scenes 10 --trials 10 --pqgd-iters 5 --safety-margin-px 0 \
+  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --scenes 10 --trials 10 --pqgd-iters 5 --safety-margin-px 0 \
   --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/ch_rate/margin0"
 qfaap sim-trials --protocol ch-rate --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz --scenes 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8 \
+  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --scenes 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8 \
   --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/ch_rate/margin8"
 
 # The card: every figure read from the run folders above; the check set is rendered and scored on the way.

@@ -4,8 +4,10 @@
 # executed grasps; the grasps not executed (no grasp, no depth, unreachable) have their own columns.
 # About 8-9 s per trial on 2 CPU cores. Settings: see scripts/results/_common.sh (SMALL=1: a tiny check).
 source "$(dirname "$0")/_common.sh"
-for m in 0 8; do
+runs=() names=()
+MARGINS_TITLE=$(echo ${MARGINS:-0 8} | sed "s/ / and /g")
+for m in ${MARGINS:-0 8}; do   # MARGINS="8": one margin only
+  runs+=("$RUNS/ch_rate/margin$m") names+=("margin $m px")
   sim_trials "$RUNS/ch_rate/margin$m" --protocol ch-rate --safety-margin-px "$m"
 done
-publish ch_rate "CH-Rate and lift, $MODEL, safety margin 0 and 8 px" \
-  "$RUNS/ch_rate/margin0" "$RUNS/ch_rate/margin8" --names "margin 0 px" "margin 8 px"
+publish ch_rate "CH-Rate and lift, $MODEL, safety margin ${MARGINS_TITLE} px" "${runs[@]}" --names "${names[@]}"

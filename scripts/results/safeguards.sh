@@ -6,6 +6,7 @@
 # The runs without clearance are the margin-8 runs of nd_acc.sh and ch_rate.sh (shared, not repeated).
 #   CLEARANCE [10] mm   MARGIN [8] px
 #   MIN_HEIGHT [0] mm   > 0 adds a run with clearance and --min-object-height-mm MIN_HEIGHT (no table grasps)
+#   PROTOCOLS [nd-acc ch-rate]
 #   HAND_AWARE [unset]  a hand-aware checkpoint: adds its original and original-sz rows, clearance 0 and CLEARANCE
 # Settings: see scripts/results/_common.sh (SMALL=1: a tiny check).
 source "$(dirname "$0")/_common.sh"
@@ -14,7 +15,7 @@ MARGIN=${MARGIN:-8}
 MIN_HEIGHT=${MIN_HEIGHT:-0}
 HAND_AWARE=${HAND_AWARE:-}
 [[ -n "$HAND_AWARE" ]] && NOTE="$NOTE Hand-aware rows: checkpoint \`$HAND_AWARE\`."
-for proto in nd-acc ch-rate; do
+for proto in ${PROTOCOLS:-nd-acc ch-rate}; do
   dir=${proto/-/_}
   base="clearance 0 mm"
   runs=("$RUNS/$dir/margin$MARGIN" "$RUNS/safeguards/$dir/clearance$CLEARANCE")
