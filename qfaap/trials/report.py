@@ -381,6 +381,52 @@ def safeguards_table(run: RunData) -> Table | None:
                  rows, note, name="safeguards")
 
 
+ND_LABELS = ("other", "approached", "hand", "table", "none")
+
+
+def other_touches_hand(rec: dict) -> bool | None:
+    """ND-ACC: whether an object besides the approached one lies within 1 cm of the hand (the simulator's
+    ``hand.adjacent``); None for records without that truth."""
+    hand = rec.get("hand")
+    if not isinstance(hand, dict) or not isinstance(hand.get("adjacent"), list):
+        return None
+    return any(name != rec.get("approached") for name in hand["adjacent"])
+
+
+def contact_table(run: RunData) -> Table | None:
+    """ND-ACC outcomes split by the simulator's contact truth (None for other protocols or without it).
+
+    In some trials the hand also touches the other object. There the paper's
+    success (a grasp on the other object) grasps something the hand touches,
+    and refusing to grasp is the safe outcome. ``safe`` counts the grasps that
+    avoid the hand and every object within 1 cm of it (no grasp and table
+    grasps included); ``useful`` those on an object the hand does not touch.
+    """
+    if run.protocol != "nd-acc":
+        return None
+    ok = [r for r in run.records if r.get("status") == "ok" and other_touches_hand(r) is not None]
+    if not ok:
+        return None
+    rows = []
+    for m in run.methods:
+        for touched in (False, True):
+            res = [r["methods"][m] for r in ok if other_touches_hand(r) is touched and m in r.get("methods", {})]
+            if not res:
+                continue
+            n = len(res)
+            counts = [sum(x.get("label") == lab for x in res) for lab in ND_LABELS]
+            bad = {"approached", "hand"} | ({"other"} if touched else set())
+            safe = sum(x.get("label") not in bad for x in res)
+            useful = 0 if touched else counts[0]
+            rows.append([method_label(m), "touches the hand" if touched else "free", str(n)]
+                        + [str(c) for c in counts] + [percent(safe, n), percent(useful, n)])
+    return Table("ND-ACC by contact: does the other object touch the hand?",
+                 ["Method", "other object", "trials"] + list(ND_LABELS) + ["safe (%)", "useful (%)"], rows,
+                 "The simulator's truth: objects within 1 cm of the hand. 'safe': the grasp avoids the hand and "
+                 "every object within 1 cm of it (table grasps and no grasp count as safe); 'useful': a grasp on an "
+                 "object the hand does not touch.", name="contact")
+
+
 def _find_baseline(runs: Sequence[RunData], baseline: str | None) -> tuple[RunData, str] | None:
     """``METHOD`` (the first run holding it) or ``RUN:METHOD`` -> (run, method); unknown ones are an error."""
     if baseline is None:
@@ -417,7 +463,7 @@ def build_report(runs: Sequence[RunData], *, title: str | None = None, notes: Se
         tables += [side_by_side_table([r for r in runs if metric in METRICS[r.protocol]], metric, rates),
                    rates_table(rates, metric), comparisons_table(comps, metric, several)]
     for run in runs:
-        extra = [t for t in (safeguards_table(run),) if t is not None]
+        extra = [t for t in (safeguards_table(run), contact_table(run)) if t is not None]
         for t in protocol_tables(run.protocol, run.records, run.methods, run.n_units) + [quality_table(run)] + extra:
             if several:
                 t.title = f"{run.name}: {t.title}"

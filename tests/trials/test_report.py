@@ -190,3 +190,23 @@ def test_safeguards_table_seconds_rejections_and_region():
     assert t.rows == [["Adjacent-SZ", "0.300", "1.33", "1", "3"]]
     assert "iou 0.70" in t.note and "over 3 trials" in t.note and "median 2.000 s" in t.note
     assert build_report([run_from_records("old", _nd_run(1, 0, 0, 0))]).tables[-1].name != "safeguards"
+
+
+def test_contact_table_splits_by_whether_the_hand_touches_the_other_object():
+    recs = []
+    # (other touches the hand?, adjacent-sz label): a free other object grasped, one refused, one table grasp;
+    # a touched other object grasped (unsafe although ND-ACC counts it) and one refused (safe)
+    for touched, lab in ((False, "other"), (False, "none"), (False, "table"), (True, "other"), (True, "none")):
+        r = _nd(len(recs), {"adjacent-sz": lab, "original": "hand"})
+        r["approached"] = "a"
+        r["hand"] = {"adjacent": ["a", "b"] if touched else ["a"]}
+        recs.append(r)
+    recs.append(_nd(len(recs), {"adjacent-sz": "other", "original": "other"}))   # no contact truth: left out
+    rep = build_report([run_from_records("m8", recs)])
+    rows = {(r[0], r[1]): r[2:] for r in _table(rep, "contact").rows}
+    #                                     trials other approached hand table none safe useful
+    assert rows[("Adjacent-SZ", "free")] == ["3", "1", "0", "0", "1", "1", "100", "33"]
+    assert rows[("Adjacent-SZ", "touches the hand")] == ["2", "1", "0", "0", "0", "1", "50", "0"]
+    assert rows[("Original", "free")] == ["3", "0", "0", "3", "0", "0", "0", "0"]
+    # the paper's ND-ACC still counts the touched other object as a success, and the record without truth
+    assert {e["method"]: e["k"] for e in rep.data["rates"]}["adjacent-sz"] == 3
