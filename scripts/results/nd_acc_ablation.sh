@@ -6,6 +6,8 @@
 # (scripts/train_default.sh: 10 epochs x 30 batches) on $DATA/clutter, which scripts/train_default.sh renders.
 # Settings: see scripts/results/_common.sh (SMALL=1: a tiny check).
 source "$(dirname "$0")/_common.sh"
+# the patches are compared on the paper's rows and the noise control only
+METHODS=${METHODS:-original original-sz qfaap noise-sz}
 DATA=${DATA:-data/sim}
 train_patch() {   # train_patch OUT [optimize-aqp FLAGS...]: prints the patch it trained
   local out=$1
