@@ -134,7 +134,8 @@ def _disc(radius: int) -> np.ndarray:
     return ((yy * yy + xx * xx) <= r * r).astype(np.uint8)
 
 
-def touching_seeds(hand: np.ndarray, above: np.ndarray, touch_px: int) -> np.ndarray:
+def touching_seeds(hand: np.ndarray, above: np.ndarray, touch_px: int, *, depth: np.ndarray | None = None,
+                   seed_depth: float | None = None) -> np.ndarray:
     """What rests against the hand: ``above``-table pixels within ``touch_px`` of it (the hand excluded).
 
     Seen from above, an object that touches the hand and one that the hand
@@ -143,12 +144,29 @@ def touching_seeds(hand: np.ndarray, above: np.ndarray, touch_px: int) -> np.nda
     of the simulator (about 1 px per mm), the objects within 1 cm of the hand
     in 3D lay 1-11.4 px from its mask; most other objects that close to the
     mask were overhung ones, 1 px from it and 1-8 cm away in 3D.
+
+    ``seed_depth`` (m, with ``depth``) tells them apart where the view can:
+    a seed must lie within ``seed_depth`` of the depth range of the hand's
+    pixels within ``touch_px`` of it, so an object seen far below the hand
+    is no seed. The hand's lower part is hidden, though, so a gate also drops
+    objects that do touch it: ``scripts/probe_adjacent.py`` measures both
+    sides, and the policy keeps the gate off (safety first).
     """
     import cv2
 
     hand = np.asarray(hand, dtype=bool)
-    near = cv2.dilate(hand.astype(np.uint8), _disc(max(int(touch_px), 1))).astype(bool)
-    return near & np.asarray(above, dtype=bool) & ~hand
+    disc = _disc(max(int(touch_px), 1))
+    near = cv2.dilate(hand.astype(np.uint8), disc).astype(bool)
+    seeds = near & np.asarray(above, dtype=bool) & ~hand
+    if seed_depth is not None:
+        if depth is None or not seed_depth >= 0:
+            raise TabletopError(f"seed_depth needs the depth image and a value >= 0 m, got {seed_depth!r}")
+        z = np.asarray(depth, dtype=np.float32)
+        valid_hand = hand & _valid(z)
+        nearest = cv2.erode(np.where(valid_hand, z, np.float32(np.inf)), disc, borderValue=np.inf)
+        deepest = cv2.dilate(np.where(valid_hand, z, np.float32(-np.inf)), disc, borderValue=-np.inf)
+        seeds &= (z >= nearest - seed_depth) & (z <= deepest + seed_depth)
+    return seeds
 
 
 def grow_region(depth: np.ndarray, seeds: np.ndarray, eligible: np.ndarray, *, jump: float) -> np.ndarray:
@@ -175,7 +193,8 @@ def grow_region(depth: np.ndarray, seeds: np.ndarray, eligible: np.ndarray, *, j
 
 
 def adjacent_region(depth: np.ndarray, hand: np.ndarray, intr: Intrinsics, *, height: float = 0.005,
-                    jump: float = 0.008, touch: float = 0.015, plane: Plane | None = None) -> np.ndarray:
+                    jump: float = 0.008, touch: float = 0.015, plane: Plane | None = None,
+                    seed_depth: float | None = None) -> np.ndarray:
     """What touches the hand in a tabletop depth image (H x W bool, the hand excluded).
 
     ``height``: m above the table plane a pixel must stand; ``jump``: the
@@ -185,7 +204,7 @@ def adjacent_region(depth: np.ndarray, hand: np.ndarray, intr: Intrinsics, *, he
     fitted (hand excluded) unless given. The defaults come from the simulator's
     trials (40 ND-ACC, 8 CH-Rate): a 5 mm jump stopped inside steep objects
     (the approached object 90 % covered in 83 % of ND-ACC trials), 8 mm in 97 %,
-    and larger jumps covered little more.
+    and larger jumps covered little more. ``seed_depth``: see :func:`touching_seeds` (off by default).
     """
     depth = np.asarray(depth)
     hand = np.asarray(hand, dtype=bool)
@@ -199,5 +218,5 @@ def adjacent_region(depth: np.ndarray, hand: np.ndarray, intr: Intrinsics, *, he
     valid = _valid(depth)
     z_hand = depth[hand & valid]
     z = float(np.median(z_hand)) if z_hand.size else float(np.median(depth[valid]))
-    seeds = touching_seeds(hand, above, int(np.ceil(touch * intr.fx / z)))
+    seeds = touching_seeds(hand, above, int(np.ceil(touch * intr.fx / z)), depth=depth, seed_depth=seed_depth)
     return grow_region(depth, seeds, above, jump=jump)

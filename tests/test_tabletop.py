@@ -99,3 +99,16 @@ def test_adjacent_region_from_the_depth_image_alone():
     assert not adjacent_region(depth, np.zeros_like(hand), INTR).any()
     with pytest.raises(TabletopError, match="does not fit"):
         adjacent_region(depth, hand[:10], INTR)
+
+
+def test_seed_depth_gate_drops_an_object_seen_far_below_the_hand():
+    depth, hand, m = _scene()           # hand at 0.57 m, A at 0.55 m beside it (2 cm nearer the camera)
+    above = (depth < 0.599) & ~hand
+    assert (touching_seeds(hand, above, 2, depth=depth, seed_depth=0.025) & m["A"]).any()
+    assert not touching_seeds(hand, above, 2, depth=depth, seed_depth=0.015).any()   # 20 mm apart in depth
+    # in the full chain: the gate decides whether A and what touches it are excluded
+    np.testing.assert_array_equal(adjacent_region(depth, hand, INTR, jump=0.005, touch=0.004, seed_depth=0.025),
+                                  m["A"] | m["B"])
+    assert not adjacent_region(depth, hand, INTR, jump=0.005, touch=0.004, seed_depth=0.015).any()
+    with pytest.raises(TabletopError, match="seed_depth"):
+        touching_seeds(hand, above, 2, seed_depth=0.01)
