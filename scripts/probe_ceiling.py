@@ -157,6 +157,12 @@ def open_log(out: Path, args) -> TrialStore:
     return TrialStore(out / "trials.jsonl")
 
 
+def _median_finite(values) -> float:
+    """Median of the finite values; a NaN (no other object in view) is stored as null in trials.jsonl."""
+    vals = [float(v) for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
+    return statistics.median(vals) if vals else math.nan
+
+
 def summarise(records: list[dict], args) -> str:
     n = len(records)
     lines = [f"ND-ACC ceilings, {n} trials (seed {args.seed}), safety margin {args.margin} px, "
@@ -166,8 +172,7 @@ def summarise(records: list[dict], args) -> str:
     for cond in args.conditions:
         rs = [r["methods"][cond] for r in records]
         counts = [sum(r["label"] == lab for r in rs) for lab in LABELS]
-        qa = statistics.median(r["q_approached"] for r in rs)
-        qo = statistics.median(r["q_other"] for r in rs if math.isfinite(r["q_other"]))
+        qa, qo = (_median_finite(r[key] for r in rs) for key in ("q_approached", "q_other"))
         lines.append(f"| {cond} | " + " | ".join(f"{c} ({100 * c / n:.0f}%)" for c in counts)
                      + f" | {qa:.3f} | {qo:.3f} |")
     return "\n".join(lines) + "\n"

@@ -61,3 +61,14 @@ def test_probe_ceiling_resumes_from_its_log_and_refuses_other_settings(tmp_path)
     assert "2 trials" in (out / "table.md").read_text()
     with pytest.raises(SystemExit, match="steps"):
         probe.main(args(2, steps=3))
+
+
+def test_summary_skips_the_nulls_a_resumed_log_holds():
+    # a frame with no other object in view stores q_other = NaN, which trials.jsonl keeps as null
+    probe = _load()
+    recs = [{"methods": {"band": {"label": "other", "q_approached": 0.5, "q_other": 0.7}}},
+            {"methods": {"band": {"label": "approached", "q_approached": 0.9, "q_other": None}}},
+            {"methods": {"band": {"label": "approached", "q_approached": 0.7, "q_other": 0.3}}}]
+    args = probe.argparse.Namespace(seed=0, margin=8, band=24, steps=25, conditions=["band"])
+    row = [line for line in probe.summarise(recs, args).splitlines() if line.startswith("| band |")][0]
+    assert row.endswith("| 0.700 | 0.500 |")   # median of 0.5, 0.9, 0.7; of 0.7 and 0.3 (the null left out)
