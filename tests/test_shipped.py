@@ -96,7 +96,8 @@ def test_card_mismatches_catches_what_the_commands_do_not_make():
     assert "dataset scenes" in problems(lambda c: c["eval"][0]["dataset"].update(scenes=16))
     assert "epochs" in problems(lambda c: c["training"]["config"].update(epochs=21))
     assert "dataset folder" in problems(lambda c: c["training"].update(dataset_folder="train_ggcnn"))
-    fake = {"run": "nd-acc-m8", "protocol": "nd-acc", "methods": ["original", "original-sz", "qfaap", "noise-sz"],
+    fake = {"run": "nd_acc/margin8", "protocol": "nd-acc",
+            "methods": ["original", "original-sz", "qfaap", "noise-sz", "adjacent-sz", "qfaap-adjacent-sz"],
             "units": 10, "trials": 10, "pqgd_iters": 5, "safety_margin_px": 3, "min_quality": 0.2, "seed": 0,
             "segmenter": "sim", "recorded": 100}
     assert "safety_margin_px" in problems(lambda c: c["trials"].append(dict(fake)))
