@@ -52,6 +52,9 @@ class QuickstartConfig:
     # (about 8 mm at the observation height) removes that rim. sim-trials keeps the paper's 0.
     safety_margin_px: int = field(default=8, metadata={
         "help": "zero the quality this many px around the hand too (0: the mask only, as the paper)"})
+    recommended: bool = field(default=True, metadata={
+        "help": "add the recommended safeguard (adjacent-sz with --clearance-mm 10) as one more row of the trial "
+                "tables (docs/sim-trials.md, 'What to deploy')"})
     save_frames: int = field(default=2, metadata={"help": "trial pictures per protocol"})
     seed: int = field(default=1000, metadata={"help": "seed of the fresh test set and trials"})
     workers: int = field(default=1, metadata={"help": "worker processes for rendering and trials"})
@@ -201,12 +204,55 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
                                resume=(run_dir / "trials.jsonl").is_file())
         result = run_sim_trials(tcfg, log=log)
         trials[protocol] = result["run_dir"]
-        log(_read(Path(result["run_dir"]) / "table.md"))
+        if cfg.recommended:
+            rec_dir = out / f"{protocol}-recommended"
+            log(f"\n{protocol}, the recommended safeguard: {RECOMMENDED_METHOD} with --clearance-mm "
+                f"{RECOMMENDED_CLEARANCE_MM:g} on the same trials")
+            run_sim_trials(replace(tcfg, methods=[RECOMMENDED_METHOD], clearance_mm=RECOMMENDED_CLEARANCE_MM,
+                                   save_frames=0, out=str(rec_dir), resume=(rec_dir / "trials.jsonl").is_file()),
+                           log=log)
+            write_joined_table(Path(result["run_dir"]), rec_dir, protocol, cfg.pairs if protocol == "nd-acc"
+                               else cfg.scenes, list(cfg.methods))
+        log(_read(_table_file(Path(result["run_dir"]))))
 
     elapsed = time.perf_counter() - start
     atomic_write_text(out / "report.md", _report(cfg, card, checkpoint, patch, test, evals, trials, elapsed))
     log(f"\nreport: {out / 'report.md'} ({elapsed / 60:.1f} min)")
     return out
+
+
+RECOMMENDED_METHOD = "adjacent-sz"
+RECOMMENDED_CLEARANCE_MM = 10.0
+RECOMMENDED_KEY = "adjacent-sz-clearance-10mm"   # its row: "Adjacent-SZ-Clearance-10mm"
+
+
+def _table_file(run_dir: Path) -> Path:
+    """The trial table the report shows: with the recommended row when it was run."""
+    joined = run_dir / "table_with_recommended.md"
+    return joined if joined.is_file() else run_dir / "table.md"
+
+
+def write_joined_table(run_dir: Path, rec_dir: Path, protocol: str, n_units: int, methods: list[str]) -> Path:
+    """The run's tables in the paper's layout with the recommended run's method as one more row.
+
+    Both runs hold the same trials (seed, index); a trial missing from either is left out of the joined
+    tables, so every row counts the same trials.
+    """
+    from .fileio import atomic_write_text
+    from .trials.store import TrialStore
+    from .trials.tables import protocol_tables
+
+    rec = {r["key"]: r for r in TrialStore(rec_dir / "trials.jsonl").records() if r.get("status") == "ok"}
+    joined = []
+    for r in TrialStore(run_dir / "trials.jsonl").records():
+        other = rec.get(r["key"])
+        if other is None or other.get("seed") != r.get("seed") or RECOMMENDED_METHOD not in other["methods"]:
+            continue
+        joined.append({**r, "methods": {**r["methods"], RECOMMENDED_KEY: other["methods"][RECOMMENDED_METHOD]}})
+    tables = protocol_tables(protocol, joined, [*methods, RECOMMENDED_KEY], n_units)
+    path = run_dir / "table_with_recommended.md"
+    atomic_write_text(path, "\n".join(t.markdown() for t in tables) + "\n")
+    return path
 
 
 def _figures(folder: Path, out: Path) -> list[str]:
@@ -229,10 +275,13 @@ def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, te
                   _read(folder / "results.md"), "", *_figures(folder, out), ""]
     names = {"nd-acc": "ND-ACC (Table VIII layout)", "ch-rate": "CH-Rate (Table IX layout)"}
     for protocol, folder in trials.items():
-        lines += [f"## {names[protocol]}", "", _read(Path(folder) / "table.md"), "",
+        lines += [f"## {names[protocol]}", "", _read(_table_file(Path(folder))), "",
                   *_figures(Path(folder), out), ""]
     lines += [f"The trials zero the quality in the hand mask and a band of {cfg.safety_margin_px} px around it "
-              "(`--safety-margin-px`; 0 is the paper's Eq. 14). The paper's real-robot figures: ND-ACC 13 / 15 / 88 % "
+              "(`--safety-margin-px`; 0 is the paper's Eq. 14). " + (
+                  f"The row {RECOMMENDED_KEY!r} is the recommended safeguard, {RECOMMENDED_METHOD} with "
+                  f"`--clearance-mm {RECOMMENDED_CLEARANCE_MM:g}`, run on the same trials. " if cfg.recommended
+                  else "") + "The paper's real-robot figures: ND-ACC 13 / 15 / 88 % "
               "and CH-Rate 62 / 58 / 16 % for original / original-SZ / QFAAP. These runs are a few trials in "
               "simulation, so a difference of one or two trials is noise. For the shipped GG-CNN (a small "
               "CPU-trained model), docs/sim-trials.md (\"Results with the shipped model\") has the 10 x 10 tables, "
