@@ -17,7 +17,7 @@ returned :class:`AQPResult` holds the patches and the per-epoch metrics
 either way::
 
     from qfaap.aqp import optimize_aqp
-    result = optimize_aqp(root="data/cornell", epochs=5, save=False, progress=print)
+    result = optimize_aqp(checkpoint="runs/train/gr/best.pt", epochs=5, save=False, progress=print)
     result.patch, result.epochs[-1]["q_acc"]
 """
 

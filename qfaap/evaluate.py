@@ -22,7 +22,7 @@ as ``patch``, ``heatmap_epochs.{csv,png}`` by N and epoch as Fig. 8),
 ``overlays.png`` (Fig. 5–7) and ``config.yaml``::
 
     from qfaap.evaluate import evaluate
-    result = evaluate(patch="runs/aqp/gr", root="data/cornell", pqgd_iters=[1, 5])
+    result = evaluate(checkpoint="runs/train/gr/best.pt", patch="runs/aqp/gr", pqgd_iters=[1, 5])
     result.row("AQP")["q_acc"], result.markdown()
     result.write("runs/eval/gr")
 
