@@ -29,7 +29,13 @@ paired tests between conditions. Several minutes per 10 trials on one CPU
 thread (the white-box conditions run ``--steps`` forward+backward passes
 each). Each trial is appended to ``trials.jsonl`` as it finishes, so a killed
 probe run again with the same arguments and ``--out`` continues where it
-stopped (a ``run.json`` with other settings is refused).
+stopped (a ``run.json`` with other settings is refused). ``--shard I/N`` runs
+every N-th trial, so N processes share one ``--out`` (each appends whole
+lines to the same log); run once more without ``--shard`` for the table of
+all trials:
+
+    for i in 0 1; do OMP_NUM_THREADS=1 python scripts/probe_ceiling.py ... --shard $i/2 --out runs/ceiling & done; wait
+    python scripts/probe_ceiling.py ... --out runs/ceiling
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ import json
 import math
 import statistics
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +57,9 @@ from qfaap.fileio import atomic_write_text
 from qfaap.policy import dilate_mask, region_max
 from qfaap.shipped import shipped_model
 from qfaap.sim.scene import Scene
+from qfaap.errors import ConfigError
 from qfaap.trials.protocols import TrialContext, TrialSettings, make_tasks
+from qfaap.trials.session import parse_shard, shard_tasks
 from qfaap.trials.store import TrialStore
 
 CONDITIONS = ("original-sz", "qfaap", "band", "oracle-suppress", "oracle-promote", "repel")
@@ -74,8 +83,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pqgd-iters", type=int, default=5)
     ap.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=CONDITIONS)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--shard", default=None, metavar="I/N",
+                    help="run only the trials whose index is I modulo N (N processes may share --out)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
+    try:
+        shard = parse_shard(args.shard)
+    except ConfigError as e:
+        raise SystemExit(f"error: {e}") from None
     if args.checkpoint is None or args.patch is None:
         shipped = shipped_model()
         args.checkpoint = args.checkpoint or str(shipped.checkpoint)
@@ -92,11 +107,12 @@ def main(argv: list[str] | None = None) -> int:
     ctx = TrialContext(settings)
     policy, model = ctx.policy, ctx.policy.model
     records = []
-    for task in make_tasks("nd-acc", args.pairs, args.trials, args.seed):
+    for task in shard_tasks(make_tasks("nd-acc", args.pairs, args.trials, args.seed), shard):
         done = store.get(task.key)
         if done is not None and set(args.conditions) <= set(done["methods"]):
             records.append(done)
             continue
+        started = time.perf_counter()
         with Scene(ctx.size, with_robot=False) as sc:
             obs = ctx.observe(sc, task)
         f, seg = obs.frame, obs.frame.seg
@@ -127,11 +143,13 @@ def main(argv: list[str] | None = None) -> int:
             lab = TrialContext.label_grasp(o, seg, obs.hand.body, obs.approached, obs.bodies, [], "nd-acc")["label"]
             rec["methods"][cond] = {"label": lab, "q_approached": region_max(o.quality_raw, app),
                                        "q_other": region_max(o.quality_raw, other) if other.any() else math.nan}
+        rec["seconds"] = round(time.perf_counter() - started, 2)
         store.append(rec)
         records.append(rec)
         print(task.key, "  ".join(f"{c}:{r['label']}" for c, r in rec["methods"].items()), flush=True)
     table = summarise(records, args)
-    atomic_write_text(out / "table.md", table)
+    if shard is None:   # a shard's table covers its own trials only; the run without --shard writes the table
+        atomic_write_text(out / "table.md", table)
     print(table)
     return 0
 

@@ -72,3 +72,29 @@ def test_summary_skips_the_nulls_a_resumed_log_holds():
     args = probe.argparse.Namespace(seed=0, margin=8, band=24, steps=25, conditions=["band"])
     row = [line for line in probe.summarise(recs, args).splitlines() if line.startswith("| band |")][0]
     assert row.endswith("| 0.700 | 0.500 |")   # median of 0.5, 0.9, 0.7; of 0.7 and 0.3 (the null left out)
+
+
+def test_two_shards_sharing_one_folder_equal_the_unsharded_probe(tmp_path):
+    ckpt, png = write_tiny_assets(tmp_path, input_size=228, patch_side=32)
+    probe = _load()
+
+    def args(out: Path, *extra: str) -> list[str]:
+        return ["--checkpoint", str(ckpt), "--patch", str(png), "--pairs", "1", "--trials", "3", "--steps", "1",
+                "--conditions", "original-sz", "band", "--out", str(out), *extra]
+
+    whole, sharded = tmp_path / "whole", tmp_path / "sharded"
+    assert probe.main(args(whole)) == 0
+    assert probe.main(args(sharded, "--shard", "1/2")) == 0
+    assert [json.loads(x)["key"] for x in (sharded / "trials.jsonl").read_text().splitlines()] == ["nd-acc/0/1"]
+    assert not (sharded / "table.md").exists()   # a shard's table would cover a third of the trials
+    assert probe.main(args(sharded, "--shard", "0/2")) == 0
+    assert probe.main(args(sharded)) == 0        # nothing left to run: only the table of all three
+    by_key = {}
+    for folder in (whole, sharded):
+        recs = [json.loads(x) for x in (folder / "trials.jsonl").read_text().splitlines()]
+        by_key[folder.name] = {r["key"]: r["methods"] for r in recs}
+        assert all(r["seconds"] > 0 for r in recs)
+    assert by_key["sharded"] == by_key["whole"]
+    assert (sharded / "table.md").read_text() == (whole / "table.md").read_text()
+    with pytest.raises(SystemExit, match="I/N"):
+        probe.main(args(sharded, "--shard", "2"))
