@@ -85,6 +85,32 @@ def grasp_success(pred, gt, **thresholds) -> bool:
     return bool(match_matrix(pred, gt, **thresholds).any())
 
 
+#: the kinds :func:`miss_kind` tells apart, in the order they are tested
+MISS_KINDS = ("hit", "angle", "size", "location", "none")
+
+
+def miss_kind(pred, gt, *, angle_threshold: float = ANGLE_THRESHOLD, iou_threshold: float = IOU_THRESHOLD) -> str:
+    """Why the predicted grasps ``pred`` (top-k rows) fail the rectangle metric on ``gt``.
+
+    ``hit``: a match; ``angle``: a match once the angle gate is dropped (right place and size,
+    wrong angle); ``size``: some prediction's centre lies within half the long side of a ground-truth
+    rectangle from its centre, yet no IoU clears the threshold (offset or width wrong); ``location``:
+    on no ground-truth grasp; ``none``: no prediction at all.
+    """
+    p, g = as_rects(pred), as_rects(gt)
+    if len(p) == 0:
+        return "none"
+    if len(g) and match_matrix(p, g, angle_threshold=angle_threshold, iou_threshold=iou_threshold).any():
+        return "hit"
+    if len(g) and match_matrix(p, g, angle_threshold=math.pi / 2, iou_threshold=iou_threshold).any():
+        return "angle"
+    if len(g):
+        dist = np.hypot(p[:, None, 0] - g[None, :, 0], p[:, None, 1] - g[None, :, 1])
+        if (dist < 0.5 * np.maximum(g[:, 3], g[:, 4])[None, :]).any():
+            return "size"
+    return "location"
+
+
 def o_acc(preds: Sequence, gts: Sequence, **thresholds) -> float:
     """Fraction of images whose top-k predictions hit a ground-truth rectangle (O-ACC).
 

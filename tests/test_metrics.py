@@ -154,3 +154,29 @@ def test_o_acc_on_noisy_predictions_agrees_with_a_second_implementation():
     expect = np.mean([_success_by_hand(p, g) for p, g in zip(preds, gts)])
     assert 0.3 < expect < 0.9
     assert o_acc(preds, gts) == pytest.approx(expect)
+
+
+def test_miss_kind_tells_angle_size_and_location_apart():
+    from qfaap.metrics import MISS_KINDS, miss_kind
+
+    gt = np.array([[50.0, 50.0, 0.0, 40.0, 20.0]])
+    assert miss_kind(gt.copy(), gt) == "hit"
+    assert miss_kind(np.array([[50.0, 50.0, np.deg2rad(60), 40.0, 20.0]]), gt) == "angle"   # 60 deg off, same box
+    # right angle and nearly the right place, but four times too wide: IoU 0.25 at most
+    assert miss_kind(np.array([[55.0, 50.0, 0.0, 160.0, 20.0]]), gt) == "size"
+    assert miss_kind(np.array([[150.0, 150.0, 0.0, 40.0, 20.0]]), gt) == "location"
+    assert miss_kind(np.zeros((0, 5)), gt) == "none"
+    # the kind follows the best of the top-k rows: one matching row makes a hit
+    assert miss_kind(np.array([[150.0, 150.0, 0.0, 40.0, 20.0], [50.0, 50.0, 0.0, 40.0, 20.0]]), gt) == "hit"
+    assert set(MISS_KINDS) == {"hit", "angle", "size", "location", "none"}
+
+
+def test_miss_kind_hits_are_exactly_the_o_acc_successes():
+    from qfaap.metrics import grasp_success, miss_kind
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        gt = np.column_stack([rng.uniform(20, 80, 3), rng.uniform(20, 80, 3), rng.uniform(-1.5, 1.5, 3),
+                              rng.uniform(10, 40, 3), rng.uniform(5, 20, 3)])
+        pred = gt[:1] + rng.normal(0, [6, 6, 0.5, 8, 3])
+        assert (miss_kind(pred, gt) == "hit") == grasp_success(pred, gt)
