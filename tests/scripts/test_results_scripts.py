@@ -17,9 +17,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _run(script: str, tmp_path: Path, **env) -> Path:
-    full = dict(os.environ, SMALL="1", WORKERS="0", TRIALS="1", RUNS=str(tmp_path / "runs"), OMP_NUM_THREADS="1",
-                QFAAP=f"{sys.executable} -m qfaap", PYTHON=sys.executable,
-                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]), **env)
+    full = {**os.environ, "SMALL": "1", "WORKERS": "0", "TRIALS": "1", "RUNS": str(tmp_path / "runs"),
+            "OMP_NUM_THREADS": "1", "QFAAP": f"{sys.executable} -m qfaap", "PYTHON": sys.executable,
+            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]), **env}
     res = subprocess.run(["bash", str(ROOT / "scripts" / "results" / script)], env=full, cwd=tmp_path,
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -50,10 +50,13 @@ def test_ch_rate_script_shows_not_executed(tmp_path):
 
 
 def test_ceiling_script_reports_every_condition(tmp_path):
-    runs = _run("ceiling.sh", tmp_path)
+    # WORKERS=2: two probe processes share the folder (--shard), then the table covers both trials
+    runs = _run("ceiling.sh", tmp_path, WORKERS="2", TRIALS="2")
     md = (runs / "docs" / "ceiling.md").read_text()
     for label in ("Original-SZ", "QFAAP", "Band", "Oracle-Suppress", "Oracle-Promote"):
-        assert f"| ceiling probe | {label} | 0/1 |" in md or f"| ceiling probe | {label} | 1/1 |" in md
+        assert any(f"| ceiling probe | {label} | {k}/2 |" in md for k in range(3))
+    shards = [(runs / "ceiling" / "probe" / f"shard{i}.log").read_text() for i in (0, 1)]
+    assert "nd-acc/0/0 " in shards[0] and "nd-acc/0/1 " in shards[1]
     assert "**Median best quality per condition**" in md and "| oracle-promote |" in md
 
 
