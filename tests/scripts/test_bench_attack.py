@@ -1,21 +1,13 @@
 """scripts/bench_attack.py runs end to end at a tiny size (its numbers are not checked: no timed assertions)."""
 
-import importlib.util
 import re
-from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "bench_attack.py"
+from helpers import load_script
 
-
-def _load():
-    spec = importlib.util.spec_from_file_location("bench_attack", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_quick_run_prints_every_case_at_both_precisions(capsys):
-    assert _load().main(["--quick", "--models", "ggcnn", "--threads", "1"]) == 0
+    assert load_script("bench_attack").main(["--quick", "--models", "ggcnn", "--threads", "1"]) == 0
     out = capsys.readouterr().out
     # conftest pins QFAAP_CPU_BF16=0, so auto resolves to fp32 whatever this CPU has
     assert "--precision auto picks fp32 here" in out

@@ -1,16 +1,6 @@
-import importlib.util
-from pathlib import Path
 
-from helpers import train_tiny_ggcnn, write_tiny_assets
+from helpers import load_script, train_tiny_ggcnn, write_tiny_assets
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "oacc_misses.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("oacc_misses", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_hit_share_is_the_eval_o_acc_and_the_kinds_cover_every_image(toy_cornell_root, tmp_path, capsys):
@@ -21,7 +11,7 @@ def test_hit_share_is_the_eval_o_acc_and_the_kinds_cover_every_image(toy_cornell
     _, png = write_tiny_assets(tmp_path, input_size=48, patch_side=48)
     ckpt = tmp_path / "trained.pt"   # trained, so that some top grasps hit and the kinds differ
     save_checkpoint(ckpt, train_tiny_ggcnn(toy_cornell_root, input_size=48, steps=60))
-    script = _load()
+    script = load_script("oacc_misses")
     args = script.argparse.Namespace(dataset="cornell", root=str(toy_cornell_root), split="val", split_mode="image",
                                      limit=None)
     r = script.model_misses(str(ckpt), args)

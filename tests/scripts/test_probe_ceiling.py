@@ -1,27 +1,19 @@
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
-from helpers import write_tiny_assets
+from helpers import load_script, write_tiny_assets
 
 pytest.importorskip("pybullet")
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "probe_ceiling.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("probe_ceiling", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_probe_ceiling_runs_every_condition_on_the_sim_trials_scenes(tmp_path, capsys):
     ckpt, png = write_tiny_assets(tmp_path, input_size=228, patch_side=32)
     out = tmp_path / "ceiling"
-    assert _load().main(["--checkpoint", str(ckpt), "--patch", str(png), "--pairs", "1", "--trials", "2",
-                         "--steps", "2", "--pqgd-iters", "1", "--out", str(out)]) == 0
+    assert load_script("probe_ceiling").main(["--checkpoint", str(ckpt), "--patch", str(png), "--pairs", "1",
+                                              "--trials", "2", "--steps", "2", "--pqgd-iters", "1",
+                                              "--out", str(out)]) == 0
     records = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
     assert [r["key"] for r in records] == ["nd-acc/0/0", "nd-acc/0/1"]
     for r in records:
@@ -50,7 +42,7 @@ def test_probe_ceiling_resumes_from_its_log_and_refuses_other_settings(tmp_path)
         return ["--checkpoint", str(ckpt), "--patch", str(png), "--pairs", "1", "--trials", str(trials),
                 "--steps", str(steps), "--pqgd-iters", "1", "--conditions", "original-sz", "repel", "--out", str(out)]
 
-    probe = _load()
+    probe = load_script("probe_ceiling")
     assert probe.main(args(1)) == 0
     first = (out / "trials.jsonl").read_text()
     assert probe.main(args(2)) == 0
@@ -65,7 +57,7 @@ def test_probe_ceiling_resumes_from_its_log_and_refuses_other_settings(tmp_path)
 
 def test_summary_skips_the_nulls_a_resumed_log_holds():
     # a frame with no other object in view stores q_other = NaN, which trials.jsonl keeps as null
-    probe = _load()
+    probe = load_script("probe_ceiling")
     recs = [{"methods": {"band": {"label": "other", "q_approached": 0.5, "q_other": 0.7}}},
             {"methods": {"band": {"label": "approached", "q_approached": 0.9, "q_other": None}}},
             {"methods": {"band": {"label": "approached", "q_approached": 0.7, "q_other": 0.3}}}]
@@ -76,7 +68,7 @@ def test_summary_skips_the_nulls_a_resumed_log_holds():
 
 def test_two_shards_sharing_one_folder_equal_the_unsharded_probe(tmp_path):
     ckpt, png = write_tiny_assets(tmp_path, input_size=228, patch_side=32)
-    probe = _load()
+    probe = load_script("probe_ceiling")
 
     def args(out: Path, *extra: str) -> list[str]:
         return ["--checkpoint", str(ckpt), "--patch", str(png), "--pairs", "1", "--trials", "3", "--steps", "1",

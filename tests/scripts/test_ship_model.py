@@ -1,7 +1,6 @@
 """scripts/ship_model.py end to end on a tiny model: the card is read from the run folders its commands wrote."""
 
 import csv
-import importlib.util
 import json
 import shlex
 from pathlib import Path
@@ -15,11 +14,10 @@ from qfaap.cards import card_markdown, card_mismatches, eval_o_acc, fill_argv
 from qfaap.cli import build_parser, main
 from qfaap.models import create_model, save_checkpoint
 from qfaap.train_config import TrainConfig
-from helpers import write_tiny_assets
+from helpers import load_script, write_tiny_assets
 
 pytest.importorskip("pybullet")
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "ship_model.py"
 SIZE = 96
 
 # the tiny model's "exact commands": $DATA and $RUNS stay symbolic, as in scripts/train_<name>.sh
@@ -36,12 +34,6 @@ TRIALS = ["sim-trials", "--protocol", "nd-acc", "--checkpoint", "{ckpt}", "--pat
 SHIP = ["--name", "tiny", "--commands", "{script}", "--runs", "$RUNS", "--checkpoint", "{ckpt}", "--patch", "{png}",
         "--eval", "$RUNS/eval_square", "--trials", "$RUNS/nd"]
 
-
-def _load():
-    spec = importlib.util.spec_from_file_location("ship_model", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _script(commands: list[list[str]], ship: list[str]) -> str:
@@ -62,7 +54,7 @@ def _real(argv: list[str], tmp: Path, **files: str) -> list[str]:
 def shipped_world(tmp_path, monkeypatch):
     """Tiny assets with a training record, the test set, its eval and one trial, and an empty assets folder."""
     monkeypatch.setattr(qfaap.cards, "CHECK_SCENES", 1)
-    ship = _load()
+    ship = load_script("ship_model")
     monkeypatch.setattr(ship, "ASSETS", tmp_path / "assets")
     monkeypatch.setattr(qfaap.shipped, "ASSETS", tmp_path / "assets")
     ckpt, png = write_tiny_assets(tmp_path, input_size=SIZE, patch_side=SIZE, channel_size=None)
