@@ -29,14 +29,16 @@ import torch
 from qfaap.grasp import decode_grasps
 from qfaap.metrics import MISS_KINDS, miss_kind
 from qfaap.precision import network
-from qfaap.scoring import build_split, load_attack_model
+from qfaap.scoring import SPLIT_FALLBACK, build_split, load_attack_model, resolve_split
 
 
 def model_misses(checkpoint: str, args) -> dict:
     """Counts of each miss kind over the split, the opening ratios of ``size`` misses, median best quality."""
-    model, _ = load_attack_model(checkpoint, torch.device("cpu"), channels_last=True)
-    cfg = SimpleNamespace(dataset=args.dataset, root=args.root, split_mode=args.split_mode, split_ratio=0.9,
-                          split_seed=123, checkpoint=checkpoint)
+    model, info = load_attack_model(checkpoint, torch.device("cpu"), channels_last=True)
+    # as qfaap eval: what is not given comes from the checkpoint's training config (same held-out images)
+    cfg = SimpleNamespace(**{k: None for k in SPLIT_FALLBACK}, checkpoint=checkpoint)
+    cfg.dataset, cfg.root, cfg.split_mode = args.dataset, args.root, args.split_mode
+    resolve_split(cfg, info)
     ds = build_split(cfg, model, args.split, augment=False)
     kinds, ratios, best_q = Counter(), [], []
     for i in range(len(ds) if args.limit is None else min(args.limit, len(ds))):
