@@ -44,7 +44,7 @@ from .config import config_to_yaml
 from .errors import CheckpointError, ConfigError
 from .fileio import atomic_write_text, write_csv
 
-from .train_config import TrainConfig, resolved_augment, validate_config
+from .train_config import TrainConfig, epoch_lr, resolved_augment, validate_config
 
 
 # --------------------------------------------------------------------------- distributed
@@ -427,7 +427,7 @@ def _restore(run: TrainRun) -> None:
     run.model.load_state_dict(data["state_dict"])
     run.optimizer.load_state_dict(data["optimizer"])
     for group in run.optimizer.param_groups:  # the config decides the hyper-parameters, not the old run
-        group["lr"], group["weight_decay"] = cfg.lr, cfg.weight_decay
+        group["weight_decay"] = cfg.weight_decay
     state = run.state = TrainState(**{f.name: trainer[f.name] for f in dataclasses.fields(TrainState)})
     if ctx.is_main:
         set_rng_state(data["rng"])
@@ -464,6 +464,10 @@ def train_epoch(run: TrainRun) -> list[float]:
 
     cfg, ctx, state, device = run.cfg, run.ctx, run.state, run.device
     epoch = state.epoch
+    # set per epoch from the config, not stepped: a resumed run (even one resumed with new milestones) gets
+    # the rate its epoch number says
+    for group in run.optimizer.param_groups:
+        group["lr"] = epoch_lr(cfg, epoch)
     run.sampler.set_epoch(epoch, state.step_in_epoch)
     run.net.train()
     sums = torch.zeros(len(LOSS_TERMS) + 1, dtype=torch.float64, device=device)

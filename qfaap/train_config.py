@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from .errors import ConfigError
 from .config import (DEFAULT_SPLIT, DatasetName, SplitMode, channels_last_field, device_field, num_workers_field,
-                     precision_field)
+                     precision_field, setting)
 from .precision import check_precision
 
 LossKind = Literal["smooth_l1", "mse"]
@@ -32,7 +32,9 @@ class TrainConfig:
     epochs: int = _f(50, "number of epochs")
     batch_size: int = _f(8, "batch size per process")
     batches_per_epoch: int | None = _f(None, "optimiser steps per epoch (default: one pass over the training split)")
-    lr: float = _f(1e-3, "Adam learning rate (fixed)")
+    lr: float = _f(1e-3, "Adam learning rate (of the first epochs when lr_milestones is set)")
+    lr_milestones: list[int] = setting([], "epochs after which lr ×= lr_gamma (none: a fixed lr, as the paper)")
+    lr_gamma: float = _f(0.1, "lr decay factor at each of lr_milestones")
     weight_decay: float = _f(0.0, "Adam weight decay")
     augment: bool | None = _f(None, "random zoom and rotation (default: on, off for jacquard)")
     split_mode: SplitMode = _f(DEFAULT_SPLIT["split_mode"], "held-out split: image-wise, object-wise, official")
@@ -50,6 +52,12 @@ class TrainConfig:
                                 "input size; the optimiser starts fresh")
     progress: bool = _f(True, "show a progress bar")
     out: str | None = _f(None, "run folder (default: runs/train/<model>_<dataset>-<time>)")
+
+
+def epoch_lr(cfg: TrainConfig, epoch: int) -> float:
+    """The learning rate of 0-based ``epoch``: ``lr`` times ``lr_gamma`` per milestone already passed
+    (milestone m lowers it from the (m+1)-th epoch on, as ``MultiStepLR`` stepped once per epoch)."""
+    return cfg.lr * cfg.lr_gamma ** sum(1 for m in cfg.lr_milestones if epoch >= m)
 
 
 def resolved_augment(cfg: TrainConfig) -> bool:
@@ -75,4 +83,8 @@ def validate_config(cfg: TrainConfig) -> None:
         raise ConfigError("num_workers and checkpoint_every must not be negative")
     if not cfg.lr > 0:
         raise ConfigError(f"lr must be positive, got {cfg.lr}")
+    if not 0 < cfg.lr_gamma <= 1:
+        raise ConfigError(f"lr_gamma must be in (0, 1], got {cfg.lr_gamma}")
+    if any(m < 1 for m in cfg.lr_milestones) or list(cfg.lr_milestones) != sorted(set(cfg.lr_milestones)):
+        raise ConfigError(f"lr_milestones must be increasing epoch numbers >= 1, got {list(cfg.lr_milestones)}")
     check_precision(cfg.precision)

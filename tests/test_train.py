@@ -158,3 +158,40 @@ def test_init_starts_from_a_checkpoint(toy_root, tmp_path, capsys):
     save_checkpoint(tmp_path / "gr.pt", create_model("grconvnet", input_size=48, channel_size=8))
     assert main(args + ["--init", str(tmp_path / "gr.pt"), "--out", str(tmp_path / "y")]) == 2
     assert "holds grconvnet" in capsys.readouterr().err
+
+
+def test_epoch_lr_steps_down_after_each_milestone():
+    from qfaap.errors import ConfigError
+    from qfaap.train_config import epoch_lr
+
+    cfg = TrainConfig(root=".", lr=1e-3, lr_milestones=[2, 4], lr_gamma=0.5)
+    assert [epoch_lr(cfg, e) for e in range(6)] == pytest.approx([1e-3, 1e-3, 5e-4, 5e-4, 2.5e-4, 2.5e-4])
+    assert epoch_lr(TrainConfig(root="."), 30) == 1e-3  # no milestones: the paper's fixed rate
+    for bad in ([3, 2], [0], [2, 2]):
+        with pytest.raises(ConfigError, match="lr_milestones"):
+            validate_config(TrainConfig(root=".", lr_milestones=bad))
+    with pytest.raises(ConfigError, match="lr_gamma"):
+        validate_config(TrainConfig(root=".", lr_gamma=0.0))
+
+
+def test_lr_milestones_apply_per_epoch_and_on_resume(toy_root, tmp_path):
+    """The schedule lowers the logged (and used) rate, and a run resumed with milestones added gets the rate its
+    epoch number says, as the GR-ConvNet default was (a fixed rate for 11 epochs, then --lr-milestones 11)."""
+    import csv
+
+    from qfaap.cli import main
+
+    args = ["train-model", "--dataset", "cornell", "--root", str(toy_root), "--model", "ggcnn", "--channel-size",
+            "8", "--input-size", "48", "--batches-per-epoch", "1", "--no-augment", "--num-workers", "0",
+            "--no-progress", "--max-eval-samples", "4", "--lr", "1e-3"]
+
+    def lrs(run):
+        with open(run / "metrics.csv") as f:
+            return [float(r["lr"]) for r in csv.DictReader(f)]
+
+    assert main(args + ["--epochs", "3", "--lr-milestones", "1", "2", "--lr-gamma", "0.5",
+                        "--out", str(tmp_path / "a")]) == 0
+    assert lrs(tmp_path / "a") == pytest.approx([1e-3, 5e-4, 2.5e-4])
+    assert main(args + ["--epochs", "2", "--out", str(tmp_path / "b")]) == 0
+    assert main(args + ["--epochs", "3", "--lr-milestones", "2", "--resume", "--out", str(tmp_path / "b")]) == 0
+    assert lrs(tmp_path / "b") == pytest.approx([1e-3, 1e-3, 1e-4])
