@@ -19,7 +19,7 @@ MEASURE_ONLY=${MEASURE_ONLY:-0}
 if [ "$MEASURE_ONLY" != 1 ]; then
   # 800 ten-object clutter scenes of training objects (OCID layout) at 224 px; the novel objects stay for testing.
   qfaap make-dataset --kind clutter --n 800 --out "$DATA/clutter800" --seed 1 --size 224 --workers "$WORKERS"
-  # 20 epochs x 100 batches of 8, Adam lr 1e-3 (configs/train/grconvnet_sim.yaml); best.pt by held-out O-ACC
+  # 20 epochs x 100 batches of 8, Adam lr 1e-3, 1e-4 from epoch 12 (configs/train/grconvnet_sim.yaml); best.pt by held-out O-ACC
   # (the selection figure).
   TRAIN_RESUME=$([ -f "$RUNS/train/last.pt" ] && echo --resume || true)
   qfaap train-model $TRAIN_RESUME --config configs/train/grconvnet_sim.yaml --root "$DATA/clutter800" \
