@@ -1,6 +1,6 @@
+"""scripts/oacc_misses.py: its hit share is eval's O-ACC, and every image gets one miss kind."""
 
 from helpers import load_script, train_tiny_ggcnn, write_tiny_assets
-
 
 
 def test_hit_share_is_the_eval_o_acc_and_the_kinds_cover_every_image(toy_cornell_root, tmp_path, capsys):
