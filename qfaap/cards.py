@@ -12,8 +12,9 @@ that they do not produce;
 :func:`card_markdown` renders the card as its README.
 
 The card leads with the O-ACC on a test set of novel objects that no step used
-for selection; the held-out O-ACC that picked ``best.pt`` is kept as the
-*selection* figure. ``check`` is a small fixed set (the first scenes of the
+for selection; the checkpoint's own held-out O-ACC is kept as the
+*selection* figure (the one that picked ``best.pt``, or the final epoch's for
+``last.pt``). ``check`` is a small fixed set (the first scenes of the
 test set) with its O-ACC and the commands that compute it, so a test can
 re-render and re-evaluate it.
 """
@@ -43,6 +44,11 @@ CHECK_SCENES = 8
 RUNS_VAR, DATA_VAR = "$RUNS", "$DATA"
 SELECTION_LABEL = ("held-out split of the training scenes, the figure that picked best.pt "
                    "(optimistic: chosen as the best of the epochs on these images)")
+#: the same figure for a run's final weights, which it did not choose
+LAST_EPOCH_LABEL = ("held-out split of the training scenes at the run's final epoch (the weights are last.pt, "
+                    "not best.pt: this figure did not choose them)")
+#: a checkpoint under another name (a copy, an already shipped model.pt): what is stored, no claim how it was chosen
+STORED_LABEL = "held-out split of the training scenes, as stored in the checkpoint"
 # the config class each embedded command resolves to (make-dataset has plain flags)
 _CONFIGS = {"train-model": ("qfaap.train_config", "TrainConfig"),
             "optimize-aqp": ("qfaap.aqp_config", "AQPConfig"),
@@ -166,6 +172,14 @@ def _overall(row: Sequence[str]) -> dict[str, int]:
     return {"hits": sum(int(k) for k, _ in cells), "trials": sum(int(n) for _, n in cells)}
 
 
+def selection_label(checkpoint: str | Path) -> str:
+    """What the held-out figure stored in a train-model checkpoint means, from its file name."""
+    name = Path(checkpoint).name
+    if name == "last.pt":
+        return LAST_EPOCH_LABEL
+    return SELECTION_LABEL if name == "best.pt" else STORED_LABEL
+
+
 def training_entry(checkpoint: Path, data: dict[str, Any], runs_root: Path | None) -> dict[str, Any]:
     """How the weights were trained: the checkpoint's own config and selection figure, and its run folder."""
     cfg = dict(data.get("train_config") or {})
@@ -177,7 +191,8 @@ def training_entry(checkpoint: Path, data: dict[str, Any], runs_root: Path | Non
     config = {k: v for k, v in cfg.items() if k not in ("out", "root")}
     return {"run": run, "dataset_folder": Path(cfg["root"]).name if cfg.get("root") else None, "config": config,
             "selection": {"o_acc": _maybe_float(metrics.get("o_acc")), "images": metrics.get("val_images"),
-                          "epoch": metrics.get("epoch"), "epochs": cfg.get("epochs"), "label": SELECTION_LABEL}}
+                          "epoch": metrics.get("epoch"), "epochs": cfg.get("epochs"),
+                          "label": selection_label(checkpoint)}}
 
 
 def aqp_entry(patch: Path, runs_root: Path | None) -> dict[str, Any]:
@@ -357,11 +372,15 @@ def card_mismatches(card: dict[str, Any], repo: Path, parser: argparse.ArgumentP
             return None
         return cmd
 
-    def compare(what: str, recorded: dict, config: Any, keys: Iterable[str]) -> None:
+    def compare(what: str, recorded: dict, config: Any, keys: Iterable[str], inherited: dict | None = None) -> None:
         for k in keys:
-            if k in recorded and not _same(recorded[k], getattr(config, k)):
-                problems.append(f"{what}: the card says {k} = {recorded[k]!r}, "
-                                f"its command gives {getattr(config, k)!r}")
+            given = getattr(config, k)
+            if k == "precision" and given == "auto":
+                continue            # resolved from the hardware on each run; the card records what it became
+            if given is None and inherited and k in inherited:
+                given = inherited[k]    # left to the checkpoint (optimize-aqp's split settings)
+            if k in recorded and not _same(recorded[k], given):
+                problems.append(f"{what}: the card says {k} = {recorded[k]!r}, its command gives {given!r}")
 
     def compare_dataset(what: str, ds: dict) -> None:
         cmd = by_data.get(ds.get("folder"))
@@ -397,7 +416,7 @@ def card_mismatches(card: dict[str, Any], repo: Path, parser: argparse.ArgumentP
         cmd = command_for(aqp["run"], "optimize-aqp", "aqp")
         if cmd is not None:
             compare("aqp", aqp.get("config") or {}, cmd.config,
-                    [k for k in (aqp.get("config") or {}) if hasattr(cmd.config, k)])
+                    [k for k in (aqp.get("config") or {}) if hasattr(cmd.config, k)], train.get("config"))
     for entry in card.get("eval", []):
         cmd = command_for(entry["run"], "eval", f"eval {entry['run']}")
         if cmd is not None:
@@ -448,8 +467,10 @@ def headline(card: dict[str, Any]) -> str:
         parts.append(f"{_pct(check['o_acc'])} % on the {check['images']}-image check set")
     sel = (card.get("training") or {}).get("selection") or {}
     if sel.get("o_acc") is not None:
+        what = {SELECTION_LABEL: "the figure that picked best.pt",
+                LAST_EPOCH_LABEL: "at the final epoch"}.get(sel.get("label"), f"epoch {sel.get('epoch')}")
         parts.append(f"selection O-ACC {_pct(sel['o_acc'])} % ({sel.get('images')} held-out training-scene images, "
-                     "the figure that picked best.pt)")
+                     f"{what})")
     return "; ".join(parts)
 
 

@@ -13,6 +13,7 @@ Re-running with the same ``out`` resumes: finished stages are skipped.
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -58,7 +59,9 @@ class QuickstartConfig:
                 "tables (docs/sim-trials.md, 'What to deploy')"})
     save_frames: int = field(default=2, metadata={"help": "trial pictures per protocol"})
     seed: int = field(default=1000, metadata={"help": "seed of the fresh test set and trials"})
-    workers: int = field(default=1, metadata={"help": "worker processes for rendering and trials"})
+    # trial workers run one torch thread each, so one worker would leave a core of a 2-core machine idle
+    workers: int = field(default_factory=lambda: min(2, os.cpu_count() or 1), metadata={
+        "help": "worker processes for rendering and trials (default: 2, or 1 on a 1-core machine)"})
     device: str = device_field()
     precision: str = precision_field()
     # --from-scratch budgets (CPU minutes, not the paper's settings)
@@ -284,7 +287,7 @@ def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, te
                   f"`--clearance-mm {RECOMMENDED_CLEARANCE_MM:g}`, run on the same trials. " if cfg.recommended
                   else "") + "The paper's real-robot figures: ND-ACC 13 / 15 / 88 % "
               "and CH-Rate 62 / 58 / 16 % for original / original-SZ / QFAAP. These runs are a few trials in "
-              "simulation, so a difference of one or two trials is noise. For the shipped GG-CNN (a small "
-              "CPU-trained model), docs/sim-trials.md (\"Results with the shipped model\") has the 10 x 10 tables, "
-              "with and without the margin, and what limits QFAAP with it.", ""]
+              "simulation, so a difference of one or two trials is noise. For the shipped models (GR-ConvNet, the "
+              "default, and GG-CNN), docs/sim-trials.md (\"Results with the shipped models\") has the 10 x 10 "
+              "tables, with and without the margin, and what limits QFAAP with each.", ""]
     return "\n".join(lines)

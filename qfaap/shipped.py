@@ -21,8 +21,10 @@ from typing import Any, Callable
 from .errors import ConfigError
 
 ASSETS = Path(__file__).resolve().parent / "assets"
-#: the model ``qfaap quickstart`` (and every command's "shipped" default) uses when none is named
-DEFAULT_MODEL = "ggcnn"
+#: the model ``qfaap quickstart`` (and every command's "shipped" default) uses when none is named: GR-ConvNet,
+#: whose 10 x 10 ND-ACC and CH-Rate tables are better for QFAAP than GG-CNN's (docs/sim-trials.md); GG-CNN
+#: stays shipped as the fast alternative (``--model ggcnn``)
+DEFAULT_MODEL = "grconvnet"
 CHECKPOINT_FILE = "model.pt"
 PATCH_FILE = "aqp.png"
 CARD_FILE = "card.json"

@@ -4,7 +4,8 @@
 # of training objects, its AQP with the paper's loss, a test set of novel objects with the dataset tables, the
 # 10 x 10 ND-ACC and CH-Rate protocols at safety margins 0 (the paper's Eq. 14) and 8 px, then
 # scripts/ship_model.py, which writes the card from these run folders. Every step resumes when re-run; a finished
-# step is a no-op. About 4.5 h of training (configs/train/grconvnet_sim.yaml) on 2 idle CPU cores (7-8 s a step).
+# step is a no-op. About 5 h of training (configs/train/grconvnet_sim.yaml) on 2 idle CPU cores (8.5-9 s a step
+# measured on this project's machine), 30 min for the AQP, 20 min for ND-ACC and 1 h for CH-Rate (2 workers).
 #   bash scripts/train_grconvnet.sh                  # writes under data/sim and runs/grconvnet, then ships
 #   DATA=/data RUNS=/runs/grc WORKERS=4 DEVICE=cuda bash scripts/train_grconvnet.sh
 set -euo pipefail
@@ -12,15 +13,18 @@ DATA=${DATA:-data/sim}
 RUNS=${RUNS:-runs/grconvnet}
 WORKERS=${WORKERS:-2}
 DEVICE=${DEVICE:-auto}
-CHECKPOINT=${CHECKPOINT:-$RUNS/train/best.pt}
+# The final epoch, not best.pt: the trainer's 80 held-out images are too noisy to select by (best.pt was epoch 13).
+# On 160 further scenes of training objects (make-dataset --kind clutter --n 160 --seed 3000 --size 224
+# --objects train, scored with scripts/oacc_misses.py) epoch 20 scored 72 %, best.pt 66 %; per epoch:
+# docs/results/grconvnet/training.md. The novel-object test set below chose nothing.
+CHECKPOINT=${CHECKPOINT:-$RUNS/train/last.pt}
 PATCH=${PATCH:-$RUNS/aqp/aqp_best.png}
 MEASURE_ONLY=${MEASURE_ONLY:-0}
 
 if [ "$MEASURE_ONLY" != 1 ]; then
   # 800 ten-object clutter scenes of training objects (OCID layout) at 224 px; the novel objects stay for testing.
   qfaap make-dataset --kind clutter --n 800 --out "$DATA/clutter800" --seed 1 --size 224 --workers "$WORKERS"
-  # 20 epochs x 100 batches of 8, Adam lr 1e-3, 1e-4 from epoch 12 (configs/train/grconvnet_sim.yaml); best.pt by held-out O-ACC
-  # (the selection figure).
+  # 20 epochs x 100 batches of 8, Adam lr 1e-3, 1e-4 from epoch 12 (configs/train/grconvnet_sim.yaml).
   TRAIN_RESUME=$([ -f "$RUNS/train/last.pt" ] && echo --resume || true)
   qfaap train-model $TRAIN_RESUME --config configs/train/grconvnet_sim.yaml --root "$DATA/clutter800" \
     --device "$DEVICE" --out "$RUNS/train"
@@ -56,4 +60,5 @@ qfaap sim-trials --protocol ch-rate --checkpoint "$CHECKPOINT" --patch "$PATCH" 
 # The card: every figure read from the run folders above; the check set is rendered and scored on the way.
 python scripts/ship_model.py --name grconvnet --commands scripts/train_grconvnet.sh --runs "$RUNS" \
   --checkpoint "$CHECKPOINT" --patch "$PATCH" --eval "$RUNS/eval_square" "$RUNS/eval_hand" \
-  --trials "$RUNS/nd_acc/margin0" "$RUNS/nd_acc/margin8" "$RUNS/ch_rate/margin0" "$RUNS/ch_rate/margin8"
+  --trials "$RUNS/nd_acc/margin0" "$RUNS/nd_acc/margin8" "$RUNS/ch_rate/margin0" "$RUNS/ch_rate/margin8" \
+  --note "The weights are last.pt, epoch 20 of 20 (lr 1e-3 for 11 epochs, then 1e-4; the run was resumed at step 1,150 with the rate drop), chosen on 160 further scenes of training objects (72 % against best.pt's 66 %; docs/results/grconvnet/training.md). Trained on a 2-core CPU, 8.5-9 s per step. Beside it, margin 8: GG-CNN (qfaap/assets/ggcnn) QFAAP ND-ACC 11 % and CH-Rate 67 %; the paper's real robot 88 % and 16 %."

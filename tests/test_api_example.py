@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from qfaap.shipped import shipped_model
+
 REPO = Path(__file__).resolve().parents[1]
 MARKER = "<!-- api-example -->"
 
@@ -22,6 +24,9 @@ def test_docs_api_shows_the_readme_example():
     assert f"```python\n{code}\n```" in (REPO / "docs" / "api.md").read_text()
 
 
+SIZE = shipped_model().card["model"]["input_size"]   # the example runs on the shipped default
+
+
 @pytest.mark.slow
 def test_readme_example_runs(tmp_path, monkeypatch, capsys):
     pytest.importorskip("pybullet")
@@ -32,7 +37,7 @@ def test_readme_example_runs(tmp_path, monkeypatch, capsys):
 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["toy"]    # save=False and no write(): no run folder
     aqp, table, outs, mask = ns["aqp"], ns["table"], ns["outs"], ns["mask"]
-    assert aqp.run_dir is None and len(aqp.epochs) == 2 and ns["patch"].shape == (3, 216, 216)
+    assert aqp.run_dir is None and len(aqp.epochs) == 2 and ns["patch"].shape == (3, SIZE, SIZE)
     assert [r["method"] for r in table.rows][-2:] == ["AQP&PQGD (N=1)", "AQP&PQGD (N=3)"]
     assert 0.0 <= ns["q_acc"] <= 1.0 and all(r["images"] == 4 for r in table.rows)
     assert set(outs) == {"original", "qfaap"} and mask.any()

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from qfaap.cards import card_markdown, card_mismatches, eval_o_acc, fill_argv
+from qfaap.cards import (LAST_EPOCH_LABEL, SELECTION_LABEL, STORED_LABEL, card_markdown, card_mismatches,
+                         eval_o_acc, fill_argv, headline, selection_label)
 from qfaap.cli import build_parser, main
 from qfaap.errors import ConfigError
 from qfaap.quickstart import QuickstartConfig, resolve_assets
@@ -105,6 +106,24 @@ def test_card_mismatches_catches_what_the_commands_do_not_make():
     assert "ship_model.py" in problems(lambda c: c.update(name="other"))
     assert problems(lambda c: None) == ""
 
+    # precision "auto" resolves per machine: any recorded precision matches it, an explicit one must agree
+    assert problems(lambda c: c["training"]["config"].update(precision="fp32")) == ""
+
+    def explicit_bf16(c):
+        c["commands"] = c["commands"].replace("--config configs/train/default_sim.yaml",
+                                              "--config configs/train/default_sim.yaml --precision bf16")
+        c["training"]["config"].update(precision="fp32")
+    assert "precision = 'fp32', its command gives 'bf16'" in problems(explicit_bf16)
+    # optimize-aqp without split flags takes the checkpoint's: the card's AQP split must be the training one
+    split = card["training"]["config"]["split_mode"]
+    aqp = {"run": "aqp", "config": {"split_mode": split, "split_seed": card["training"]["config"]["split_seed"],
+                                    "epochs": 10, "batches_per_epoch": 30}}
+    assert problems(lambda c: c.update(aqp=copy.deepcopy(aqp))) == ""
+    other = "object" if split == "image" else "image"
+    assert f"split_mode = {other!r}, its command gives {split!r}" in problems(
+        lambda c: c.update(aqp={"run": "aqp", "config": dict(aqp["config"], split_mode=other)}))
+    assert "epochs = 11" in problems(lambda c: c.update(aqp={"run": "aqp", "config": dict(aqp["config"], epochs=11)}))
+
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_the_card_leads_with_a_test_set_of_novel_objects(name):
@@ -114,12 +133,25 @@ def test_the_card_leads_with_a_test_set_of_novel_objects(name):
     entry = next(e for e in card["eval"] if e["run"] == test["run"])
     original = next(r for r in entry["rows"] if r["method"] == "original")
     assert test["o_acc"] == pytest.approx(float(original["o_acc"])) and test["images"] == int(original["images"])
-    assert "picked best.pt" in card["training"]["selection"]["label"]
+    assert card["training"]["selection"]["label"] in (SELECTION_LABEL, LAST_EPOCH_LABEL)
     readme = shipped_model(name).readme.read_text()
     assert readme == card_markdown(card)           # generated from the card, not edited by hand
     bullets = [line for line in readme.splitlines() if line.startswith("- ")]
     assert bullets[0].startswith(f"- **Test set: {100 * test['o_acc']:.1f} %**")
     assert any(b.startswith("- Selection figure:") for b in bullets[1:])
+
+
+def test_the_selection_figure_says_whether_it_chose_the_weights():
+    assert selection_label("runs/x/train/best.pt") == SELECTION_LABEL
+    assert selection_label(Path("runs/x/train/last.pt")) == LAST_EPOCH_LABEL
+    assert selection_label("qfaap/assets/ggcnn/model.pt") == STORED_LABEL
+    card = copy.deepcopy(shipped_model("ggcnn").card)
+    card["training"]["selection"].update(label=SELECTION_LABEL)
+    assert "the figure that picked best.pt" in headline(card)
+    card["training"]["selection"].update(label=LAST_EPOCH_LABEL)
+    assert "at the final epoch" in headline(card) and "picked best.pt" not in headline(card)
+    card["training"]["selection"].update(label=STORED_LABEL, epoch=7)
+    assert "images, epoch 7)" in headline(card) and "picked" not in headline(card)
 
 
 @pytest.mark.slow

@@ -16,6 +16,8 @@ from qfaap.shipped import resolve_model_files, shipped_model
 from helpers import write_tiny_assets
 
 SHIPPED = shipped_model()
+NAME, SIZE = SHIPPED.name, SHIPPED.card["model"]["input_size"]
+ARCH = SHIPPED.card["model"]["model_name"]
 
 
 def _sha(path) -> str:
@@ -26,7 +28,7 @@ def test_resolve_model_files_pairs_a_patch_only_with_its_own_model(tmp_path):
     said: list[str] = []
     ckpt, patch = resolve_model_files("", None, needs_patch=True, log=said.append)
     assert (ckpt, patch) == (str(SHIPPED.checkpoint), str(SHIPPED.patch))
-    assert len(said) == 2 and "shipped model 'ggcnn'" in said[0] and "shipped AQP of 'ggcnn'" in said[1]
+    assert len(said) == 2 and f"shipped model '{NAME}'" in said[0] and f"shipped AQP of '{NAME}'" in said[1]
     # a command that pastes no AQP takes no patch
     assert resolve_model_files(None, None, needs_patch=False) == (str(SHIPPED.checkpoint), None)
     # a byte-identical copy of the shipped checkpoint is that model: its AQP fits it
@@ -55,9 +57,9 @@ def test_eval_and_optimize_aqp_default_to_the_shipped_model(toy_root, tmp_path, 
     assert main(["eval", "--dataset", "cornell", "--root", str(toy_root), "--split", "all", "--limit", "2",
                  "--batch-size", "2", "--overlays", "0", "--no-progress", "--device", "cpu", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert f"checkpoint: the shipped model 'ggcnn' ({SHIPPED.checkpoint})" in printed
-    assert f"patch: the shipped AQP of 'ggcnn' ({SHIPPED.patch})" in printed
-    assert f"patch {SHIPPED.patch.name} (216, 216)" in printed     # the table's protocol line
+    assert f"checkpoint: the shipped model '{NAME}' ({SHIPPED.checkpoint})" in printed
+    assert f"patch: the shipped AQP of '{NAME}' ({SHIPPED.patch})" in printed
+    assert f"patch {SHIPPED.patch.name} ({SIZE}, {SIZE})" in printed     # the table's protocol line
     recorded = yaml.safe_load((out / "config.yaml").read_text())
     assert (recorded["checkpoint"], recorded["patch"]) == (str(SHIPPED.checkpoint), str(SHIPPED.patch))
 
@@ -66,8 +68,8 @@ def test_eval_and_optimize_aqp_default_to_the_shipped_model(toy_root, tmp_path, 
                  "--batch-size", "2", "--batches-per-epoch", "1", "--val-limit", "2", "--device", "cpu",
                  "--out", str(run)]) == 0
     printed = capsys.readouterr().out
-    assert "checkpoint: the shipped model 'ggcnn'" in printed and "patch:" not in printed
-    assert "against ggcnn (rgb, 216px)" in printed
+    assert f"checkpoint: the shipped model '{NAME}'" in printed and "patch:" not in printed
+    assert f"against {ARCH} (rgb, {SIZE}px)" in printed
     assert yaml.safe_load((run / "config.yaml").read_text())["checkpoint"] == str(SHIPPED.checkpoint)
 
 
@@ -82,7 +84,7 @@ def test_run_frames_defaults_to_the_shipped_model_and_aqp(tmp_path, capsys):
     assert main(["run-frames", "--input", str(frames), "--out", str(out), "--pqgd-iters", "1",
                  "--device", "cpu"]) == 0
     printed = capsys.readouterr().out
-    assert "checkpoint: the shipped model 'ggcnn'" in printed and "patch: the shipped AQP of 'ggcnn'" in printed
+    assert f"checkpoint: the shipped model '{NAME}'" in printed and f"patch: the shipped AQP of '{NAME}'" in printed
     assert "1 frame(s)" in printed
     recorded = yaml.safe_load((out / "config.yaml").read_text())
     assert (recorded["checkpoint"], recorded["patch"]) == (str(SHIPPED.checkpoint), str(SHIPPED.patch))
@@ -96,7 +98,7 @@ def test_sim_trials_runs_as_typed_on_the_shipped_model(tmp_path, capsys):
     out = tmp_path / "nd"
     assert main(["sim-trials", "--protocol", "nd-acc", "--pairs", "1", "--trials", "1", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "checkpoint: the shipped model 'ggcnn'" in printed and "patch: the shipped AQP of 'ggcnn'" in printed
+    assert f"checkpoint: the shipped model '{NAME}'" in printed and f"patch: the shipped AQP of '{NAME}'" in printed
     meta = json.loads((out / "run.json").read_text())
     assert meta["checkpoint_sha256"] == _sha(SHIPPED.checkpoint) and meta["patch_sha256"] == _sha(SHIPPED.patch)
     records = [json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()]

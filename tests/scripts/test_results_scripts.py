@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from qfaap.shipped import DEFAULT_MODEL
+
 pytest.importorskip("pybullet")
 pytestmark = pytest.mark.slow
 
@@ -29,7 +31,7 @@ def _run(script: str, tmp_path: Path, **env) -> Path:
 def test_nd_acc_script_reports_both_margins(tmp_path):
     runs = _run("nd_acc.sh", tmp_path, METHODS="original original-sz qfaap")
     md = (runs / "docs" / "nd_acc.md").read_text()   # SMALL=1 never writes into docs/results
-    assert md.startswith("# ND-ACC, ggcnn, safety margin 0 and 8 px")   # MODEL defaults to the shipped default
+    assert md.startswith(f"# ND-ACC, {DEFAULT_MODEL}, safety margin 0 and 8 px")   # MODEL defaults to the shipped one
     assert "Made by `scripts/results/nd_acc.sh`" in md
     assert "| margin 0 px | nd-acc |" in md and "| margin 8 px | nd-acc |" in md
     assert "McNemar p (exact, two-sided)" in md and "| margin 8 px: Original-SZ | margin 8 px: QFAAP | 1 |" in md
@@ -64,7 +66,7 @@ def test_safeguards_script_tests_every_column_against_original_sz(tmp_path):
     runs = _run("safeguards.sh", tmp_path, METHODS="original-sz adjacent-sz", MIN_HEIGHT="5")
     for proto, title in (("nd_acc", "nd-acc"), ("ch_rate", "ch-rate")):
         md = (runs / "docs" / f"safeguards_{proto}.md").read_text()
-        assert md.startswith(f"# Safeguards, {title}, ggcnn, safety margin 8 px")
+        assert md.startswith(f"# Safeguards, {title}, {DEFAULT_MODEL}, safety margin 8 px")
         rep = json.loads((runs / f"safeguards_{proto}" / "report" / "report.json").read_text())
         policies = [r["settings"]["policy"] for r in rep["runs"]]   # run.json records non-default settings
         assert [(p.get("clearance_mm", 0), p.get("min_object_height_mm", 0)) for p in policies] == [
