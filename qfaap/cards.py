@@ -536,7 +536,9 @@ def card_markdown(card: dict[str, Any]) -> str:
               "the script's `$RUNS`.", "",
               f"- training: {cfg.get('model')} on `{train.get('dataset_folder')}` ({cfg.get('dataset')} layout), "
               f"{cfg.get('epochs')} epochs x {cfg.get('batches_per_epoch') or 'all'} batches of {cfg.get('batch_size')}, "
-              f"lr {cfg.get('lr')}; "
+              f"lr {cfg.get('lr')}"
+              + (f" (x{cfg.get('lr_gamma', 0.1)} from epoch {', '.join(str(m + 1) for m in cfg['lr_milestones'])})"
+                 if cfg.get("lr_milestones") else "") + "; "
               + (f"run `{train['run']}`" if train.get("run") else "its run folder is not kept (the config and the "
                  "selection figure are read from the checkpoint)"),
               ]

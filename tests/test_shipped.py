@@ -152,6 +152,11 @@ def test_the_selection_figure_says_whether_it_chose_the_weights():
     assert "at the final epoch" in headline(card) and "picked best.pt" not in headline(card)
     card["training"]["selection"].update(label=STORED_LABEL, epoch=7)
     assert "images, epoch 7)" in headline(card) and "picked" not in headline(card)
+    # a stepped rate is part of how the weights were made
+    card["training"]["config"].update(lr=0.001, lr_milestones=[11], lr_gamma=0.1)
+    assert "lr 0.001 (x0.1 from epoch 12); " in card_markdown(card)
+    card["training"]["config"].update(lr_milestones=[])
+    assert "lr 0.001; " in card_markdown(card)
 
 
 @pytest.mark.slow
