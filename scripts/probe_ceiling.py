@@ -29,7 +29,8 @@ paired tests between conditions. Several minutes per 10 trials on one CPU
 thread (the white-box conditions run ``--steps`` forward+backward passes
 each). Each trial is appended to ``trials.jsonl`` as it finishes, so a killed
 probe run again with the same arguments and ``--out`` continues where it
-stopped (a ``run.json`` with other settings is refused). ``--shard I/N`` runs
+stopped (a ``run.json`` with other settings is refused); run with more
+``--conditions``, it adds only the missing ones to the finished trials. ``--shard I/N`` runs
 every N-th trial, so N processes share one ``--out`` (each appends whole
 lines to the same log); run once more without ``--shard`` for the table of
 all trials:
@@ -112,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         if done is not None and set(args.conditions) <= set(done["methods"]):
             records.append(done)
             continue
+        # a run with more --conditions adds only the missing ones to a finished trial (same scene, same hand)
+        todo = [c for c in args.conditions if done is None or c not in done["methods"]]
         started = time.perf_counter()
         with Scene(ctx.size, with_robot=False) as sc:
             obs = ctx.observe(sc, task)
@@ -131,8 +134,8 @@ def main(argv: list[str] | None = None) -> int:
         # laid out as a sim-trials record (conditions as methods), so `qfaap trials-report` reads the run
         rec = {"key": task.key, "protocol": task.protocol, "unit": task.unit, "trial": task.trial, "seed": task.seed,
                "status": "ok", "objects": obs.objects, "approached": obs.bodies[obs.approached],
-               "contact_distance": obs.hand.contact_distance, "methods": {}}
-        for cond in args.conditions:
+               "contact_distance": obs.hand.contact_distance, "methods": dict(done["methods"]) if done else {}}
+        for cond in todo:
             if cond in ("original-sz", "qfaap"):
                 o = policy.run(f.rgb, f.depth, obs.mask, methods=[cond])[cond]
             else:
@@ -143,10 +146,10 @@ def main(argv: list[str] | None = None) -> int:
             lab = TrialContext.label_grasp(o, seg, obs.hand.body, obs.approached, obs.bodies, [], "nd-acc")["label"]
             rec["methods"][cond] = {"label": lab, "q_approached": region_max(o.quality_raw, app),
                                        "q_other": region_max(o.quality_raw, other) if other.any() else math.nan}
-        rec["seconds"] = round(time.perf_counter() - started, 2)
+        rec["seconds"] = round(time.perf_counter() - started + (done["seconds"] if done else 0.0), 2)
         store.append(rec)
         records.append(rec)
-        print(task.key, "  ".join(f"{c}:{r['label']}" for c, r in rec["methods"].items()), flush=True)
+        print(task.key, "  ".join(f"{c}:{rec['methods'][c]['label']}" for c in args.conditions), flush=True)
     table = summarise(records, args)
     if shard is None:   # a shard's table covers its own trials only; the run without --shard writes the table
         atomic_write_text(out / "table.md", table)
@@ -162,14 +165,18 @@ def open_log(out: Path, args) -> TrialStore:
     """
     settings = {k: getattr(args, k) for k in RESULT_ARGS}
     meta = out / "run.json"
+    methods = list(args.conditions)
     if meta.exists():
-        old = json.loads(meta.read_text()).get("probe", {})
+        previous = json.loads(meta.read_text())
+        old = previous.get("probe", {})
+        # conditions added by a later run join those already in the log, so trials-report lists them all
+        methods = [c for c in CONDITIONS if c in set(previous.get("methods", [])) | set(methods)]
         changed = [k for k in RESULT_ARGS if old.get(k) != settings[k]]
         if changed:
             raise SystemExit(f"error: {out} holds a probe run with other settings ({', '.join(changed)}); "
                              "use another --out")
     atomic_write_text(meta, json.dumps({
-        "protocol": "nd-acc", "seed": args.seed, "methods": list(args.conditions),
+        "protocol": "nd-acc", "seed": args.seed, "methods": methods,
         "policy": {"pqgd_iters": args.pqgd_iters, "safety_margin_px": args.margin}, "probe": settings},
         indent=1) + "\n")
     return TrialStore(out / "trials.jsonl")

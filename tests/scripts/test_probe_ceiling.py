@@ -55,6 +55,31 @@ def test_probe_ceiling_resumes_from_its_log_and_refuses_other_settings(tmp_path)
         probe.main(args(2, steps=3))
 
 
+def test_a_run_with_more_conditions_adds_only_the_missing_ones_to_finished_trials(tmp_path):
+    ckpt, png = write_tiny_assets(tmp_path, input_size=228, patch_side=32)
+    out = tmp_path / "ceiling"
+
+    def args(*conditions: str) -> list[str]:
+        return ["--checkpoint", str(ckpt), "--patch", str(png), "--pairs", "1", "--trials", "1", "--steps", "1",
+                "--pqgd-iters", "1", "--conditions", *conditions, "--out", str(out)]
+
+    probe = load_script("probe_ceiling")
+    assert probe.main(args("original-sz")) == 0
+    first = json.loads((out / "trials.jsonl").read_text())
+    assert probe.main(args("original-sz", "repel")) == 0
+    lines = (out / "trials.jsonl").read_text().splitlines()
+    assert len(lines) == 2   # the fuller record supersedes the first one (the store keeps a key's last line)
+    merged = json.loads(lines[1])
+    assert merged["key"] == first["key"] and set(merged["methods"]) == {"original-sz", "repel"}
+    # the finished condition is carried over, not run again
+    assert merged["methods"]["original-sz"] == first["methods"]["original-sz"]
+    assert merged["seconds"] >= first["seconds"]
+    # a later run with fewer conditions reuses the record and keeps every condition the log holds in run.json
+    assert probe.main(args("repel")) == 0
+    assert len((out / "trials.jsonl").read_text().splitlines()) == 2
+    assert json.loads((out / "run.json").read_text())["methods"] == ["original-sz", "repel"]
+
+
 def test_summary_skips_the_nulls_a_resumed_log_holds():
     # a frame with no other object in view stores q_other = NaN, which trials.jsonl keeps as null
     probe = load_script("probe_ceiling")
