@@ -65,7 +65,10 @@ def test_a_run_with_more_conditions_adds_only_the_missing_ones_to_finished_trial
 
     probe = load_script("probe_ceiling")
     assert probe.main(args("original-sz")) == 0
+    # mark the finished condition: a rerun of it would write the real label back
     first = json.loads((out / "trials.jsonl").read_text())
+    first["methods"]["original-sz"]["label"] = "marker"
+    (out / "trials.jsonl").write_text(json.dumps(first) + "\n")
     assert probe.main(args("original-sz", "repel")) == 0
     lines = (out / "trials.jsonl").read_text().splitlines()
     assert len(lines) == 2   # the fuller record supersedes the first one (the store keeps a key's last line)
@@ -73,6 +76,7 @@ def test_a_run_with_more_conditions_adds_only_the_missing_ones_to_finished_trial
     assert merged["key"] == first["key"] and set(merged["methods"]) == {"original-sz", "repel"}
     # the finished condition is carried over, not run again
     assert merged["methods"]["original-sz"] == first["methods"]["original-sz"]
+    assert merged["methods"]["repel"]["label"] in ("other", "approached", "table", "hand", "none")
     assert merged["seconds"] >= first["seconds"]
     # a later run with fewer conditions reuses the record and keeps every condition the log holds in run.json
     assert probe.main(args("repel")) == 0
