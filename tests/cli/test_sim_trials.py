@@ -1,4 +1,4 @@
-"""``qfaap sim-trials``: one-line errors, and a killed run completed by --resume."""
+"""``qfaap sim-trials``: one-line errors, a killed run completed by --resume, SIGTERM stopping its workers."""
 
 from __future__ import annotations
 
@@ -93,6 +93,60 @@ def test_killed_run_resumes_without_repeating_or_losing(assets, tmp_path, capsys
     assert sorted(keys) == [f"nd-acc/0/{t}" for t in range(4)]   # each trial exactly once
     table = (out / "table.csv").read_text().splitlines()
     assert table[1].startswith("Original ND-ACC,") and table[1].split(",")[1].endswith("/4")
+
+
+def _trial_workers(pid: int) -> set[int]:
+    """The spawn workers among ``pid``'s children (not multiprocessing's resource tracker)."""
+    kids: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids.update(int(x) for x in (task / "children").read_text().split())
+    return {k for k in kids if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads child processes from Linux /proc")
+def test_sigterm_stops_the_workers_and_keeps_finished_trials(assets, tmp_path):
+    model, patch = assets
+    out = tmp_path / "run"
+    argv = ["sim-trials", "--protocol", "nd-acc", "--checkpoint", str(model), "--patch", str(patch),
+            "--methods", "original", "--pairs", "1", "--trials", "8", "--pqgd-iters", "1",
+            "--min-quality=-1e9", "--workers", "2", "--threads", "1", "--out", str(out)]
+    log = out / "trials.jsonl"
+    proc = subprocess.Popen([sys.executable, "-m", "qfaap", *argv], env=dict(os.environ, OMP_NUM_THREADS="1"),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    workers: set[int] = set()
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.exists() and log.read_text().count("\n") >= 1:
+                workers = _trial_workers(proc.pid)
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, "the run ended by itself before it could be stopped"
+        assert len(workers) == 2, workers
+        proc.send_signal(signal.SIGTERM)          # the CLI alone, as a job scheduler or `kill` would
+        _, err = proc.communicate(timeout=60)
+        # checked the moment the CLI is gone: it must have stopped its workers itself. Without that, they
+        # went on with their trial (minutes on a real model) and only died when writing to the closed pipe.
+        left = [w for w in workers if _alive(w)]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"workers {left} outlived the CLI"
+    assert proc.returncode == 143 and "terminated" in err.decode()
+    lines = log.read_text().splitlines()
+    assert 1 <= len(lines) < 8 and all(json.loads(x)["status"] for x in lines)   # whole records only
 
 
 @pytest.mark.parametrize("name", ["nd-acc", "ch-rate"])
