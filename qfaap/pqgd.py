@@ -19,6 +19,7 @@ as they were.
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import torch
 from torch import Tensor, nn
@@ -74,6 +75,7 @@ def pqgd(
     eps: float = 8 / 255,
     quality_norm: str = "minmax",
     precision: str = "fp32",
+    on_iter: Callable[[int, Tensor], None] | None = None,
 ) -> Tensor:
     """Raise the quality inside ``mask`` with ``iters`` projected sign-gradient steps.
 
@@ -93,6 +95,11 @@ def pqgd(
     sets the autocast of the network passes only; the loss, its normalisation
     and the step are fp32, and the sign step makes the result insensitive to
     the network's rounding.
+
+    ``on_iter(k, x_k)``, when given, is called after each iteration k = 1 … ``iters`` with
+    that iterate (later iterations never modify it). Iteration k does not depend on how many
+    follow, so one run with ``iters=9`` and ``on_iter`` yields the results of N = 1 … 9 at the
+    cost of nine iterations (:func:`qfaap.scoring.score_methods` scores several N this way).
     """
     _validate(model, rgb, depth, iters, step, eps, quality_norm)
     try:
@@ -108,8 +115,8 @@ def pqgd(
     depth = depth.detach() if depth is not None else None
     x = x0.clone()
     with frozen(model, eval_mode=True), torch.enable_grad():
-        for _ in range(iters):
-            x.requires_grad_(True)
+        for k in range(1, iters + 1):
+            x = x.detach().requires_grad_(True)   # a view: the iterate handed to on_iter keeps no grad flag
             q = normalize_quality(quality_of(network(model, x, depth, precision=precision)), quality_norm)
             # Per-image means summed, so each sample's step is its own (batched == per sample).
             loss = -masked_mean(q, m).sum()
@@ -119,4 +126,6 @@ def pqgd(
                 cand = x - step * torch.nan_to_num(grad.sign(), nan=0.0)
                 cand = torch.minimum(torch.maximum(cand, x0 - eps), x0 + eps).clamp_(0.0, 1.0)
                 x = torch.where(m, cand, x0)
+            if on_iter is not None:
+                on_iter(k, x)
     return x.detach()

@@ -173,25 +173,70 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def run_method(model, method: Method, rgb: Tensor, depth: Tensor, rows, rects, *, pqgd_kw: dict,
-               clean_mask: Tensor | None = None, precision: str = "fp32"):
-    """Paste (when the method has a patch), PQGD ``method.iters`` times, predict: ``(maps, x, mask)``.
+def run_methods(model, methods: Sequence[Method], rgb: Tensor, depth: Tensor, rows, rects, *, pqgd_kw: dict,
+                clean_mask: Tensor | None = None, precision: str = "fp32",
+                device: torch.device | None = None) -> dict[str, tuple[Any, Tensor, Tensor | None, float]]:
+    """Every method on one batch: ``{name: (maps, x, mask, seconds)}``.
 
-    The network passes run at ``precision`` (resolved, :mod:`qfaap.precision`); the maps come back fp32.
+    Methods that paste the same patch (the same tensor) share one paste and one
+    PQGD run to their largest N: N = k's input is that run's k-th iterate, the
+    same tensor a run of k iterations returns, so N = 1, 3, 5 cost five
+    iterations instead of nine. ``seconds`` is what the method alone costs: the
+    paste, the iterations up to its N, and its own prediction. The network
+    passes run at ``precision`` (resolved, :mod:`qfaap.precision`); the maps come back fp32.
     """
     from .masks import place_patch
     from .pqgd import pqgd
     from .precision import network
 
-    if method.patch is None:
-        x, mask = rgb, clean_mask
-    else:
-        x, mask = place_patch(rgb, method.patch, rows, rects)
-        if method.iters:
-            x = pqgd(model, x, mask, depth, iters=method.iters, precision=precision, **pqgd_kw)
-    with torch.inference_mode():
-        maps = network(model, x, depth, precision=precision)
-    return maps, x, mask
+    device = device or rgb.device
+
+    def predict(x: Tensor) -> tuple[Any, float]:
+        _sync(device)
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            maps = network(model, x, depth, precision=precision)
+        _sync(device)
+        return maps, time.perf_counter() - t0
+
+    groups: dict[int, list[Method]] = {}
+    for m in methods:
+        groups.setdefault(id(m.patch), []).append(m)
+    out: dict[str, tuple[Any, Tensor, Tensor | None, float]] = {}
+    for group in groups.values():
+        patch = group[0].patch
+        if patch is None:
+            for m in group:
+                maps, dt = predict(rgb)
+                out[m.name] = (maps, rgb, clean_mask, dt)
+            continue
+        _sync(device)
+        t0 = time.perf_counter()
+        x1, mask = place_patch(rgb, patch, rows, rects)
+        _sync(device)
+        t_start = time.perf_counter()
+        paste_s = t_start - t0
+        wanted = {m.iters for m in group}
+        iterates: dict[int, tuple[Tensor, float]] = {0: (x1, 0.0)}
+
+        def keep(k: int, x: Tensor) -> None:
+            if k in wanted:
+                _sync(device)
+                iterates[k] = (x, time.perf_counter() - t_start)
+
+        top = max(wanted)
+        if top:
+            last = pqgd(model, x1, mask, depth, iters=top, precision=precision, on_iter=keep, **pqgd_kw)
+            _sync(device)
+            # an empty mask runs no iteration: every N is the patched frame itself
+            done = time.perf_counter() - t_start
+            for k in wanted - iterates.keys():
+                iterates[k] = (last, done)
+        for m in group:
+            x, pqgd_s = iterates[m.iters]
+            maps, dt = predict(x)
+            out[m.name] = (maps, x, mask, paste_s + pqgd_s + dt)
+    return out
 
 
 def score_methods(model, loader, table, methods: Sequence[Method], *, device: torch.device,
@@ -201,9 +246,10 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
     """Score each method over the loader with the fixed placement ``table`` (rows by item index).
 
     Q-ACC is the mean over images of the per-image fraction of mask pixels
-    above ``threshold`` (normalised and raw quality). With ``timed`` the first
-    batch runs once untimed (warm-up) and each method's time per image covers
-    paste + PQGD + prediction. ``o_acc_for`` names the methods whose top grasp
+    above ``threshold`` (normalised and raw quality). Methods with the same
+    patch share one PQGD run (:func:`run_methods`). With ``timed`` an untimed
+    warm-up (one PQGD iteration and one prediction) runs on the first batch and
+    each method's time per image covers its paste + PQGD + prediction. ``o_acc_for`` names the methods whose top grasp
     is scored against the rectangles (O-ACC). With ``ring_px`` each method also
     gets ``ring_max_q``: the mean over images of the highest raw quality in the
     ``ring_px`` band around the mask (what a touching object keeps; SPEC §13).
@@ -232,20 +278,19 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
         ref_patch = next((m.patch for m in methods if m.patch is not None), None)
         clean_mask = place_patch(rgb, ref_patch, rows, rects)[1] if ref_patch is not None else None
         if timed and first:
-            for m in methods:
-                run_method(model, m, rgb, depth, rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask,
-                           precision=precision)
+            # Warm-up: the first call of each kernel shape is slow (allocator, oneDNN primitives). One
+            # PQGD iteration and one prediction on this batch meet every shape the methods use.
+            warm = next((m for m in methods if m.patch is not None), methods[0])
+            run_methods(model, [Method(warm.name, warm.patch, min(1, max(m.iters for m in methods)))], rgb, depth,
+                        rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask, precision=precision, device=device)
         first = False
         b = rgb.shape[0]
         keep = max(0, min(keep_examples - len(examples), b))
         kept: dict[str, Any] = {}
+        ran = run_methods(model, methods, rgb, depth, rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask,
+                          precision=precision, device=device)
         for m in methods:
-            _sync(device)
-            t0 = time.perf_counter()
-            maps, x, mask = run_method(model, m, rgb, depth, rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask,
-                                       precision=precision)
-            _sync(device)
-            dt = time.perf_counter() - t0
+            maps, x, mask, dt = ran[m.name]
             s = scores[m.name]
             s.seconds += dt
             s.n_images += b

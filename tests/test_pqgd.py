@@ -72,6 +72,18 @@ def test_empty_mask_and_zero_iters_are_no_ops(model):
     assert torch.equal(pqgd(model, rgb, mask, iters=0), rgb)
 
 
+def test_on_iter_hands_over_each_iterate_equal_to_a_run_that_stops_there(model):
+    rgb, mask = _inputs()
+    seen = {}
+    last = pqgd(model, rgb, mask, iters=4, on_iter=lambda k, x: seen.setdefault(k, x))
+    assert sorted(seen) == [1, 2, 3, 4]
+    for k, x in seen.items():
+        assert not x.requires_grad
+        assert torch.equal(x, pqgd(model, rgb, mask, iters=k))   # later iterations left it as it was
+    assert torch.equal(seen[4], last)
+    assert not torch.equal(seen[1], seen[2])
+
+
 def test_flags_restored_no_weight_grad_and_mode_restored(model):
     params = list(model.parameters())
     params[0].requires_grad_(False)  # a mix of flags, to see each one restored
