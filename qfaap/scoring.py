@@ -249,8 +249,9 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
     above ``threshold`` (normalised and raw quality). Methods with the same
     patch share one PQGD run (:func:`run_methods`). With ``timed`` an untimed
     warm-up (one PQGD iteration and one prediction) runs on the first batch and
-    each method's time per image covers its paste + PQGD + prediction. ``o_acc_for`` names the methods whose top grasp
-    is scored against the rectangles (O-ACC). With ``ring_px`` each method also
+    each method's time per image covers its paste + PQGD + prediction.
+    ``o_acc_for`` names the methods whose top grasp is scored against the
+    rectangles (O-ACC). With ``ring_px`` each method also
     gets ``ring_max_q``: the mean over images of the highest raw quality in the
     ``ring_px`` band around the mask (what a touching object keeps; SPEC §13).
     The network runs at ``precision``; Q-ACC and
