@@ -20,7 +20,7 @@ from typing import Any, Literal, Mapping, TypeVar, get_args, get_origin
 import yaml
 
 from .errors import ConfigError
-from .precision import PRECISION_HELP
+from .runtime.precision import PRECISION_HELP
 
 T = TypeVar("T")
 
@@ -227,7 +227,7 @@ def device_field(help: str = DEVICE_HELP) -> Any:
 
 
 def precision_field() -> Any:
-    """``precision``: ``auto``, ``fp32`` or ``bf16`` of the network passes (:mod:`qfaap.precision`)."""
+    """``precision``: ``auto``, ``fp32`` or ``bf16`` of the network passes (:mod:`qfaap.runtime.precision`)."""
     return setting("auto", PRECISION_HELP)
 
 
@@ -245,7 +245,7 @@ def channels_last_field(help: str = "NHWC model and inputs on CPU") -> Any:
 
 
 # A frozen model is scored on the split it was held out from: these default to None, meaning "the
-# checkpoint's training config" (qfaap.scoring.resolve_split fills them in).
+# checkpoint's training config" (qfaap.attack.scoring.resolve_split fills them in).
 def checkpoint_dataset_field() -> Any:
     return setting(None, "dataset loader (default: the checkpoint's training dataset)")
 

@@ -19,3 +19,7 @@ class DatasetError(QfaapError, ValueError):
 
 class CheckpointError(QfaapError, ValueError):
     """A checkpoint file is missing, truncated or of the wrong format."""
+
+
+class AttackError(QfaapError, ValueError):
+    """An argument of an attack (AQP, PQGD) or of a mask generator is invalid."""

@@ -144,7 +144,8 @@ def q_acc_per_image(quality, mask, *, threshold: float = 0.5, quality_norm: str 
     """
     import torch
 
-    from .aqp import AttackError, as_mask, masked_mean, normalize_quality
+    from .errors import AttackError
+    from .quality import as_mask, masked_mean, normalize_quality
 
     with torch.no_grad():
         bad = int((~torch.isfinite(quality)).sum())

@@ -19,11 +19,12 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
-from .cards import headline
-from .errors import ConfigError
 from .config import device_field, precision_field
-from .precision import check_precision
-from .shipped import ASSETS, CARD_FILE, CHECKPOINT_FILE, DEFAULT_MODEL, PATCH_FILE, shipped_model, shipped_names
+from .errors import ConfigError
+from .runtime.precision import check_precision
+from .shipped.cards import headline
+from .shipped.registry import (ASSETS, CARD_FILE, CHECKPOINT_FILE, DEFAULT_MODEL, PATCH_FILE, shipped_model,
+                               shipped_names)
 
 # the default shipped model's files (qfaap.shipped resolves any shipped model by name)
 DEFAULT_CHECKPOINT = ASSETS / DEFAULT_MODEL / CHECKPOINT_FILE
@@ -92,7 +93,7 @@ def resolve_assets(cfg: QuickstartConfig) -> tuple[Path, Path, dict]:
     patch = Path(cfg.patch) if cfg.patch else shipped.patch
     if cfg.checkpoint or cfg.patch:
         return checkpoint, patch, {"source": "user-supplied"}
-    readme = shipped.readme.relative_to(ASSETS.parents[1])     # qfaap/assets/<name>/README.md, installed or not
+    readme = shipped.readme.relative_to(ASSETS.parents[2])     # qfaap/shipped/assets/<name>/README.md, installed or not
     return checkpoint, patch, {"source": f"shipped model `{shipped.name}` ({readme})", "summary": headline(shipped.card)}
 
 
@@ -111,9 +112,11 @@ def _validate(cfg: QuickstartConfig) -> None:
 
 
 def _train_from_scratch(cfg: QuickstartConfig, out: Path, log: Log) -> tuple[Path, Path]:
-    from .aqp import AQPConfig, optimize_aqp
+    from .attack.config import AQPConfig
+    from .attack.optimize import optimize_aqp
     from .sim.dataset import DatasetSpec, make_dataset
-    from .train import TrainConfig, train
+    from .training.config import TrainConfig
+    from .training.loop import train
 
     model_name, size = "ggcnn", 216
     data = out / "train-data"
@@ -149,7 +152,7 @@ def _read(path: Path) -> str:
 
 def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
     """Run the whole demonstration; returns the report folder."""
-    from .evaluate import EvalConfig, evaluate
+    from .attack.evaluate import EvalConfig, evaluate
     from .fileio import atomic_write_text
     from .models.checkpoint import read_checkpoint
     from .runs import make_run_dir, save_resolved_config
@@ -157,8 +160,8 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
     from .trials.config import SimTrialsConfig
     from .trials.session import run_sim_trials
 
-    from .device import resolve_device
-    from .precision import describe, resolve_precision
+    from .runtime.device import resolve_device
+    from .runtime.precision import describe, resolve_precision
 
     _validate(cfg)
     # every stage runs (and records) the precision resolved here, not "auto"

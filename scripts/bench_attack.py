@@ -21,7 +21,7 @@ Per model, in one run, median of ``--repeats`` after ``--warmup`` untimed calls.
 
 2. Precision (``--precisions``, default ``fp32 bf16``; ``auto`` is resolved
    and named): milliseconds of a PQGD step at ``--batch``, an AQP step at
-   ``--aqp-batch``, a training step (``qfaap.train.train_step``) at
+   ``--aqp-batch``, a training step (``qfaap.training.loop.train_step``) at
    ``--train-batch``, one policy frame with the four methods original,
    original-sz, qfaap and noise-sz at N = ``--policy-iters``, and the deployed
    policy (qfaap alone) at the same N, each with the speed-up of every
@@ -53,14 +53,17 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from qfaap.aqp import aqp_loss, apply_patch, masked_mean, normalize_quality, paste_in_mask, sample_placements
-from qfaap.device import resolve_device
+from qfaap.attack.loss import aqp_loss
+from qfaap.attack.patch import apply_patch, paste_in_mask, sample_placements
+from qfaap.attack.pqgd import pqgd
 from qfaap.models import create_model, list_models
 from qfaap.models.base import frozen
-from qfaap.policy import PolicyConfig, QfaapPolicy
-from qfaap.pqgd import pqgd
-from qfaap.precision import PRECISIONS, describe, network, resolve_precision
-from qfaap.train import train_step
+from qfaap.policy.config import PolicyConfig
+from qfaap.policy.grasp_policy import QfaapPolicy
+from qfaap.quality import masked_mean, normalize_quality
+from qfaap.runtime.device import resolve_device
+from qfaap.runtime.precision import PRECISIONS, describe, network, resolve_precision
+from qfaap.training.loop import train_step
 
 FOUR_METHODS = ("original", "original-sz", "qfaap", "noise-sz")
 

@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from qfaap.shipped import shipped_model
+    from qfaap.shipped.registry import shipped_model
     from qfaap.sim.scene import Scene
     from qfaap.trials.protocols import TrialContext, TrialSettings, TrialTask
 

@@ -26,9 +26,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from qfaap.device import resolve_device  # noqa: E402
-from qfaap.fileio import write_csv  # noqa: E402
-from qfaap.models import compute_loss, create_model, list_models  # noqa: E402
+from qfaap.fileio import write_csv
+from qfaap.models import compute_loss, create_model, list_models
+from qfaap.runtime.device import resolve_device
 
 
 def _sync(device: torch.device) -> None:

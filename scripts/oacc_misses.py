@@ -7,7 +7,7 @@ place and size), the size or offset (centre on a ground-truth grasp, IoU too
 low), or the location (on no ground-truth grasp). One line per checkpoint:
 
     python scripts/oacc_misses.py --dataset ocid --root data/sim/test_novel_224 --split all \\
-        --checkpoint runs/grconvnet/train/best.pt qfaap/assets/ggcnn/model.pt
+        --checkpoint runs/grconvnet/train/best.pt qfaap/shipped/assets/ggcnn/model.pt
 
 Images are resized to each model's input size. The hit share equals the
 O-ACC of ``qfaap eval`` (top-1) on the same split. Also printed: the median
@@ -26,10 +26,10 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
+from qfaap.attack.scoring import SPLIT_FALLBACK, build_split, load_attack_model, resolve_split
 from qfaap.grasp import decode_grasps
 from qfaap.metrics import MISS_KINDS, miss_kind
-from qfaap.precision import network
-from qfaap.scoring import SPLIT_FALLBACK, build_split, load_attack_model, resolve_split
+from qfaap.runtime.precision import network
 
 
 def model_misses(checkpoint: str, args) -> dict:

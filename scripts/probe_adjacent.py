@@ -1,9 +1,9 @@
 """What the touched-object exclusion (adjacent-sz) grows over, against the simulator's contact truth.
 
 Renders the ND-ACC trials (the hand within 1 cm of the approached object) and
-grows the region of :func:`qfaap.tabletop.adjacent_region` from each hand
+grows the region of :func:`qfaap.policy.tabletop.adjacent_region` from each hand
 mask, once without and once per ``--seed-depth`` gate (mm; see
-:func:`qfaap.tabletop.touching_seeds`). For each setting it prints:
+:func:`qfaap.policy.tabletop.touching_seeds`). For each setting it prints:
 
 * how much of the approached object the region covers (median, and the share
   of trials with at least 90 % and 50 % covered);
@@ -26,9 +26,9 @@ import sys
 
 import numpy as np
 
-from qfaap.shipped import shipped_model
+from qfaap.policy.tabletop import adjacent_region
+from qfaap.shipped.registry import shipped_model
 from qfaap.sim.scene import Scene
-from qfaap.tabletop import adjacent_region
 from qfaap.trials.protocols import TrialContext, TrialSettings, make_tasks
 
 

@@ -52,12 +52,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qfaap.aqp import ring_masks
-from qfaap.diagnostics import hand_pixel_attack
+from qfaap.attack.ceiling import hand_pixel_attack
 from qfaap.errors import ConfigError
 from qfaap.fileio import atomic_write_text
-from qfaap.policy import dilate_mask, region_max
-from qfaap.shipped import shipped_model
+from qfaap.policy.grasp_policy import dilate_mask, region_max
+from qfaap.quality import ring_masks
+from qfaap.shipped.registry import shipped_model
 from qfaap.sim.scene import Scene
 from qfaap.trials.protocols import TrialContext, TrialSettings, make_tasks
 from qfaap.trials.session import parse_shard, shard_tasks

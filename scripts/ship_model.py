@@ -1,4 +1,4 @@
-"""Ship a trained model and its AQP into qfaap/assets/<name>/ with a card written from its run folders.
+"""Ship a trained model and its AQP into qfaap/shipped/assets/<name>/ with a card written from its run folders.
 
     python scripts/ship_model.py --name grconvnet --commands scripts/train_grconvnet.sh --runs runs/grconvnet \
         --checkpoint runs/grconvnet/train/best.pt --patch runs/grconvnet/aqp/aqp_best.png \
@@ -9,7 +9,7 @@
 Every figure of the card is read from the run folders (and the checkpoint's own
 training record); a run made with other weights or another patch, an eval that
 did not score novel objects, or a card that its commands file does not produce
-(qfaap.cards.card_mismatches) is refused before anything is written. The
+(qfaap.shipped.cards.card_mismatches) is refused before anything is written. The
 check set (the first scenes of the test set) is rendered and scored with the
 commands the card records. Optimiser and RNG state are dropped from the
 shipped checkpoint; absolute paths in its config become folder names.
@@ -28,13 +28,12 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # run as a file from any folder: the checkout's qfaap
     sys.path.insert(0, str(REPO))
 
-from qfaap.cards import (CARD_FORMAT, CARD_VERSION, CardError, aqp_entry, card_markdown,  # noqa: E402
-                         card_mismatches, check_argv, eval_entry, eval_o_acc, fill_argv, ship_parser,
-                         training_entry, trials_entry, weights_sha256)
-from qfaap.errors import QfaapError  # noqa: E402
-from qfaap.fileio import atomic_torch_save, atomic_write_bytes, atomic_write_text, sha256_file  # noqa: E402
-from qfaap.shipped import (ASSETS, CARD_FILE, CHECKPOINT_FILE, PATCH_FILE, README_FILE,  # noqa: E402
-                           shipped_model)
+from qfaap.errors import QfaapError
+from qfaap.fileio import atomic_torch_save, atomic_write_bytes, atomic_write_text, sha256_file
+from qfaap.shipped.cards import (CARD_FORMAT, CARD_VERSION, CardError, aqp_entry, card_markdown, card_mismatches,
+                                 check_argv, eval_entry, eval_o_acc, fill_argv, ship_parser, training_entry,
+                                 trials_entry, weights_sha256)
+from qfaap.shipped.registry import ASSETS, CARD_FILE, CHECKPOINT_FILE, PATCH_FILE, README_FILE, shipped_model
 
 KEEP = ("format", "format_version", "model_name", "model_kwargs", "modality", "in_channels", "input_size",
         "train_config", "metrics", "state_dict")

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The exact commands behind qfaap/assets/ggcnn/ (its card.json embeds this file and cites the run folders it
+# The exact commands behind qfaap/shipped/assets/ggcnn/ (its card.json embeds this file and cites the run folders it
 # writes): GG-CNN (RGB, 216 px) trained on the simulator's clutter scenes of training objects, its AQP with the
 # paper's loss, a test set of novel objects with the dataset tables, the 10 x 10 ND-ACC and CH-Rate protocols at
 # safety margins 0 (the paper's Eq. 14) and 8 px, then scripts/ship_model.py, which writes the card from these
@@ -7,7 +7,7 @@
 #   bash scripts/train_ggcnn.sh                     # writes under data/sim and runs/ggcnn, then ships
 # The shipped weights were trained at commit dccf820, before the renderer pruned unlabelled objects, so the
 # training steps now give a similar, not the same, model. To re-measure the shipped files without training:
-#   MEASURE_ONLY=1 CHECKPOINT=qfaap/assets/ggcnn/model.pt PATCH=qfaap/assets/ggcnn/aqp.png bash scripts/train_ggcnn.sh
+#   MEASURE_ONLY=1 CHECKPOINT=qfaap/shipped/assets/ggcnn/model.pt PATCH=qfaap/shipped/assets/ggcnn/aqp.png bash scripts/train_ggcnn.sh
 set -euo pipefail
 DATA=${DATA:-data/sim}
 RUNS=${RUNS:-runs/ggcnn}

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The exact commands behind qfaap/assets/grconvnet/ (its card.json embeds this file and cites the run folders it
+# The exact commands behind qfaap/shipped/assets/grconvnet/ (its card.json embeds this file and cites the run folders it
 # writes): GR-ConvNet (RGB, 224 px, 32 channels, the paper's robot-experiment model) trained on 800 clutter scenes
 # of training objects, its hand-ring AQP (beyond the paper: hand silhouettes and the neighbourhood term), a test set
 # of novel objects with the dataset tables, the 10 x 10 ND-ACC and CH-Rate protocols at safety margins 0 (the paper's
@@ -65,4 +65,4 @@ qfaap sim-trials --protocol ch-rate --checkpoint "$CHECKPOINT" --patch "$PATCH" 
 python scripts/ship_model.py --name grconvnet --commands scripts/train_grconvnet.sh --runs "$RUNS" \
   --checkpoint "$CHECKPOINT" --patch "$PATCH" --eval "$RUNS/eval_hand_ring_square" "$RUNS/eval_hand_ring_hand" \
   --trials "$RUNS/tables_hand_ring/nd_acc/margin0" "$RUNS/tables_hand_ring/nd_acc/margin8" "$RUNS/tables_hand_ring/ch_rate/margin0" "$RUNS/tables_hand_ring/ch_rate/margin8" \
-  --note "The weights are last.pt, epoch 20 of 20 (lr 1e-3 for 11 epochs, then 1e-4; the run was resumed at step 1,150 with the rate drop), chosen on 160 further scenes of training objects (72 % against best.pt's 66 %; docs/results/grconvnet/training.md). Trained on a 2-core CPU, 8.5-9 s per step. The AQP goes beyond the paper (hand silhouettes and the neighbourhood term, kept at epoch 4 of 10 by the darkest ring); the paper's loss on squares ties it at margin 8 (QFAAP ND-ACC 37 %, CH-Rate 25 %) and fails at margin 0 (6 %, 90 %): docs/sim-trials.md. Beside it, margin 8: GG-CNN (qfaap/assets/ggcnn) QFAAP ND-ACC 11 % and CH-Rate 67 %; the paper's real robot 88 % and 16 %."
+  --note "The weights are last.pt, epoch 20 of 20 (lr 1e-3 for 11 epochs, then 1e-4; the run was resumed at step 1,150 with the rate drop), chosen on 160 further scenes of training objects (72 % against best.pt's 66 %; docs/results/grconvnet/training.md). Trained on a 2-core CPU, 8.5-9 s per step. The AQP goes beyond the paper (hand silhouettes and the neighbourhood term, kept at epoch 4 of 10 by the darkest ring); the paper's loss on squares ties it at margin 8 (QFAAP ND-ACC 37 %, CH-Rate 25 %) and fails at margin 0 (6 %, 90 %): docs/sim-trials.md. Beside it, margin 8: GG-CNN (qfaap/shipped/assets/ggcnn) QFAAP ND-ACC 11 % and CH-Rate 67 %; the paper's real robot 88 % and 16 %."

@@ -21,7 +21,7 @@ def load_script(name: str) -> ModuleType:
 
 def write_tiny_assets(folder: Path, *, input_size: int, patch_side: int = 16, channel_size: int | None = 4):
     """An untrained GG-CNN checkpoint and a random AQP PNG in ``folder``: ``(model.pt, aqp.png)``."""
-    from qfaap.aqp import save_patch
+    from qfaap.attack.patch import save_patch
     from qfaap.models import create_model, save_checkpoint
 
     torch.manual_seed(0)

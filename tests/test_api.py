@@ -135,9 +135,9 @@ def test_evaluate_returns_the_tables_and_writes_only_when_asked(world, tmp_path,
 
 def test_library_imports_need_no_command_line_and_no_import_order():
     for code in ("from qfaap.aqp import optimize_aqp, AQPConfig, AQPResult",
-                 "import qfaap.aqp_optimize; from qfaap.aqp import optimize_aqp",
+                 "import qfaap.attack.optimize; from qfaap.aqp import optimize_aqp",
                  "from qfaap.evaluate import evaluate, EvalConfig, EvalResult; import qfaap.aqp",
-                 "import qfaap.scoring, qfaap.evaluate, qfaap.aqp_optimize"):
+                 "import qfaap.attack.scoring, qfaap.evaluate, qfaap.attack.optimize"):
         probe = f"{code}\nimport sys\nassert not any(m.startswith('qfaap.cli') for m in sys.modules), sorted(sys.modules)"
         done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
         assert done.returncode == 0, (code, done.stderr[-2000:])

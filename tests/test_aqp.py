@@ -6,22 +6,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from qfaap.aqp import (
-    AttackError,
-    Placement,
-    aqp_loss,
-    apply_patch,
-    masked_max,
-    masked_mean,
-    masked_min,
-    masked_var,
-    normalize_quality,
-    paste_in_mask,
-    placement_boxes,
-    ring_masks,
-    sample_placements,
-    total_variation,
-)
+from qfaap.attack.loss import aqp_loss, total_variation
+from qfaap.attack.patch import Placement, apply_patch, paste_in_mask, placement_boxes, sample_placements
+from qfaap.errors import AttackError
+from qfaap.quality import masked_max, masked_mean, masked_min, masked_var, normalize_quality, ring_masks
 
 
 def test_patch_of_ones_on_zeros_area_inside_and_untouched_outside():
@@ -326,7 +314,7 @@ def test_load_patch_converts_gray_rgba_and_size_with_a_warning(tmp_path):
     import cv2
     import numpy as np
 
-    from qfaap.aqp import load_patch
+    from qfaap.attack.patch import load_patch
 
     rgb = np.random.default_rng(0).integers(0, 256, (12, 12, 3), dtype=np.uint8)
     cv2.imwrite(str(tmp_path / "rgb.png"), rgb[:, :, ::-1])

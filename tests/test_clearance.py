@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from qfaap.clearance import FINGER_DEPTH, FINGER_WIDTH, pad_corners_px, pad_extent, pad_hand_distance
 from qfaap.models import create_model
 from qfaap.models.base import GraspMaps
-from qfaap.policy import PolicyConfig, PolicyError, QfaapPolicy
+from qfaap.policy.clearance import FINGER_DEPTH, FINGER_WIDTH, pad_corners_px, pad_extent, pad_hand_distance
+from qfaap.policy.config import PolicyConfig, PolicyError
+from qfaap.policy.grasp_policy import QfaapPolicy
 from qfaap.sim.camera import Intrinsics
 
 SIZE = 96

@@ -2,7 +2,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from qfaap.diagnostics import hand_pixel_attack, soft_region_max
+from qfaap.attack.ceiling import hand_pixel_attack, soft_region_max
 
 
 class BoxBlurQuality(nn.Module):

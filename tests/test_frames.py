@@ -1,4 +1,4 @@
-"""``qfaap.frames``: fitting a recorded frame to the model, the frame loop in memory, and its file edge."""
+"""``qfaap.policy.frames``: fitting a recorded frame to the model, the frame loop in memory, and its file edge."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from qfaap.errors import ConfigError
-from qfaap.frames import fit_frame, policy_frames, read_depth, read_pose
+from qfaap.policy.frames import fit_frame, policy_frames, read_depth, read_pose
 from helpers import write_tiny_assets
 
 
@@ -57,7 +57,8 @@ def test_read_pose_and_depth(tmp_path):
 @pytest.mark.slow
 def test_the_loop_in_memory_gives_what_the_command_writes(tmp_path):
     from qfaap.cli import main
-    from qfaap.policy import PolicyConfig, load_policy
+    from qfaap.policy.config import PolicyConfig
+    from qfaap.policy.grasp_policy import load_policy
 
     model, patch = write_tiny_assets(tmp_path, input_size=48)
     frames = tmp_path / "frames"

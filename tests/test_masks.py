@@ -8,9 +8,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from qfaap.aqp import AttackError
-from qfaap.masks import (Approaches, hand_masks, place_patch, rect_approaches, rect_boxes, render_hand_masks,
-                         sample_hand_params)
+from qfaap.attack.masks import (Approaches, hand_masks, place_patch, rect_approaches, rect_boxes, render_hand_masks,
+                                sample_hand_params)
+from qfaap.errors import AttackError
 
 H = W = 96
 
@@ -112,8 +112,8 @@ def test_boxes_reaching_out_of_the_frame_still_get_a_visible_hand():
 
 
 def test_place_patch_squares_and_hands():
-    from qfaap.aqp import paste_in_mask
-    from qfaap.masks import draw_placements
+    from qfaap.attack.masks import draw_placements
+    from qfaap.attack.patch import paste_in_mask
 
     g = torch.Generator().manual_seed(5)
     images = torch.rand(4, 3, H, W, generator=g)

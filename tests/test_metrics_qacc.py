@@ -67,7 +67,7 @@ def test_quality_one_inside_zero_outside_is_100_percent():
 
 
 def test_constant_map_scores_zero_and_non_finite_map_raises():
-    from qfaap.aqp import AttackError
+    from qfaap.errors import AttackError
 
     m = torch.zeros(1, 1, 4, 4, dtype=torch.bool)
     m[..., :2, :2] = True

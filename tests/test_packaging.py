@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
-def test_the_wheel_holds_every_file_under_qfaap_assets(tmp_path):
+def test_the_wheel_holds_every_file_under_qfaap_shipped_assets(tmp_path):
     pytest.importorskip("setuptools")
     # Build from a copy: an in-tree build would write build/ and *.egg-info into the checkout.
     src = tmp_path / "src"
@@ -22,7 +22,7 @@ def test_the_wheel_holds_every_file_under_qfaap_assets(tmp_path):
         shutil.copy2(REPO / name, src / name)
     shutil.copytree(REPO / "qfaap", src / "qfaap", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     # a file two folders deep, which a one-level pattern such as assets/* would leave out
-    probe = src / "qfaap" / "assets" / "zz-probe" / "nested" / "deeper.txt"
+    probe = src / "qfaap" / "shipped" / "assets" / "zz-probe" / "nested" / "deeper.txt"
     probe.parent.mkdir(parents=True)
     probe.write_text("probe\n")
     dist = tmp_path / "dist"
@@ -33,10 +33,10 @@ def test_the_wheel_holds_every_file_under_qfaap_assets(tmp_path):
     (wheel,) = dist.glob("qfaap-*.whl")
     with zipfile.ZipFile(wheel) as zf:
         names = set(zf.namelist())
-        assets = sorted(p for p in (src / "qfaap" / "assets").rglob("*") if p.is_file())
+        assets = sorted(p for p in (src / "qfaap" / "shipped" / "assets").rglob("*") if p.is_file())
         assert len(assets) > 4          # at least one model folder and the probe
         for path in assets:
             member = path.relative_to(src).as_posix()
             assert member in names, f"{member} is not in the wheel"
             assert zf.read(member) == path.read_bytes(), member
-    assert "qfaap/shipped.py" in names and "qfaap/cards.py" in names
+    assert "qfaap/shipped/registry.py" in names and "qfaap/shipped/cards.py" in names

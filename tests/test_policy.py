@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from qfaap.models import create_model
-from qfaap.policy import (METHOD_SPECS, METHODS, PolicyConfig, PolicyError, QfaapPolicy, check_methods, dilate_mask,
-                          grasp_to_robot, median_depth)
+from qfaap.policy.config import PolicyConfig, PolicyError
+from qfaap.policy.grasp_policy import (METHOD_SPECS, METHODS, QfaapPolicy, check_methods, dilate_mask, grasp_to_robot,
+                                       median_depth)
 from qfaap.sim.camera import Camera, Intrinsics
 
 SIZE = 48
@@ -136,7 +137,7 @@ def test_one_batch_per_frame_equals_each_method_alone(in_channels):
 
 
 def test_one_frame_is_one_pqgd_call_and_one_forward(model, monkeypatch):
-    import qfaap.policy as policy_mod
+    import qfaap.policy.grasp_policy as policy_mod
 
     calls, batches = [], []
     real = policy_mod.pqgd

@@ -7,14 +7,13 @@ import typing
 
 import pytest
 
-from qfaap.aqp_config import AQPConfig
+from qfaap.attack.config import AQPConfig
+from qfaap.attack.evaluate import EvalConfig
 from qfaap.config import DEFAULT_SPLIT, load_config
-from qfaap.evaluate import EvalConfig
-from qfaap.frames import RunFramesConfig, policy_config_of
-from qfaap.policy import PolicyConfig, PolicyError
-from qfaap.policy_config import POLICY_FIELDS, policy_field, policy_settings
+from qfaap.policy.config import POLICY_FIELDS, PolicyConfig, PolicyError, policy_field, policy_settings
+from qfaap.policy.frames import RunFramesConfig, policy_config_of
 from qfaap.quickstart import QuickstartConfig
-from qfaap.train_config import TrainConfig
+from qfaap.training.config import TrainConfig
 from qfaap.trials.config import SimTrialsConfig
 
 

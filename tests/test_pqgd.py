@@ -5,9 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from qfaap.aqp import AttackError, masked_mean, normalize_quality
+from qfaap.attack.pqgd import pqgd
+from qfaap.errors import AttackError
 from qfaap.models import create_model
-from qfaap.pqgd import pqgd
+from qfaap.quality import masked_mean, normalize_quality
 
 S = 36  # GG-CNN needs a multiple of 12
 
@@ -213,7 +214,7 @@ def trained(tmp_path_factory):
 
 
 def test_trained_model_invariants_and_quality_rises(trained):
-    from qfaap.aqp import apply_patch, sample_placements
+    from qfaap.attack.patch import apply_patch, sample_placements
 
     model, rgb = trained
     g = torch.Generator().manual_seed(0)

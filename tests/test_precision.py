@@ -1,11 +1,11 @@
-"""qfaap.precision: the choice of fp32 / bf16 from the hardware, the autocast context, fp32 maps out."""
+"""qfaap.runtime.precision: the choice of fp32 / bf16 from the hardware, the autocast context, fp32 maps out."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-import qfaap.precision as P
+import qfaap.runtime.precision as P
 from qfaap.errors import ConfigError
 from qfaap.models import create_model
 from qfaap.models.base import GraspMaps
@@ -147,9 +147,9 @@ def test_as_fp32_keeps_the_container():
 
 
 def test_pqgd_and_policy_refuse_an_unknown_precision():
-    from qfaap.aqp import AttackError
-    from qfaap.policy import PolicyConfig, PolicyError
-    from qfaap.pqgd import pqgd
+    from qfaap.attack.pqgd import pqgd
+    from qfaap.errors import AttackError
+    from qfaap.policy.config import PolicyConfig, PolicyError
 
     model = create_model("ggcnn", in_channels=3, channel_size=8, input_size=36)
     with pytest.raises(AttackError, match="unknown precision 'fp16'"):

@@ -23,11 +23,12 @@ import numpy as np
 import pytest
 import torch
 
-from qfaap.aqp import masked_mean, normalize_quality, save_patch
+from qfaap.attack.patch import save_patch
+from qfaap.attack.pqgd import pqgd
 from qfaap.cli import main
 from qfaap.models.base import frozen
-from qfaap.precision import network
-from qfaap.pqgd import pqgd
+from qfaap.quality import masked_mean, normalize_quality
+from qfaap.runtime.precision import network
 
 pytestmark = pytest.mark.slow
 
@@ -39,8 +40,8 @@ FOUR = ["original", "original-sz", "qfaap", "noise-sz"]
 def pretrained(tmp_path_factory):
     """A GG-CNN trained 60 fp32 steps with ``train()`` on 240 toy scenes (120 held out), and its run folder."""
     from qfaap.data.synthetic import write_toy_cornell
-    from qfaap.train import train
-    from qfaap.train_config import TrainConfig
+    from qfaap.training.config import TrainConfig
+    from qfaap.training.loop import train
 
     base = tmp_path_factory.mktemp("bf16")
     root = write_toy_cornell(base / "toy", 240, size=64, seed=0)
@@ -102,7 +103,8 @@ def test_pqgd_sign_step_is_insensitive_to_bf16(pretrained, frames):
 
 
 def test_chosen_grasp_within_2px_in_95_percent_of_decisions(pretrained, frames):
-    from qfaap.policy import PolicyConfig, QfaapPolicy
+    from qfaap.policy.config import PolicyConfig
+    from qfaap.policy.grasp_policy import QfaapPolicy
 
     model = _model(pretrained)
     rgb, mask = frames
@@ -151,7 +153,7 @@ def test_eval_q_acc_within_one_point(pretrained, capsys):
 
 def test_short_training_reaches_the_o_acc_of_fp32(pretrained):
     from qfaap.models.checkpoint import read_checkpoint
-    from qfaap.train import train
+    from qfaap.training.loop import train
 
     base, _, cfg = pretrained
     pre = _rows(base / "pre" / "metrics.csv")[-1]

@@ -6,7 +6,7 @@ from qfaap.cli import main
 from qfaap.errors import ConfigError
 from qfaap.fileio import sha256_file
 from qfaap.quickstart import QuickstartConfig, run_quickstart
-from qfaap.shipped import shipped_model, shipped_names
+from qfaap.shipped.registry import shipped_model, shipped_names
 from helpers import write_tiny_assets
 
 
@@ -24,9 +24,9 @@ def test_bad_counts_are_one_line_errors(tmp_path):
 
 @pytest.mark.parametrize("name", shipped_names())
 def test_shipped_assets_are_small_safe_to_load_and_what_their_card_says(name):
-    from qfaap.aqp import load_patch
-    from qfaap.cards import CHECK_SCENES, check_argv, weights_sha256
+    from qfaap.attack.patch import load_patch
     from qfaap.models.checkpoint import load_checkpoint, read_checkpoint
+    from qfaap.shipped.cards import CHECK_SCENES, check_argv, weights_sha256
 
     m = shipped_model(name)
     total = sum(p.stat().st_size for p in m.folder.iterdir())
@@ -137,7 +137,7 @@ def test_quickstart_from_scratch_runs_the_whole_chain_and_resumes(tmp_path, caps
 
 @pytest.mark.slow
 def test_quickstart_on_the_shipped_model_with_small_budgets(tmp_path, capsys):
-    from qfaap.cards import headline
+    from qfaap.shipped.cards import headline
 
     m = shipped_model("ggcnn")
     out = tmp_path / "qs"
@@ -156,6 +156,6 @@ def test_quickstart_on_the_shipped_model_with_small_budgets(tmp_path, capsys):
     manifest = json.loads((out / "test-data" / "qfaap_sim_dataset.json").read_text())
     assert (manifest["size"], manifest["split"]) == (m.card["model"]["input_size"], "novel")
     report = (out / "report.md").read_text()
-    assert "Assets: shipped model `ggcnn` (qfaap/assets/ggcnn/README.md)." in report
+    assert "Assets: shipped model `ggcnn` (qfaap/shipped/assets/ggcnn/README.md)." in report
     assert headline(m.card) in report and "novel-object test set" in headline(m.card)
     assert f"Model `{m.checkpoint}`, AQP `{m.patch}`" in report

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from qfaap.masks import draw_placements
+from qfaap.attack.masks import draw_placements
+from qfaap.attack.scoring import Method, score_methods
 from qfaap.models import create_model
-from qfaap.scoring import Method, score_methods
 
 S = 36  # GG-CNN needs a multiple of 12
 

@@ -6,12 +6,12 @@ from pathlib import Path
 
 import pytest
 
-from qfaap.cards import (LAST_EPOCH_LABEL, SELECTION_LABEL, STORED_LABEL, card_markdown, card_mismatches,
-                         eval_o_acc, fill_argv, headline, selection_label)
 from qfaap.cli import build_parser, main
 from qfaap.errors import ConfigError
 from qfaap.quickstart import QuickstartConfig, resolve_assets
-from qfaap.shipped import ASSETS, DEFAULT_MODEL, shipped_model, shipped_names
+from qfaap.shipped.cards import (LAST_EPOCH_LABEL, SELECTION_LABEL, STORED_LABEL, card_markdown, card_mismatches,
+                                 eval_o_acc, fill_argv, headline, selection_label)
+from qfaap.shipped.registry import ASSETS, DEFAULT_MODEL, shipped_model, shipped_names
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = shipped_names()
@@ -33,7 +33,7 @@ def test_the_default_and_ggcnn_resolve_to_existing_assets():
         cfg = config_from_args(QuickstartConfig, build_parser().parse_args(argv))
         checkpoint, patch, card = resolve_assets(cfg)
         assert (checkpoint, patch) == (ASSETS / name / "model.pt", ASSETS / name / "aqp.png")
-        assert card["source"] == f"shipped model `{name}` (qfaap/assets/{name}/README.md)"
+        assert card["source"] == f"shipped model `{name}` (qfaap/shipped/assets/{name}/README.md)"
 
 
 def test_user_files_replace_the_shipped_ones_one_by_one(tmp_path):
@@ -64,7 +64,7 @@ def test_quickstart_with_a_bad_model_exits_2_before_any_work(tmp_path, capsys):
 
 
 def _runs_written_by(commands: str) -> set[str]:
-    """Run folders the script writes, found by a plain regex (independent of qfaap.cards' parser)."""
+    """Run folders the script writes, found by a plain regex (independent of qfaap.shipped.cards' parser)."""
     joined = commands.replace("\\\n", " ")
     return set(re.findall(r'--out\s+"\$RUNS/([^"]+)"', joined))
 
@@ -144,7 +144,7 @@ def test_the_card_leads_with_a_test_set_of_novel_objects(name):
 def test_the_selection_figure_says_whether_it_chose_the_weights():
     assert selection_label("runs/x/train/best.pt") == SELECTION_LABEL
     assert selection_label(Path("runs/x/train/last.pt")) == LAST_EPOCH_LABEL
-    assert selection_label("qfaap/assets/ggcnn/model.pt") == STORED_LABEL
+    assert selection_label("qfaap/shipped/assets/ggcnn/model.pt") == STORED_LABEL
     card = copy.deepcopy(shipped_model("ggcnn").card)
     card["training"]["selection"].update(label=SELECTION_LABEL)
     assert "the figure that picked best.pt" in headline(card)

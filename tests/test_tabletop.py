@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from qfaap.policy.tabletop import (TabletopError, adjacent_region, fit_table_plane, grow_region, height_above_plane,
+                                   touching_seeds)
 from qfaap.sim.camera import Intrinsics
-from qfaap.tabletop import (TabletopError, adjacent_region, fit_table_plane, grow_region, height_above_plane,
-                            touching_seeds)
 
 SIZE = 120
 INTR = Intrinsics.centred(SIZE)

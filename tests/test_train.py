@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from qfaap.train import ResumableDistributedSampler, TrainConfig, rng_state, set_rng_state, validate_config
+from qfaap.training.config import TrainConfig, validate_config
+from qfaap.training.loop import ResumableDistributedSampler, rng_state, set_rng_state
 
 
 def test_sampler_is_deterministic_and_resumes_mid_epoch():
@@ -65,7 +66,7 @@ def test_config_validation_names_the_problem():
 def test_paper_defaults():
     cfg = TrainConfig()
     assert (cfg.lr, cfg.batch_size, cfg.epochs, cfg.split_mode, cfg.split_ratio) == (1e-3, 8, 50, "image", 0.9)
-    from qfaap.train import resolved_augment
+    from qfaap.training.config import resolved_augment
 
     assert resolved_augment(TrainConfig(dataset="cornell")) and resolved_augment(TrainConfig(dataset="ocid"))
     assert not resolved_augment(TrainConfig(dataset="jacquard"))
@@ -91,7 +92,7 @@ def test_train_model_learns_on_toy_scenes(toy_root, tmp_path, model, extra, step
     from qfaap.cli import main
     from qfaap.data import build_dataset, collate_grasp_batch
     from qfaap.models import create_model, load_checkpoint
-    from qfaap.train import evaluate
+    from qfaap.training.loop import evaluate
 
     out = tmp_path / "run"
     epochs = 4
@@ -162,7 +163,7 @@ def test_init_starts_from_a_checkpoint(toy_root, tmp_path, capsys):
 
 def test_epoch_lr_steps_down_after_each_milestone():
     from qfaap.errors import ConfigError
-    from qfaap.train_config import epoch_lr
+    from qfaap.training.config import epoch_lr
 
     cfg = TrainConfig(root=".", lr=1e-3, lr_milestones=[2, 4], lr_gamma=0.5)
     assert [epoch_lr(cfg, e) for e in range(6)] == pytest.approx([1e-3, 1e-3, 5e-4, 5e-4, 2.5e-4, 2.5e-4])

@@ -1,4 +1,4 @@
-# The shipped GG-CNN (qfaap/assets/ggcnn/): GG-CNN, RGB, trained on the simulator's clutter scenes.
+# The shipped GG-CNN (qfaap/shipped/assets/ggcnn/): GG-CNN, RGB, trained on the simulator's clutter scenes.
 # A CPU budget: 20 epochs of 60 batches of 8 (about an hour on 2 cores). See scripts/train_ggcnn.sh.
 dataset: ocid
 model: ggcnn

@@ -2,7 +2,7 @@
 # hand rests on or beside an object, and neither the hand nor what it touches carries a grasp rectangle
 # (qfaap make-dataset --hands 0.5). So the network itself is taught that a hand and what it holds are not grasps.
 # Start it from the shipped weights: qfaap train-model --config configs/train/ggcnn_hand_aware.yaml
-#   --init qfaap/assets/ggcnn/model.pt --root data/sim/clutter_hands. A CPU budget: 10 epochs of 60 batches of 8.
+#   --init qfaap/shipped/assets/ggcnn/model.pt --root data/sim/clutter_hands. A CPU budget: 10 epochs of 60 batches of 8.
 dataset: ocid
 model: ggcnn
 modality: rgb

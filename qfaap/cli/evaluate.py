@@ -31,7 +31,7 @@ import argparse
 from ..config import add_config_args, config_from_args
 # EvalConfig, resolve_patch_path and markdown_table lived here before the evaluation moved into the
 # library; they stay importable from here
-from ..evaluate import EvalConfig, markdown_table, resolve_patch_path
+from ..attack.evaluate import EvalConfig, markdown_table, resolve_patch_path
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
 
 def evaluate(cfg: EvalConfig, log=print) -> int:
     """Score ``cfg``, write its run folder and print the tables; returns 0 (the command's exit code)."""
-    from ..evaluate import evaluate as evaluate_patch
+    from ..attack.evaluate import evaluate as evaluate_patch
 
     result = evaluate_patch(cfg, log=log)
     run_dir = result.write()

@@ -44,8 +44,8 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..sim.dataset import DatasetSpec, make_dataset, write_preview
     from ..sim._bullet import SimError
+    from ..sim.dataset import DatasetSpec, make_dataset, write_preview
 
     if args.workers < 1:
         raise SimError(f"--workers must be at least 1, got {args.workers}")

@@ -25,7 +25,7 @@ import argparse
 
 # AQPConfig, BEST_METRICS, LOWER_IS_BETTER and load_aqp_config lived here before the loop moved into
 # the library; they stay importable from here
-from ..aqp_config import BEST_METRICS, LOWER_IS_BETTER, AQPConfig, load_aqp_config
+from ..attack.config import BEST_METRICS, LOWER_IS_BETTER, AQPConfig, load_aqp_config
 from ..config import add_config_args, config_from_args
 
 
@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
 
 def optimize(cfg: AQPConfig) -> int:
     """Run the optimisation described by ``cfg``, printing its progress; returns 0 (the command's exit code)."""
-    from ..aqp import optimize_aqp
+    from ..attack.optimize import optimize_aqp
 
     optimize_aqp(cfg, save=True, progress=lambda line: print(line, flush=True))
     return 0

@@ -15,7 +15,7 @@ def register(subparsers, name: str, help_text: str) -> None:
         description="Render a fresh synthetic test set of novel objects, print the AQP / AQP&PQGD table with "
                     "the noise control, run a short ND-ACC and CH-Rate trial set on the simulated cobot, and "
                     "write tables, figures and report.md into one folder. Uses a model and its AQP shipped in "
-                    "qfaap/assets/<name>/ (--model NAME, default the shipped default) unless --from-scratch "
+                    "qfaap/shipped/assets/<name>/ (--model NAME, default the shipped default) unless --from-scratch "
                     "(render, train and optimise with small budgets first). "
                     "Re-running with the same --out resumes.",
         epilog="examples:\n  qfaap quickstart\n  qfaap quickstart --model ggcnn\n  qfaap quickstart --out runs/qs --trials 10 --pairs 10 --scenes 10\n"

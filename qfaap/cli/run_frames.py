@@ -8,7 +8,7 @@ for a folder), plus ``grasps.jsonl`` with each method's grasp in pixels and,
 given depth, in the camera (or, with ``--camera-pose``, the robot) frame, and
 ``config.yaml`` (the resolved settings, with the ``--precision`` that ran).
 
-The frame loop and its files are :mod:`qfaap.frames`; this module parses the flags and prints.
+The frame loop and its files are :mod:`qfaap.policy.frames`; this module parses the flags and prints.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import argparse
 
 # RunFramesConfig and the suffix lists lived here before the loop moved into the library; they stay
 # importable from here
-from ..frames import DEPTH_SUFFIXES, IMAGE_SUFFIXES, RunFramesConfig
+from ..policy.frames import DEPTH_SUFFIXES, IMAGE_SUFFIXES, RunFramesConfig
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -34,7 +34,7 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..config import config_from_args
-    from ..frames import run_frames
+    from ..policy.frames import run_frames
 
     result = run_frames(config_from_args(RunFramesConfig, args), log=lambda s: print(s, flush=True))
     print(result.summary())

@@ -18,7 +18,7 @@ import sys
 
 def register(subparsers, name: str, help_text: str) -> None:
     from ..config import add_config_args
-    from ..train_config import TrainConfig
+    from ..training.config import TrainConfig
 
     p = subparsers.add_parser(
         name, help=help_text,
@@ -33,7 +33,9 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..config import config_from_args
-    from ..train import TrainConfig, cleanup_distributed, train
+    from ..runtime.distributed import cleanup_distributed
+    from ..training.config import TrainConfig
+    from ..training.loop import train
 
     cfg = config_from_args(TrainConfig, args)
     try:

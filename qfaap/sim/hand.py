@@ -25,8 +25,7 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from ._bullet import (GROUP_HAND, MASK_HAND, SimError, min_distance, quat_from_matrix, rot_x, rot_y, rot_z,
-                      set_group)
+from ._bullet import GROUP_HAND, MASK_HAND, SimError, min_distance, quat_from_matrix, rot_x, rot_y, rot_z, set_group
 
 Posture = Literal["open", "relaxed", "pointing", "pinch", "fist"]
 POSTURES: tuple[str, ...] = ("open", "relaxed", "pointing", "pinch", "fist")

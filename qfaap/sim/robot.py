@@ -21,9 +21,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ._bullet import (GROUP_ROBOT, MASK_ROBOT, SimError, UnreachableError, homogeneous, link_pose,
-                      matrix_from_quat, matrix_rpy, pybullet_data_path, quat_from_matrix, set_group,
-                      tool_down_matrix)
+from ._bullet import (GROUP_ROBOT, MASK_ROBOT, SimError, UnreachableError, homogeneous, link_pose, matrix_from_quat,
+                      matrix_rpy, pybullet_data_path, quat_from_matrix, set_group, tool_down_matrix)
 
 PI = math.pi
 TCP_OFFSET = 0.172            # m along the gripper z axis (xarm_ros2 link_tcp)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ..config import DEVICE_HELP, checkpoint_field, device_field, patch_field, threads_field
-from ..policy_config import policy_field
+from ..policy.config import policy_field
 
 PROTOCOLS = ("nd-acc", "ch-rate")
 #: the policy's methods, as listed in help texts (tests check this equals qfaap.policy.METHODS)
@@ -26,7 +26,7 @@ class SimTrialsConfig:
     scenes: int = field(default=10, metadata={"help": "ch-rate: clutter scenes (S1 ...)"})
     objects_per_scene: int = field(default=10, metadata={"help": "ch-rate: objects per clutter scene"})
     trials: int = field(default=10, metadata={"help": "trials per pair / scene"})
-    # the policy's settings: one definition each, in qfaap.policy_config (defaults and help from PolicyConfig)
+    # the policy's settings: one definition each, in qfaap.policy.config (defaults and help from PolicyConfig)
     pqgd_iters: int = policy_field("pqgd_iters")
     safety_margin_px: int = policy_field("safety_margin_px")
     min_quality: float = policy_field("min_quality")

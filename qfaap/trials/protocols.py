@@ -40,7 +40,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..policy import PolicyConfig, QfaapPolicy, check_methods, region_max
+from ..policy.config import PolicyConfig
+from ..policy.grasp_policy import QfaapPolicy, check_methods, region_max
 from .config import PROTOCOLS
 from .store import TrialsError
 
@@ -159,7 +160,7 @@ class TrialContext:
         if cfg.min_tcp_height is None:
             cfg.min_tcp_height = TABLE_TOP + settings.min_tcp_above_table
         if policy is None:
-            from ..policy import load_policy
+            from ..policy.grasp_policy import load_policy
 
             policy = load_policy(settings.checkpoint, settings.patch, cfg, settings.device)
         else:

@@ -28,9 +28,9 @@ from typing import Callable, Sequence
 
 from ..errors import ConfigError
 from ..fileio import atomic_write_text, write_csv
-from ..policy import METHOD_SPECS, PolicyConfig, check_methods
-from ..policy_config import policy_settings
-from ..precision import check_precision
+from ..policy.config import PolicyConfig, policy_settings
+from ..policy.grasp_policy import METHOD_SPECS, check_methods
+from ..runtime.precision import check_precision
 from .config import SimTrialsConfig
 from .protocols import TrialContext, TrialSettings, check_protocol, make_tasks
 from .runner import run_tasks
@@ -141,7 +141,7 @@ def with_shipped_defaults(cfg: SimTrialsConfig, log: Log = lambda s: None) -> Si
     """``cfg`` with the shipped default model as its checkpoint when it names none, and that model's AQP as
     its patch when a method pastes one and none is named (:func:`qfaap.shipped.resolve_model_files`);
     ``log`` gets a line for each default taken."""
-    from ..shipped import resolve_model_files
+    from ..shipped.registry import resolve_model_files
 
     needs_patch = any(METHOD_SPECS[m].patch == "aqp" for m in cfg.methods if m in METHOD_SPECS)
     checkpoint, patch = resolve_model_files(cfg.checkpoint, cfg.patch, needs_patch=needs_patch, log=log)
@@ -243,9 +243,9 @@ def write_tables(run_dir: Path, protocol: str, records: list[dict], methods: lis
 def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
     """Run (or resume) a protocol, or one shard of it; returns ``{"run_dir", "records", "tables", "ran",
     "seconds", "config", "precision", "shard"}`` (``precision``: the resolved one)."""
-    from ..device import resolve_device
-    from ..precision import describe, resolve_precision
     from ..runs import make_run_dir, save_resolved_config
+    from ..runtime.device import resolve_device
+    from ..runtime.precision import describe, resolve_precision
 
     cfg = with_shipped_defaults(cfg, log)
     methods, n_units = validate(cfg)

@@ -1,7 +1,7 @@
 # Sourced by scripts/results/*.sh: the shared settings, the SMALL mode and the report step.
 #
 # Environment (defaults in brackets):
-#   MODEL [the shipped default]  a shipped model's name (qfaap/assets/<MODEL>/)
+#   MODEL [the shipped default]  a shipped model's name (qfaap/shipped/assets/<MODEL>/)
 #   CHECKPOINT, PATCH [that model's model.pt and aqp.png]
 #   RUNS [runs/results]   where the trial runs and reports go (re-running continues the runs there:
 #                         delete the folder for fresh ones)
@@ -18,8 +18,8 @@ ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
 QFAAP=${QFAAP:-qfaap}
 PYTHON=${PYTHON:-python}
 MODEL=${MODEL:-$($PYTHON -c 'from qfaap.shipped import DEFAULT_MODEL; print(DEFAULT_MODEL)')}
-CHECKPOINT=${CHECKPOINT:-$ROOT/qfaap/assets/$MODEL/model.pt}
-PATCH=${PATCH:-$ROOT/qfaap/assets/$MODEL/aqp.png}
+CHECKPOINT=${CHECKPOINT:-$ROOT/qfaap/shipped/assets/$MODEL/model.pt}
+PATCH=${PATCH:-$ROOT/qfaap/shipped/assets/$MODEL/aqp.png}
 RUNS=${RUNS:-runs/results}
 SEED=${SEED:-0}
 WORKERS=${WORKERS:-1}

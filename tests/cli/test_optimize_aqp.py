@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from qfaap.aqp import load_patch
+from qfaap.attack.patch import load_patch
 from qfaap.cli import main
 
 pytestmark = pytest.mark.slow
@@ -81,11 +81,11 @@ def test_writes_patches_metrics_and_resumes_exactly(fixture_run, capsys):
 
 def _spy(monkeypatch):
     """Record every placement mask and every AQP loss call (inputs and total) while the command runs."""
-    import qfaap.aqp as aqp_mod
-    import qfaap.masks as masks_mod
+    import qfaap.attack.loss as loss_mod
+    import qfaap.attack.masks as masks_mod
 
     masks, losses = [], []
-    real_place, real_loss = masks_mod.place_patch, aqp_mod.aqp_loss
+    real_place, real_loss = masks_mod.place_patch, loss_mod.aqp_loss
 
     def place(images, patch, rows, rects=None):
         out = real_place(images, patch, rows, rects)
@@ -99,7 +99,7 @@ def _spy(monkeypatch):
         return out
 
     monkeypatch.setattr(masks_mod, "place_patch", place)
-    monkeypatch.setattr(aqp_mod, "aqp_loss", loss)
+    monkeypatch.setattr(loss_mod, "aqp_loss", loss)
     return masks, losses
 
 

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from qfaap.cli import main
-from qfaap.shipped import resolve_model_files, shipped_model
+from qfaap.shipped.registry import resolve_model_files, shipped_model
 from helpers import write_tiny_assets
 
 SHIPPED = shipped_model()

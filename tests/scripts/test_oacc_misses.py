@@ -4,7 +4,7 @@ from helpers import load_script, train_tiny_ggcnn, write_tiny_assets
 
 
 def test_hit_share_is_the_eval_o_acc_and_the_kinds_cover_every_image(toy_cornell_root, tmp_path, capsys):
-    from qfaap.evaluate import evaluate
+    from qfaap.attack.evaluate import evaluate
 
     from qfaap.models import save_checkpoint
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from qfaap.shipped import DEFAULT_MODEL
+from qfaap.shipped.registry import DEFAULT_MODEL
 
 pytest.importorskip("pybullet")
 pytestmark = pytest.mark.slow

@@ -8,12 +8,12 @@ from pathlib import Path
 import pytest
 import torch
 
-import qfaap.cards
-import qfaap.shipped
-from qfaap.cards import card_markdown, card_mismatches, eval_o_acc, fill_argv
+import qfaap.shipped.cards
+import qfaap.shipped.registry
 from qfaap.cli import build_parser, main
 from qfaap.models import create_model, save_checkpoint
-from qfaap.train_config import TrainConfig
+from qfaap.shipped.cards import card_markdown, card_mismatches, eval_o_acc, fill_argv
+from qfaap.training.config import TrainConfig
 from helpers import load_script, write_tiny_assets
 
 pytest.importorskip("pybullet")
@@ -53,10 +53,10 @@ def _real(argv: list[str], tmp: Path, **files: str) -> list[str]:
 @pytest.fixture
 def shipped_world(tmp_path, monkeypatch):
     """Tiny assets with a training record, the test set, its eval and one trial, and an empty assets folder."""
-    monkeypatch.setattr(qfaap.cards, "CHECK_SCENES", 1)
+    monkeypatch.setattr(qfaap.shipped.cards, "CHECK_SCENES", 1)
     ship = load_script("ship_model")
     monkeypatch.setattr(ship, "ASSETS", tmp_path / "assets")
-    monkeypatch.setattr(qfaap.shipped, "ASSETS", tmp_path / "assets")
+    monkeypatch.setattr(qfaap.shipped.registry, "ASSETS", tmp_path / "assets")
     ckpt, png = write_tiny_assets(tmp_path, input_size=SIZE, patch_side=SIZE, channel_size=None)
     # give it the training record train-model writes: its config (TRAIN_MODEL resolved) and the selection figure
     model = create_model("ggcnn", in_channels=3, input_size=SIZE)

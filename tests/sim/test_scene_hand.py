@@ -4,7 +4,7 @@ import pytest
 
 from qfaap.sim._bullet import SimError
 from qfaap.sim.hand import POSTURES, place_hand
-from qfaap.sim.scene import (STREAM_HAND, Scene, check_object_id, object_split, rng_for, trial_objects)
+from qfaap.sim.scene import STREAM_HAND, Scene, check_object_id, object_split, rng_for, trial_objects
 from qfaap.sim.segment import create_segmenter
 
 

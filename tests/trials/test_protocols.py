@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from qfaap.policy import QfaapPolicy, grasp_to_robot
+from qfaap.policy.grasp_policy import QfaapPolicy, grasp_to_robot
 from qfaap.trials.config import SimTrialsConfig
 from qfaap.trials.protocols import TrialContext, TrialSettings, TrialTask, make_tasks, unit_objects
 from qfaap.trials.runner import run_tasks
@@ -130,7 +130,7 @@ class _ForcedPolicy(QfaapPolicy):
 
 @pytest.mark.slow
 def test_ch_rate_records_a_hand_collision_and_every_not_executed_cause(tiny_assets):
-    from qfaap.aqp import load_patch
+    from qfaap.attack.patch import load_patch
     from qfaap.models import load_checkpoint
     from qfaap.trials.report import build_report, run_from_records
     from qfaap.trials.tables import ch_rate_table, execution_table, lift_table

@@ -18,9 +18,9 @@ import math
 import torch
 from torch import Tensor, nn
 
-from .aqp import as_mask
-from .grasp import gaussian_blur
-from .models.base import frozen
+from ..grasp import gaussian_blur
+from ..models.base import frozen
+from ..quality import as_mask
 from .pqgd import quality_of
 
 

@@ -18,9 +18,9 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from .config import precision_field
-from .errors import QfaapError
-from .precision import check_precision
+from ..config import precision_field
+from ..errors import QfaapError
+from ..runtime.precision import check_precision
 
 __all__ = ["POLICY_FIELDS", "PolicyConfig", "PolicyError", "policy_field", "policy_settings"]
 

@@ -6,7 +6,7 @@ Jacquard, 224×224 inputs (300 for GG-CNN/GG-CNN2), image-wise 90/10 split
 after a seeded shuffle, O-ACC on the held-out 10 % after every epoch.
 
 The network runs at ``cfg.precision`` (``auto``: bf16 autocast where the
-hardware has it, see :mod:`qfaap.precision`); the losses, the optimiser and
+hardware has it, see :mod:`qfaap.runtime.precision`); the losses, the optimiser and
 the weights stay fp32.
 
 A run folder holds ``config.yaml`` (the resolved config, with the precision
@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import random
 import time
 from dataclasses import dataclass
@@ -36,71 +35,14 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 import torch
-import torch.distributed as torch_dist
 from torch import Tensor, nn
 from torch.utils.data import DataLoader, Sampler, Subset
 
-from .config import config_to_yaml
-from .errors import CheckpointError, ConfigError
-from .fileio import atomic_write_text, write_csv
-
-from .train_config import TrainConfig, epoch_lr, resolved_augment, validate_config
-
-
-# --------------------------------------------------------------------------- distributed
-
-
-@dataclass(frozen=True)
-class DistContext:
-    rank: int = 0
-    world_size: int = 1
-    local_rank: int = 0
-
-    @property
-    def enabled(self) -> bool:
-        return self.world_size > 1
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-
-def setup_distributed(device_name: str | None) -> tuple[DistContext, torch.device]:
-    """Join the process group torchrun describes (if any) and pick this rank's device."""
-    from .device import resolve_device
-
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    device = resolve_device(device_name)
-    if world <= 1:
-        return DistContext(), device
-    rank, local = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", "0"))
-    if device.type == "cuda":
-        device = torch.device("cuda", local)
-        torch.cuda.set_device(device)
-    if not torch_dist.is_initialized():
-        torch_dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
-    return DistContext(rank, world, local), device
-
-
-def _all_reduce_sum(values: list[float], ctx: DistContext, device: torch.device) -> list[float]:
-    if not ctx.enabled:
-        return values
-    t = torch.tensor(values, dtype=torch.float64, device=device)
-    torch_dist.all_reduce(t)
-    return t.tolist()
-
-
-def _broadcast_object(obj: Any, ctx: DistContext) -> Any:
-    if not ctx.enabled:
-        return obj
-    box = [obj]
-    torch_dist.broadcast_object_list(box, src=0)
-    return box[0]
-
-
-def _barrier(ctx: DistContext) -> None:
-    if ctx.enabled:
-        torch_dist.barrier()
+from ..config import config_to_yaml
+from ..errors import CheckpointError, ConfigError
+from ..fileio import atomic_write_text, write_csv
+from ..runtime.distributed import DistContext, all_reduce_values, barrier, broadcast_object, setup_distributed
+from .config import TrainConfig, epoch_lr, resolved_augment, validate_config
 
 
 # --------------------------------------------------------------------------- sampling
@@ -188,12 +130,12 @@ def evaluate(model: nn.Module, loader: DataLoader, device: torch.device, *, loss
              precision: str = "fp32") -> dict[str, float]:
     """Held-out loss and O-ACC (top-1 grasp, IoU > 0.25 and angle within 30°), reduced across ranks.
 
-    The network runs at ``precision`` (:mod:`qfaap.precision`); loss and decoding are fp32.
+    The network runs at ``precision`` (:mod:`qfaap.runtime.precision`); loss and decoding are fp32.
     """
-    from .grasp import decode_grasps
-    from .metrics import grasp_success
-    from .models.base import compute_loss
-    from .precision import network
+    from ..grasp import decode_grasps
+    from ..metrics import grasp_success
+    from ..models.base import compute_loss
+    from ..runtime.precision import network
 
     was_training = model.training
     model.eval()
@@ -208,7 +150,7 @@ def evaluate(model: nn.Module, loader: DataLoader, device: torch.device, *, loss
             hits += grasp_success(pred, gt.numpy())
             count += 1
     model.train(was_training)
-    hits, count, loss_sum = _all_reduce_sum([hits, count, loss_sum], ctx, device)
+    hits, count, loss_sum = all_reduce_values([hits, count, loss_sum], ctx, device)
     if count == 0:
         raise ConfigError("the held-out split gave no images to score")
     return {"o_acc": hits / count, "val_loss": loss_sum / count, "val_images": int(count)}
@@ -231,11 +173,11 @@ def train_step(net: nn.Module, optimizer: torch.optim.Optimizer, rgb: Tensor, de
     """One optimiser step on a batch; returns the loss terms (``compute_loss``'s dict).
 
     The network runs under the autocast of ``precision`` (resolved,
-    :mod:`qfaap.precision`); the loss is computed in fp32 on its fp32 maps and
+    :mod:`qfaap.runtime.precision`); the loss is computed in fp32 on its fp32 maps and
     the weights and the optimiser stay fp32, so bf16 needs no loss scaling.
     """
-    from .models.base import compute_loss
-    from .precision import network
+    from ..models.base import compute_loss
+    from ..runtime.precision import network
 
     losses = compute_loss(network(net, rgb, depth, precision=precision), target, loss)
     optimizer.zero_grad(set_to_none=True)
@@ -265,7 +207,7 @@ def default_run_dir(cfg: TrainConfig) -> Path:
 
 
 def _build_data(cfg: TrainConfig, input_size: int, ctx: DistContext, device: torch.device):
-    from .data import build_dataset, collate_grasp_batch
+    from ..data import build_dataset, collate_grasp_batch
 
     common = dict(modality=cfg.modality, input_size=input_size, split_mode=cfg.split_mode,
                   split_ratio=cfg.split_ratio, seed=cfg.split_seed)
@@ -296,7 +238,7 @@ def _checkpoint_extra(cfg: TrainConfig, state: TrainState, optimizer: torch.opti
 
 def _load_init(model, cfg: TrainConfig, input_size: int, device: torch.device) -> None:
     """Copy the weights of ``cfg.init`` into ``model``; a checkpoint of another shape is a one-line error."""
-    from .models.checkpoint import read_checkpoint
+    from ..models.checkpoint import read_checkpoint
 
     data = read_checkpoint(cfg.init, map_location=device)
     have = (data.get("model_name"), data.get("modality"), data.get("input_size"))
@@ -346,8 +288,8 @@ class TrainRun:
 def setup_training(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] | None = None) -> TrainRun:
     """Step 1 of :func:`train`: check ``cfg``, build the model, data and optimiser, restore ``last.pt`` when
     resuming, and prepare the run folder (``config.yaml``, ``metrics.csv`` cut back to ``last.pt``)."""
-    from .models import create_model
-    from .precision import resolve_precision
+    from ..models import create_model
+    from ..runtime.precision import resolve_precision
 
     validate_config(cfg)
     ctx, device = setup_distributed(cfg.device)
@@ -357,7 +299,7 @@ def setup_training(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str
 
     if resume and cfg.out is None:
         raise ConfigError("--resume needs the run folder: pass --out RUN_DIR (the folder holding last.pt)")
-    run_dir = Path(cfg.out) if cfg.out is not None else _broadcast_object(default_run_dir(cfg), ctx)
+    run_dir = Path(cfg.out) if cfg.out is not None else broadcast_object(default_run_dir(cfg), ctx)
     if resume and not (run_dir / "last.pt").is_file():
         raise CheckpointError(f"cannot resume: {run_dir / 'last.pt'} does not exist")
     if not resume and (run_dir / "last.pt").exists():
@@ -395,7 +337,7 @@ def setup_training(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str
         atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
         if run.state.history or resume:
             write_csv(run_dir / "metrics.csv", run.state.history)  # drop rows newer than last.pt
-    _barrier(ctx)
+    barrier(ctx)
 
     if ctx.enabled:
         run.net = nn.parallel.DistributedDataParallel(
@@ -405,7 +347,7 @@ def setup_training(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str
 
 def _restore(run: TrainRun) -> None:
     """Continue from ``last.pt``: model, optimiser, RNG, epoch and position inside the epoch, the best O-ACC."""
-    from .models.checkpoint import read_checkpoint
+    from ..models.checkpoint import read_checkpoint
 
     cfg, ctx, last_path = run.cfg, run.ctx, run.last_path
     data = read_checkpoint(last_path, map_location=run.device)
@@ -443,7 +385,7 @@ def _restore(run: TrainRun) -> None:
 
 def save_last(run: TrainRun) -> None:
     """Write ``last.pt`` (rank 0): the weights with the optimiser, RNG and trainer state that resume needs."""
-    from .models import save_checkpoint
+    from ..models import save_checkpoint
 
     if run.ctx.is_main:
         state = run.state
@@ -460,7 +402,7 @@ def train_epoch(run: TrainRun) -> list[float]:
     """
     from tqdm.auto import tqdm
 
-    from .models.base import LOSS_TERMS
+    from ..models.base import LOSS_TERMS
 
     cfg, ctx, state, device = run.cfg, run.ctx, run.state, run.device
     epoch = state.epoch
@@ -492,7 +434,7 @@ def train_epoch(run: TrainRun) -> list[float]:
             state.epoch_sums, state.epoch_steps = sums.tolist(), n_steps
             save_last(run)
     bar.close()
-    return _all_reduce_sum(sums.tolist() + [float(n_steps)], ctx, device)
+    return all_reduce_values(sums.tolist() + [float(n_steps)], ctx, device)
 
 
 def evaluate_epoch(run: TrainRun, totals: list[float], t0: float) -> dict[str, Any]:
@@ -501,7 +443,7 @@ def evaluate_epoch(run: TrainRun, totals: list[float], t0: float) -> dict[str, A
     ``totals`` is :func:`train_epoch`'s return, ``t0`` when the epoch started.
     Returns the epoch's ``metrics.csv`` row (appended to ``run.state.history``).
     """
-    from .models.base import LOSS_TERMS
+    from ..models.base import LOSS_TERMS
 
     state = run.state
     epoch = state.epoch
@@ -520,7 +462,7 @@ def evaluate_epoch(run: TrainRun, totals: list[float], t0: float) -> dict[str, A
 def save_epoch(run: TrainRun, row: dict[str, Any]) -> bool:
     """Step 4 of :func:`train`: ``best.pt`` when the epoch's O-ACC is the best so far, then ``last.pt`` and
     ``metrics.csv`` (rank 0 writes). Returns whether the epoch was the best."""
-    from .models import save_checkpoint
+    from ..models import save_checkpoint
 
     state, ctx = run.state, run.ctx
     improved = row["o_acc"] > state.best_o_acc
@@ -544,7 +486,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
     never overwritten by accident). The steps, in order: :func:`setup_training`,
     then per epoch :func:`train_epoch`, :func:`evaluate_epoch` and :func:`save_epoch`.
     """
-    from .precision import describe
+    from ..runtime.precision import describe
 
     run = setup_training(cfg, resume=resume, log=log)
     cfg, ctx = run.cfg, run.ctx
@@ -561,7 +503,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
         run.say(f"epoch {row['epoch']}/{cfg.epochs}: train loss {row['train_loss']:.4f}, val loss "
                 f"{row['val_loss']:.4f}, O-ACC {row['o_acc']:.3f} ({row['val_images']} images), "
                 f"{row['seconds']:.1f} s")
-        _barrier(ctx)
+        barrier(ctx)
 
     state = run.state
     return {"rank": ctx.rank, "run_dir": str(run.run_dir), "global_step": state.global_step, "epochs": state.epoch,
@@ -569,6 +511,3 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
             "last": state.history[-1] if state.history else {}}
 
 
-def cleanup_distributed() -> None:
-    if torch_dist.is_available() and torch_dist.is_initialized():
-        torch_dist.destroy_process_group()

@@ -16,28 +16,16 @@ from typing import Any, Sequence
 import torch
 from torch import Tensor
 
-from .config import DEFAULT_SPLIT
-from .errors import CheckpointError, ConfigError
-
-# ----------------------------------------------------------------------------- distributed
-# The process group is train-model's (qfaap.train.setup_distributed / cleanup_distributed).
-
-
-def all_reduce_sum(t: Tensor, ctx) -> Tensor:
-    """Sum ``t`` in place over the torchrun ranks of ``ctx`` (a ``qfaap.train.DistContext``)."""
-    if ctx is not None and ctx.enabled:
-        import torch.distributed as dist
-
-        dist.all_reduce(t, op=dist.ReduceOp.SUM)
-    return t
-
+from ..config import DEFAULT_SPLIT
+from ..errors import CheckpointError, ConfigError
+from ..runtime.distributed import all_reduce_sum
 
 # ----------------------------------------------------------------------------- model and data
 
 
 def load_attack_model(checkpoint: str, device: torch.device, *, channels_last: bool = True):
     """The checkpoint's model, frozen-ready in eval mode on ``device`` (NHWC on CPU when asked)."""
-    from .models.checkpoint import load_checkpoint
+    from ..models.checkpoint import load_checkpoint
 
     if not checkpoint:
         raise ConfigError("--checkpoint MODEL.pt is required")
@@ -69,11 +57,11 @@ def resolve_split(cfg: Any, info: dict) -> None:
 
 def build_split(cfg: Any, model, split: str, *, augment: bool):
     """``cfg.dataset`` at the model's modality and input size (cfg: dataset, root, split_*)."""
-    from .data import build_dataset
+    from ..data import build_dataset
 
     if not cfg.root:
         raise ConfigError("--root DATASET_FOLDER is required (the checkpoint does not name one)")
-    from .errors import DatasetError
+    from ..errors import DatasetError
 
     ds = build_dataset(cfg.dataset, cfg.root, split=split, modality=model.modality,
                        input_size=model.input_size, augment=augment, split_mode=cfg.split_mode,
@@ -104,7 +92,7 @@ class IndexedSubset(torch.utils.data.Dataset):
 
 
 def collate_indexed(items: list[dict]) -> dict:
-    from .data import collate_grasp_batch
+    from ..data import collate_grasp_batch
 
     batch = collate_grasp_batch(items)
     batch["index"] = torch.tensor([it["index"] for it in items], dtype=torch.long)
@@ -183,11 +171,11 @@ def run_methods(model, methods: Sequence[Method], rgb: Tensor, depth: Tensor, ro
     same tensor a run of k iterations returns, so N = 1, 3, 5 cost five
     iterations instead of nine. ``seconds`` is what the method alone costs: the
     paste, the iterations up to its N, and its own prediction. The network
-    passes run at ``precision`` (resolved, :mod:`qfaap.precision`); the maps come back fp32.
+    passes run at ``precision`` (resolved, :mod:`qfaap.runtime.precision`); the maps come back fp32.
     """
+    from ..runtime.precision import network
     from .masks import place_patch
     from .pqgd import pqgd
-    from .precision import network
 
     device = device or rgb.device
 
@@ -259,9 +247,9 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
     reduced over ranks. Returns per-method rows and, for the first
     ``keep_examples`` images, the images, masks and quality maps.
     """
-    from .aqp import masked_max, ring_masks
+    from ..metrics import grasp_success, q_acc_per_image
+    from ..quality import masked_max, ring_masks
     from .masks import place_patch
-    from .metrics import grasp_success, q_acc_per_image
 
     scores = {m.name: MethodScore() for m in methods}
     examples: list[dict] = []
@@ -308,7 +296,7 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
                     s.ring_sum += float(masked_max(maps.quality, band)[has].sum())
                     s.n_ring += int(has.sum())
             if m.name in o_acc_for:
-                from .grasp import decode_grasps
+                from ..grasp import decode_grasps
 
                 preds = decode_grasps(*maps, width_scale=rgb.shape[-1] / 2, k=1)
                 s.hits += sum(grasp_success(p[:, :5], r.cpu().numpy()) for p, r in zip(preds, batch["rects"]))

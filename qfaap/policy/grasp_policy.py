@@ -23,7 +23,7 @@ qfaap-adjacent-sz   AQP              yes    yes              yes (needs depth)
 ==================  ===============  =====  ===============  ==========================
 
 What touches the hand is grown from the mask over the depth image
-(:func:`qfaap.tabletop.adjacent_region`: pixels above the fitted table plane,
+(:func:`qfaap.policy.tabletop.adjacent_region`: pixels above the fitted table plane,
 depth-continuous), once per frame. Methods that share a network input share
 it (``original``, ``original-sz`` and ``adjacent-sz``; ``qfaap``,
 ``qfaap-nsz`` and ``qfaap-adjacent-sz``). One frame makes one batch: the
@@ -33,16 +33,16 @@ runs through the network in one forward pass. Every sample of a batch is
 computed on its own (per-image normalisation, eval-mode layers, per-image PQGD
 loss terms), so a method's result does not depend on which other methods are
 asked for. The network runs at ``PolicyConfig.precision``
-(:mod:`qfaap.precision`); the smoothing, zeroing and argmax are fp32.
+(:mod:`qfaap.runtime.precision`); the smoothing, zeroing and argmax are fp32.
 
 The gripper clearance (``clearance_mm`` > 0, any method) takes the top
 ``candidates`` local maxima of the map the method's argmax sees, best first,
-draws each one's two xArm finger pads (:mod:`qfaap.clearance`) at its depth
+draws each one's two xArm finger pads (:mod:`qfaap.policy.clearance`) at its depth
 and Eq. 17 stroke, and keeps the first whose pads stay more than
 ``clearance_mm`` from the hand mask; when none does there is no grasp.
 ``min_object_height_mm`` > 0 (any method) excludes every pixel that stands
 less than that above the table plane fitted to the depth image
-(:mod:`qfaap.tabletop`, fitted once per frame and shared with the
+(:mod:`qfaap.policy.tabletop`, fitted once per frame and shared with the
 ``adjacent-sz`` growth): the bare table is never chosen.
 
 The policy needs only a frame, a mask and the camera model, so the same code
@@ -63,14 +63,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .aqp import as_mask, paste_in_mask
+from ..attack.patch import paste_in_mask
+from ..attack.pqgd import pqgd
+from ..errors import QfaapError
+from ..grasp import decode_grasps, smooth_maps
+from ..quality import as_mask
+from ..runtime.precision import network, resolve_precision
+from ..sim.camera import Camera, Intrinsics
 from .clearance import pad_extent, pad_hand_distance
-from .errors import QfaapError
-from .grasp import decode_grasps, smooth_maps
-from .policy_config import PolicyConfig, PolicyError
-from .pqgd import pqgd
-from .precision import network, resolve_precision
-from .sim.camera import Camera, Intrinsics
+from .config import PolicyConfig, PolicyError
 
 __all__ = [
     "METHODS", "MethodSpec", "METHOD_SPECS", "PolicyError", "PolicyConfig", "RobotGrasp", "PolicyOutput",
@@ -433,7 +434,7 @@ class QfaapPolicy:
 
     @staticmethod
     def _plane(depth: np.ndarray, mask: Tensor | None, intrinsics: Intrinsics, needed_by: str):
-        """The table plane of the frame (:func:`qfaap.tabletop.fit_table_plane`), the hand left out; a frame
+        """The table plane of the frame (:func:`qfaap.policy.tabletop.fit_table_plane`), the hand left out; a frame
         without one is an error naming what ``needed_by`` it."""
         from .tabletop import TabletopError, fit_table_plane
 
@@ -443,7 +444,7 @@ class QfaapPolicy:
             raise PolicyError(f"{needed_by}: {exc}") from None
 
     def _adjacent(self, depth: np.ndarray, mask: Tensor, intrinsics: Intrinsics, plane=None) -> np.ndarray:
-        """H×W bool: what touches the hand (:func:`qfaap.tabletop.adjacent_region`), the hand excluded."""
+        """H×W bool: what touches the hand (:func:`qfaap.policy.tabletop.adjacent_region`), the hand excluded."""
         from .tabletop import TabletopError, adjacent_region
 
         hand = mask[0, 0].cpu().numpy()
@@ -547,9 +548,9 @@ def region_max(quality: np.ndarray, region: np.ndarray) -> float:
 def load_policy(checkpoint, patch, cfg: PolicyConfig | None = None, device: str | None = None) -> QfaapPolicy:
     """A policy from a checkpoint file and an AQP (a PNG or ``.pt`` file, or a 3×S×S tensor in [0, 1] such as
     :attr:`qfaap.aqp.AQPResult.patch`; None: no AQP); errors are one line."""
-    from .aqp import check_patch, load_patch
-    from .device import resolve_device
-    from .models.checkpoint import load_checkpoint
+    from ..attack.patch import check_patch, load_patch
+    from ..models.checkpoint import load_checkpoint
+    from ..runtime.device import resolve_device
 
     dev = resolve_device(device)
     model, _ = load_checkpoint(checkpoint, device=dev)

@@ -10,13 +10,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
-from .config import CHECKPOINT_HELP  # noqa: F401  (was defined here; still importable from here)
-from .config import (DatasetName, SplitMode, channels_last_field, checkpoint_dataset_field, checkpoint_field,
-                     checkpoint_root_field, checkpoint_split_mode_field, checkpoint_split_ratio_field,
-                     checkpoint_split_seed_field, device_field, load_config, num_workers_field, precision_field,
-                     setting, threads_field)
-from .errors import ConfigError
-from .precision import check_precision
+from ..config import (DatasetName, SplitMode, channels_last_field, checkpoint_dataset_field, checkpoint_field,
+                      checkpoint_root_field, checkpoint_split_mode_field, checkpoint_split_ratio_field,
+                      checkpoint_split_seed_field, device_field, load_config, num_workers_field, precision_field,
+                      setting, threads_field)
+from ..errors import ConfigError
+from ..runtime.precision import check_precision
 
 #: the validation metrics that can pick ``aqp_best`` (columns of ``metrics.csv``)
 BEST_METRICS = ("q_acc", "q_acc_raw", "q_acc_pqgd", "q_acc_pqgd_raw", "ring_max_q")

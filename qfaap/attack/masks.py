@@ -25,7 +25,7 @@ from typing import NamedTuple, Sequence
 import torch
 from torch import Tensor
 
-from .aqp import AttackError
+from ..errors import AttackError
 
 # Finger extension (fraction of full length) per posture, columns: thumb, index, middle, ring, little.
 POSTURES = ("open", "relaxed", "pointing", "pinch", "fist")
@@ -331,7 +331,7 @@ def draw_placements(kind: str, n: int, *, generator: torch.Generator | None = No
                     scale_range: tuple[float, float] = (0.1, 1.0),
                     device: torch.device | str | None = None):
     """A table of ``n`` random placements: squares (:class:`~qfaap.aqp.Placement`) or hands (:class:`HandParams`)."""
-    from .aqp import sample_placements
+    from .patch import sample_placements
 
     if kind == "square":
         return sample_placements(n, scale_range=scale_range, generator=generator, device=device)
@@ -349,7 +349,7 @@ def place_patch(images: Tensor, patch: Tensor, rows, rects: Sequence[Tensor] | N
     (``rects``, as collated; None places it freely), filled with the frame-sized patch as the
     policy does at run time (:func:`~qfaap.aqp.paste_in_mask`).
     """
-    from .aqp import Placement, apply_patch, paste_in_mask
+    from .patch import Placement, apply_patch, paste_in_mask
 
     if isinstance(rows, Placement):
         return apply_patch(images, patch, rows)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .sim.camera import Intrinsics
+from ..sim.camera import Intrinsics
 
 __all__ = ["FINGER_WIDTH", "FINGER_DEPTH", "pad_extent", "pad_corners_px", "pad_hand_distance"]
 

@@ -13,7 +13,7 @@ for a folder), ``grasps.jsonl`` with each method's grasp in pixels and, given
 depth, in the camera (or, with ``camera_pose``, the robot) frame, and
 ``config.yaml`` (the resolved settings, with the ``precision`` that ran)::
 
-    from qfaap.frames import fit_frame, policy_frames
+    from qfaap.policy.frames import fit_frame, policy_frames
     from qfaap.policy import load_policy
     policy = load_policy("model.pt", "aqp.png")
     for r in policy_frames(policy, [("f0", rgb, None)], methods=["original", "qfaap"]):
@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
-from .config import checkpoint_field, device_field, patch_field
-from .errors import ConfigError, DatasetError
-from .policy_config import PolicyConfig, policy_field, policy_settings
-from .precision import check_precision
+from ..config import checkpoint_field, device_field, patch_field
+from ..errors import ConfigError, DatasetError
+from ..runtime.precision import check_precision
+from .config import PolicyConfig, policy_field, policy_settings
 
 Log = Callable[[str], None]
 
@@ -61,7 +61,7 @@ class RunFramesConfig:
                 "qfaap-adjacent-sz (needs --depth)"})
     segmenter: str = field(default="skin", metadata={"help": "hand segmenter: skin or onnx"})
     onnx_model: str | None = field(default=None, metadata={"help": "ONNX hand-segmentation model (--segmenter onnx)"})
-    # the policy's settings: one definition each, in qfaap.policy_config (defaults and help from PolicyConfig)
+    # the policy's settings: one definition each, in qfaap.policy.config (defaults and help from PolicyConfig)
     pqgd_iters: int = policy_field("pqgd_iters")
     safety_margin_px: int = policy_field("safety_margin_px")
     min_quality: float = policy_field("min_quality")
@@ -117,7 +117,7 @@ def read_frames(path: str | os.PathLike, every: int = 1, max_frames: int = 0
         files = files[::every][:max_frames or None]
 
         def gen_images():
-            from .data.io import read_rgb
+            from ..data.io import read_rgb
 
             for f in files:
                 yield f.stem, read_rgb(f)
@@ -157,7 +157,7 @@ def read_depth(folder: str | os.PathLike | None, stem: str, scale: float | None 
     """
     import numpy as np
 
-    from .data.io import depth_holes, inpaint_depth
+    from ..data.io import depth_holes, inpaint_depth
 
     if folder is None:
         return None
@@ -224,7 +224,7 @@ def fit_frame(rgb, depth, size: int, mode: str = "center", *, fx: float = 612.0,
     """
     import cv2
 
-    from .sim.camera import Intrinsics
+    from ..sim.camera import Intrinsics
 
     if mode not in CROPS:
         raise ConfigError(f"unknown --crop {mode!r}; use center or resize")
@@ -258,7 +258,7 @@ def fit_frame(rgb, depth, size: int, mode: str = "center", *, fx: float = 612.0,
 def make_segmenter(kind: str = "skin", onnx_model: str | None = None):
     """The hand segmenter of ``kind``: ``skin`` (colour) or ``onnx`` (a segmentation model file)."""
     if kind == "skin":
-        from .sim.segment import SkinSegmenter
+        from ..sim.segment import SkinSegmenter
 
         return SkinSegmenter()
     if kind == "onnx":
@@ -266,7 +266,7 @@ def make_segmenter(kind: str = "skin", onnx_model: str | None = None):
             raise ConfigError("--segmenter onnx needs --onnx-model MODEL.onnx")
         if not Path(onnx_model).is_file():
             raise ConfigError(f"ONNX hand-segmentation model not found: {onnx_model}")
-        from .sim.segment import OnnxSegmenter
+        from ..sim.segment import OnnxSegmenter
 
         return OnnxSegmenter(onnx_model)
     raise ConfigError(f"unknown hand segmenter {kind!r}; use skin or onnx")
@@ -287,7 +287,7 @@ class FrameResult:
 
     def record(self) -> dict[str, Any]:
         """The frame's ``grasps.jsonl`` line."""
-        from .policy import outputs_summary
+        from .grasp_policy import outputs_summary
 
         return {"key": self.stem, "frame": self.stem, "hand_pixels": int(self.mask.sum()),
                 "has_depth": self.depth is not None,
@@ -296,7 +296,7 @@ class FrameResult:
 
     def figure(self):
         """The frame with each method's quality map and chosen grasp (uint8 RGB)."""
-        from .trials.figures import methods_figure
+        from ..trials.figures import methods_figure
 
         return methods_figure(self.rgb, self.mask, self.outputs, title_rows=[f"frame {self.stem}"])
 
@@ -322,7 +322,7 @@ def policy_frames(policy, frames: Iterable[tuple[str, Any, Any]], *, methods: Se
     """
     import numpy as np
 
-    from .policy import check_methods
+    from .grasp_policy import check_methods
 
     methods = check_methods(methods)
     policy.check(methods)
@@ -355,7 +355,7 @@ class RunFramesResult:
 
     def summary(self) -> str:
         """The command's last line: frames, where they went, the policy's time per frame."""
-        from .precision import describe
+        from ..runtime.precision import describe
 
         where = self.video if self.video is not None else self.out
         return (f"{self.frames} frame(s) -> {where}; grasps in {self.grasps}; policy "
@@ -365,7 +365,7 @@ class RunFramesResult:
 
 def check_run_frames_config(cfg: RunFramesConfig) -> list[str]:
     """Check ``cfg`` before anything loads; returns its methods. Errors are one line naming the value."""
-    from .policy import METHOD_SPECS, check_methods
+    from .grasp_policy import METHOD_SPECS, check_methods
 
     methods = check_methods(cfg.methods)
     check_precision(cfg.precision)
@@ -406,7 +406,7 @@ class _FrameWriter:
     def write(self, stem: str, img) -> None:
         import cv2
 
-        from .fileio import atomic_imwrite
+        from ..fileio import atomic_imwrite
 
         if self.video is None:
             atomic_imwrite(self.out / f"{stem}.png", img, rgb=True)
@@ -438,10 +438,10 @@ def run_frames(cfg: RunFramesConfig, *, log: Log | None = None) -> RunFramesResu
     """
     import dataclasses
 
-    from .policy import METHOD_SPECS, load_policy
-    from .runs import save_resolved_config
-    from .shipped import resolve_model_files
-    from .trials.store import TrialStore
+    from ..runs import save_resolved_config
+    from ..shipped.registry import resolve_model_files
+    from ..trials.store import TrialStore
+    from .grasp_policy import METHOD_SPECS, load_policy
 
     say = log or (lambda s: None)
     cfg = dataclasses.replace(cfg, methods=list(cfg.methods))

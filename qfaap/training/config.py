@@ -5,10 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from .errors import ConfigError
-from .config import (DEFAULT_SPLIT, DatasetName, SplitMode, channels_last_field, device_field, num_workers_field,
-                     precision_field, setting)
-from .precision import check_precision
+from ..config import (DEFAULT_SPLIT, DatasetName, SplitMode, channels_last_field, device_field, num_workers_field,
+                      precision_field, setting)
+from ..errors import ConfigError
+from ..runtime.precision import check_precision
 
 LossKind = Literal["smooth_l1", "mse"]
 
@@ -66,7 +66,7 @@ def resolved_augment(cfg: TrainConfig) -> bool:
 
 
 def validate_config(cfg: TrainConfig) -> None:
-    from .models import is_model, list_models
+    from ..models import is_model, list_models
 
     if not is_model(cfg.model):
         raise ConfigError(f"unknown model {cfg.model!r}; known models: {', '.join(list_models())}")

@@ -1,4 +1,4 @@
-"""The models shipped with qfaap, one folder per model: ``qfaap/assets/<name>/``.
+"""The models shipped with qfaap, one folder per model: ``qfaap/shipped/assets/<name>/``.
 
 Each folder holds ``model.pt`` (a weights-only qfaap checkpoint), ``aqp.png``
 (its Adversarial Quality Patch), ``card.json`` (the commands that made them and
@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 #: the model ``qfaap quickstart`` (and every command's "shipped" default) uses when none is named: GR-ConvNet,
@@ -50,7 +50,7 @@ class ShippedModel:
 
 
 def shipped_names() -> list[str]:
-    """Names of the shipped models (the folders under ``qfaap/assets`` that hold a card), sorted."""
+    """Names of the shipped models (the folders under ``qfaap/shipped/assets`` that hold a card), sorted."""
     if not ASSETS.is_dir():
         return []
     return sorted(p.name for p in ASSETS.iterdir() if (p / CARD_FILE).is_file())
@@ -92,7 +92,7 @@ def shipped_model_of(checkpoint: str | Path) -> ShippedModel | None:
         if path.resolve() == m.checkpoint.resolve():
             return m
         if path.stat().st_size == m.checkpoint.stat().st_size:
-            from .fileio import sha256_file
+            from ..fileio import sha256_file
 
             digest = digest or sha256_file(path)
             if digest == sha256_file(m.checkpoint):

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import QfaapError
-from .sim.camera import Intrinsics
+from ..errors import QfaapError
+from ..sim.camera import Intrinsics
 
 __all__ = ["TabletopError", "Plane", "deproject", "fit_table_plane", "height_above_plane", "touching_seeds",
            "grow_region", "adjacent_region"]

@@ -2,7 +2,7 @@
 
 One place decides and applies it; every command and the library call it::
 
-    from qfaap.precision import network, resolve_precision
+    from qfaap.runtime.precision import network, resolve_precision
 
     p = resolve_precision("auto", device)        # "bf16" on a CPU with AMX / AVX-512-BF16 or a bf16 GPU
     maps = network(model, rgb, depth, precision=p)   # the model under autocast, the maps back in fp32
@@ -29,7 +29,7 @@ import os
 from pathlib import Path
 from typing import Any, ContextManager
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 #: what ``--precision`` accepts
 PRECISIONS = ("auto", "fp32", "bf16")

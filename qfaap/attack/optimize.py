@@ -33,9 +33,9 @@ from typing import Any, Callable
 import torch
 from torch import Tensor
 
-from .aqp_config import BEST_METRICS, LOWER_IS_BETTER, AQPConfig, validate_aqp_config
-from .config import build_config, config_to_yaml
-from .errors import ConfigError
+from ..config import build_config, config_to_yaml
+from ..errors import ConfigError
+from .config import BEST_METRICS, LOWER_IS_BETTER, AQPConfig, validate_aqp_config
 
 Log = Callable[[str], None]
 
@@ -101,7 +101,7 @@ def _resolve(cfg: AQPConfig | None, overrides: dict[str, Any]) -> AQPConfig:
 
 def _run_folder(cfg: AQPConfig, model, ctx, save: bool) -> Path | None:
     """The run folder, made by rank 0 and broadcast to the others (None without ``save``)."""
-    from .runs import make_run_dir
+    from ..runs import make_run_dir
 
     if not save:
         return None
@@ -119,7 +119,7 @@ def _run_folder(cfg: AQPConfig, model, ctx, save: bool) -> Path | None:
 
 def _start(cfg: AQPConfig, side: int, device: torch.device, run_dir: Path | None, log, ctx) -> _PatchState:
     """A fresh seeded patch and its optimiser, or, with ``cfg.resume``, the state of the last finished epoch."""
-    from .aqp import init_patch, load_patch
+    from .patch import init_patch, load_patch
 
     g0 = torch.Generator(device=device).manual_seed(_epoch_seed(cfg, -1, 0))
     patch = init_patch(side, generator=g0, device=device)
@@ -161,11 +161,12 @@ def _train_epoch(cfg: AQPConfig, st: _PatchState, model, train_ds, epoch: int, d
     """One epoch of patch updates; returns (mean loss terms over all ranks, steps, lr of the epoch)."""
     from tqdm import tqdm
 
-    from . import aqp as aqp_mod   # looked up per call, so a monkeypatched aqp_loss is the one that runs
-    from .data import collate_grasp_batch
+    from ..data import collate_grasp_batch
+    from ..runtime.distributed import all_reduce_sum
+    from ..runtime.precision import network
+    from . import loss as loss_mod
     from .masks import draw_placements, place_patch
-    from .precision import network
-    from .scoring import all_reduce_sum, to_device
+    from .scoring import to_device
 
     seed = _epoch_seed(cfg, epoch, ctx.rank)
     torch.manual_seed(seed)  # the dataset's augmentation draws from torch's RNG
@@ -198,7 +199,7 @@ def _train_epoch(cfg: AQPConfig, st: _PatchState, model, train_ds, epoch: int, d
         patched, mask = place_patch(rgb, patch, rows, rects)
         # the network under autocast, the loss on its fp32 quality map
         quality = network(model, patched, depth, precision=cfg.precision).quality
-        terms = aqp_mod.aqp_loss(quality, mask, patch, **loss_kw)
+        terms = loss_mod.aqp_loss(quality, mask, patch, **loss_kw)
         st.opt.zero_grad(set_to_none=True)
         terms.total.backward()
         if ctx.enabled:
@@ -253,8 +254,8 @@ def _epoch_row(epoch: int, lr: float, steps: int, means: list[float], res: dict,
 def _save_epoch(run_dir: Path, cfg: AQPConfig, st: _PatchState, row: dict, improved: bool, meta: dict,
                 log) -> None:
     """The epoch's patch, aqp_last (and aqp_best), its metrics row, state.pt and the Fig. 4 plot."""
-    from .aqp import save_patch
-    from .fileio import atomic_torch_save
+    from ..fileio import atomic_torch_save
+    from .patch import save_patch
 
     epoch = row["epoch"]
     p = st.patch.detach()
@@ -272,8 +273,8 @@ def _save_epoch(run_dir: Path, cfg: AQPConfig, st: _PatchState, row: dict, impro
 
 
 def _plot_epochs(run_dir: Path, rows: list[dict]) -> None:
-    from .fileio import atomic_imwrite
-    from .plots import qacc_epochs_plot
+    from ..fileio import atomic_imwrite
+    from ..plots import qacc_epochs_plot
 
     atomic_imwrite(run_dir / "qacc_per_epoch.png", qacc_epochs_plot(rows), rgb=True)
 
@@ -298,13 +299,13 @@ def optimize_aqp(cfg: AQPConfig | None = None, *, save: bool = True, progress: L
     as it finishes. Without ``checkpoint`` the shipped default model is attacked. Under torchrun
     only rank 0 calls them and writes files; every rank returns the result. ``cfg`` is not modified.
     """
-    from .models.base import frozen
-    from .precision import describe, resolve_precision
-    from .runs import MetricsLog
-    from .scoring import build_split, load_attack_model, resolve_split, test_loader
-    from .shipped import resolve_model_files
+    from ..models.base import frozen
+    from ..runs import MetricsLog
+    from ..runtime.distributed import cleanup_distributed, setup_distributed
+    from ..runtime.precision import describe, resolve_precision
+    from ..shipped.registry import resolve_model_files
     from .masks import draw_placements
-    from .train import cleanup_distributed, setup_distributed
+    from .scoring import build_split, load_attack_model, resolve_split, test_loader
 
     cfg = _resolve(cfg, overrides)
     if not save and (cfg.resume or cfg.out):
@@ -327,7 +328,7 @@ def optimize_aqp(cfg: AQPConfig | None = None, *, save: bool = True, progress: L
         log = MetricsLog(run_dir / "metrics.csv") if run_dir is not None else None
         st = _start(cfg, side, device, run_dir, log, ctx)
         if ctx.is_main and run_dir is not None:
-            from .fileio import atomic_write_text
+            from ..fileio import atomic_write_text
 
             atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
         val_loader, n_val = test_loader(val_ds, limit=cfg.val_limit, batch_size=cfg.val_batch_size,

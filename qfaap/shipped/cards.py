@@ -1,6 +1,6 @@
 """Model cards: what a shipped model is, the commands that made it, and what those commands measured.
 
-``scripts/ship_model.py`` builds a card (``qfaap/assets/<name>/card.json``)
+``scripts/ship_model.py`` builds a card (``qfaap/shipped/assets/<name>/card.json``)
 from the run folders that the commands of ``scripts/train_<name>.sh`` write:
 every figure is read from a run folder (``config.yaml``, ``results.csv``,
 ``trials.jsonl``, ``metrics.csv``) or from the checkpoint itself, never typed
@@ -33,8 +33,8 @@ from typing import Any, Iterable, Sequence
 
 import yaml
 
-from .errors import ConfigError
-from .fileio import read_csv, sha256_file
+from ..errors import ConfigError
+from ..fileio import read_csv, sha256_file
 
 CARD_FORMAT = "qfaap-model-card"
 CARD_VERSION = 2
@@ -50,9 +50,9 @@ LAST_EPOCH_LABEL = ("held-out split of the training scenes at the run's final ep
 #: a checkpoint under another name (a copy, an already shipped model.pt): what is stored, no claim how it was chosen
 STORED_LABEL = "held-out split of the training scenes, as stored in the checkpoint"
 # the config class each embedded command resolves to (make-dataset has plain flags)
-_CONFIGS = {"train-model": ("qfaap.train_config", "TrainConfig"),
-            "optimize-aqp": ("qfaap.aqp_config", "AQPConfig"),
-            "eval": ("qfaap.evaluate", "EvalConfig"),
+_CONFIGS = {"train-model": ("qfaap.training.config", "TrainConfig"),
+            "optimize-aqp": ("qfaap.attack.config", "AQPConfig"),
+            "eval": ("qfaap.attack.evaluate", "EvalConfig"),
             "sim-trials": ("qfaap.trials.config", "SimTrialsConfig")}
 # fields of a run that its card entry records (and the checker compares with the command)
 EVAL_FIELDS = ("mask_shape", "pqgd_iters", "split", "split_mode", "seed", "scale_min", "scale_max", "ring_px")
@@ -87,7 +87,7 @@ def relative_run(folder: Path, runs_root: Path) -> str:
 
 def dataset_entry(root: Path) -> dict[str, Any]:
     """What a ``make-dataset`` folder holds: its manifest's settings and the number of scenes."""
-    from .sim.dataset import MANIFEST
+    from ..sim.dataset import MANIFEST
 
     root = Path(root)
     if not (root / MANIFEST).is_file():
@@ -122,7 +122,7 @@ def eval_entry(run_dir: Path, runs_root: Path) -> dict[str, Any]:
 
 def _hash_of(path: str | None, run_dir: Path, patch: bool = False) -> str:
     if patch and path and Path(path).is_dir():
-        from .evaluate import resolve_patch_path
+        from ..attack.evaluate import resolve_patch_path
 
         path = str(resolve_patch_path(path))   # eval read the run folder's best patch
     if not path or not Path(path).is_file():
@@ -140,9 +140,9 @@ def _number(v: str) -> Any:
 
 def trials_entry(run_dir: Path, runs_root: Path) -> dict[str, Any]:
     """A ``qfaap sim-trials`` run: its settings and the counts of ``trials.jsonl`` (qfaap.trials.tables)."""
-    from .trials.protocols import make_tasks
-    from .trials.store import TrialStore
-    from .trials.tables import protocol_tables
+    from ..trials.protocols import make_tasks
+    from ..trials.store import TrialStore
+    from ..trials.tables import protocol_tables
 
     run_dir = Path(run_dir)
     cfg = _yaml(run_dir / "config.yaml")
@@ -300,7 +300,7 @@ def script_commands(text: str, repo: Path, parser: argparse.ArgumentParser) -> l
                 raise CardError(f"cannot parse the embedded command: {line.strip()}") from None
             config: Any = ns
             if tool in _CONFIGS:
-                from .config import config_from_args
+                from ..config import config_from_args
 
                 module, cls = _CONFIGS[tool]
                 config = config_from_args(getattr(importlib.import_module(module), cls), ns)
@@ -316,9 +316,9 @@ def script_commands(text: str, repo: Path, parser: argparse.ArgumentParser) -> l
 
 def ship_parser() -> argparse.ArgumentParser:
     """The flags of ``scripts/ship_model.py`` (here, so the card checker parses the same ones)."""
-    ap = argparse.ArgumentParser(prog="ship_model.py", description="Ship a model into qfaap/assets/<name>/ "
+    ap = argparse.ArgumentParser(prog="ship_model.py", description="Ship a model into qfaap/shipped/assets/<name>/ "
                                  "with a card written from the run folders of its commands.")
-    ap.add_argument("--name", required=True, help="asset folder name (qfaap/assets/NAME)")
+    ap.add_argument("--name", required=True, help="asset folder name (qfaap/shipped/assets/NAME)")
     ap.add_argument("--update-check", action="store_true",
                     help="only recompute the check-set O-ACC of the shipped NAME (no other flag needed)")
     ap.add_argument("--checkpoint", type=Path, help="the trained model (best.pt of a train-model run)")
