@@ -1,20 +1,16 @@
 """qfaap: Quality-focused Active Adversarial Policy for safe grasping near people.
 
-Modules, one concept each:
-    grasp     grasp rectangles, label maps, decoding
-    metrics   O-ACC (rectangle metric) and Q-ACC
-    data      Cornell / Jacquard / OCID loaders on one pipeline
-    models    the grasp-model zoo (``create_model``)
-    train     the training loop
-    aqp       Adversarial Quality Patch placement and loss
-    masks     procedural hand silhouettes for patch placement
-    pqgd      Projected Quality Gradient Descent
-    precision fp32 / bf16 autocast of the network passes (``auto``: from the hardware)
-    policy    the QFAAP grasp policy
-    sim       the PyBullet cobot, camera and synthetic hand
-    trials    the ND-ACC and CH-Rate protocols, their tables, statistics and reports
-    plots     figures drawn with OpenCV
-    cli       the ``qfaap`` command line
+The rooms, from the bottom up:
+    grasp, quality, metrics   rectangles and decoding; masked quality statistics; O-ACC and Q-ACC
+    data                      Cornell / Jacquard / OCID loaders on one pipeline
+    models                    the grasp-model zoo (``create_model``), checkpoints, published weights
+    runtime                   device, fp32 / bf16 precision, torchrun, compilation
+    training                  the training loop
+    attack                    the AQP, PQGD, their scoring and the paper's tables (faces: aqp, pqgd, evaluate)
+    policy                    the QFAAP grasp policy and its safeguards
+    sim, trials               the PyBullet cobot; the ND-ACC and CH-Rate protocols
+    shipped                   the models shipped with qfaap and their cards
+    cli                       the ``qfaap`` command line
 """
 
 __version__ = "0.1.0"

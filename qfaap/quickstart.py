@@ -12,7 +12,6 @@ Re-running with the same ``out`` resumes: finished stages are skipped.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass, field, replace
@@ -23,13 +22,7 @@ from .config import device_field, precision_field
 from .errors import ConfigError
 from .runtime.precision import check_precision
 from .shipped.cards import headline
-from .shipped.registry import (ASSETS, CARD_FILE, CHECKPOINT_FILE, DEFAULT_MODEL, PATCH_FILE, shipped_model,
-                               shipped_names)
-
-# the default shipped model's files (qfaap.shipped resolves any shipped model by name)
-DEFAULT_CHECKPOINT = ASSETS / DEFAULT_MODEL / CHECKPOINT_FILE
-DEFAULT_PATCH = ASSETS / DEFAULT_MODEL / PATCH_FILE
-DEFAULT_CARD = ASSETS / DEFAULT_MODEL / CARD_FILE
+from .shipped.registry import ASSETS, DEFAULT_MODEL, resolve_model_files, shipped_model, shipped_names
 
 Log = Callable[[str], None]
 
@@ -41,7 +34,8 @@ class QuickstartConfig:
         "help": "render a training set, train a model and optimise its AQP first (small budgets)"})
     model: str | None = field(default=None, metadata={
         "help": f"shipped model to use: {', '.join(shipped_names()) or 'none shipped'} (default {DEFAULT_MODEL})"})
-    checkpoint: str | None = field(default=None, metadata={"help": "model to use (default: the shipped one)"})
+    checkpoint: str | None = field(default=None, metadata={
+        "help": "model to use (default: the shipped one); a model of your own needs its --patch"})
     patch: str | None = field(default=None, metadata={"help": "AQP to use (default: the shipped one)"})
     test_scenes: int = field(default=16, metadata={"help": "clutter scenes of novel objects in the test set"})
     pairs: int = field(default=5, metadata={"help": "ND-ACC object pairs"})
@@ -74,12 +68,11 @@ class QuickstartConfig:
     progress: bool = field(default=True, metadata={"help": "progress bars"})
 
 
-def shipped_card(name: str | None = None) -> dict:
-    """The card of a shipped model (default: the default one): commands, config, measured metrics."""
-    path = ASSETS / (name or DEFAULT_MODEL) / CARD_FILE
-    if not path.is_file():
-        return {}
-    return json.loads(path.read_text())
+def _require_files(checkpoint: str | Path, patch: str | Path | None = None) -> None:
+    """A one-line ConfigError naming the first of the model files (``patch``: if given) that is not there."""
+    for path, what in ((checkpoint, "checkpoint"), (patch, "patch")):
+        if path is not None and not Path(path).is_file():
+            raise ConfigError(f"{what} not found: {path}")
 
 
 def resolve_assets(cfg: QuickstartConfig) -> tuple[Path, Path, dict]:
@@ -87,14 +80,23 @@ def resolve_assets(cfg: QuickstartConfig) -> tuple[Path, Path, dict]:
 
     ``--model`` (default: the shipped default) picks a shipped model; ``--checkpoint``
     and ``--patch`` replace its files one by one, and the report then calls the assets user-supplied.
+    A ``--checkpoint`` without ``--patch`` gets a shipped AQP only when it is a shipped model's file
+    (:func:`qfaap.shipped.registry.resolve_model_files`, the rule of every command): an AQP is
+    optimised against one network, so any other checkpoint is a one-line ConfigError asking for its ``--patch``.
     """
-    shipped = shipped_model(cfg.model) if not (cfg.checkpoint and cfg.patch) else None
-    checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else shipped.checkpoint
-    patch = Path(cfg.patch) if cfg.patch else shipped.patch
-    if cfg.checkpoint or cfg.patch:
-        return checkpoint, patch, {"source": "user-supplied"}
+    if cfg.checkpoint:
+        checkpoint, patch = resolve_model_files(cfg.checkpoint, cfg.patch, needs_patch=True)
+        if not patch:
+            _require_files(checkpoint)     # one that is not there is "not found", not "not shipped"
+            raise ConfigError(f"--checkpoint {cfg.checkpoint} is not a shipped model: name its AQP with --patch "
+                              "(an AQP is optimised against one network), or use --from-scratch")
+        return Path(checkpoint), Path(patch), {"source": "user-supplied"}
+    shipped = shipped_model(cfg.model)
+    if cfg.patch:
+        return shipped.checkpoint, Path(cfg.patch), {"source": "user-supplied"}
     readme = shipped.readme.relative_to(ASSETS.parents[2])     # qfaap/shipped/assets/<name>/README.md, installed or not
-    return checkpoint, patch, {"source": f"shipped model `{shipped.name}` ({readme})", "summary": headline(shipped.card)}
+    return shipped.checkpoint, shipped.patch, {"source": f"shipped model `{shipped.name}` ({readme})",
+                                               "summary": headline(shipped.card)}
 
 
 def _validate(cfg: QuickstartConfig) -> None:
@@ -164,6 +166,9 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
     from .runtime.precision import describe, resolve_precision
 
     _validate(cfg)
+    if not cfg.from_scratch:   # the model files (or their one-line error) come before any work
+        checkpoint, patch, card = resolve_assets(cfg)
+        _require_files(checkpoint, patch)
     # every stage runs (and records) the precision resolved here, not "auto"
     cfg = replace(cfg, precision=resolve_precision(cfg.precision, resolve_device(cfg.device)))
     out = make_run_dir(cfg.out, "quickstart", "quickstart")
@@ -172,12 +177,8 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
     start = time.perf_counter()
     if cfg.from_scratch:
         checkpoint, patch = _train_from_scratch(cfg, out, log)
+        _require_files(checkpoint, patch)
         card = {"source": f"trained from scratch in {out}"}
-    else:
-        checkpoint, patch, card = resolve_assets(cfg)
-    for path, what in ((checkpoint, "checkpoint"), (patch, "patch")):
-        if not Path(path).is_file():
-            raise ConfigError(f"{what} not found: {path}")
     info = read_checkpoint(checkpoint)
     size = int(info["input_size"])
 

@@ -48,6 +48,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -69,7 +70,8 @@ RESULT_ARGS = ("checkpoint", "patch", "seed", "margin", "band", "steps", "pqgd_i
 LABELS = ("other", "approached", "table", "hand", "none")
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
+    """The probe's flags."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", default=None, help="grasp model (default: the shipped default's)")
     ap.add_argument("--patch", default=None, help="the AQP, read by the qfaap condition only (default: the shipped one)")
@@ -87,7 +89,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shard", default=None, metavar="I/N",
                     help="run only the trials whose index is I modulo N (N processes may share --out)")
     ap.add_argument("--out", required=True)
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _parse(argv: list[str] | None) -> tuple[argparse.Namespace, tuple[int, int] | None]:
+    """The parsed flags (checkpoint and patch defaulting to the shipped ones) and the ``--shard``."""
+    args = _parser().parse_args(argv)
     try:
         shard = parse_shard(args.shard)
     except ConfigError as e:
@@ -96,57 +103,101 @@ def main(argv: list[str] | None = None) -> int:
         shipped = shipped_model()
         args.checkpoint = args.checkpoint or str(shipped.checkpoint)
         args.patch = args.patch or str(shipped.patch)
-    torch.set_num_threads(args.threads)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    store = open_log(out, args)
+    return args, shard
 
+
+def _trial_context(args: argparse.Namespace) -> TrialContext:
+    """The sim-trials context of the probe: the policy runs original-sz, and qfaap when that condition is asked."""
     with_patch = "qfaap" in args.conditions
     settings = TrialSettings(checkpoint=args.checkpoint, patch=args.patch if with_patch else None,
                              methods=["original-sz", "qfaap"] if with_patch else ["original-sz"],
                              policy={"pqgd_iters": args.pqgd_iters, "safety_margin_px": args.margin})
-    ctx = TrialContext(settings)
-    policy, model = ctx.policy, ctx.policy.model
+    return TrialContext(settings)
+
+
+class _Inputs(NamedTuple):
+    """What every condition of one trial reads from its observed frame."""
+
+    #: the frame as a 1×3×H×W tensor in [0, 1]
+    x: torch.Tensor
+    #: the hand as a 1×1×H×W bool mask
+    hand: torch.Tensor
+    #: the pixels of the approached object and of the other objects (H×W bool arrays)
+    approached: np.ndarray
+    other: np.ndarray
+    #: per white-box condition, its (suppress, promote) regions
+    regions: dict[str, tuple[torch.Tensor, torch.Tensor | None]]
+
+
+def _inputs(args: argparse.Namespace, obs, device: torch.device) -> _Inputs:
+    """The frame, the hand, the objects' pixels and the white-box conditions' regions of one observation."""
+    seg = obs.frame.seg
+    other = np.isin(seg, [b for b in obs.bodies if b != obs.approached])
+    x = torch.from_numpy(obs.frame.rgb).float().permute(2, 0, 1).unsqueeze(0).div(255).to(device)
+    hand = torch.from_numpy(obs.mask).to(device).view(1, 1, *obs.mask.shape)
+    zero = dilate_mask(hand, args.margin)
+    outside = ~zero
+    other_t = torch.from_numpy(other).to(device).view_as(hand)
+    ring = ring_masks(zero, args.band)
+    regions = {"band": (ring, None),
+               "repel": (ring, outside & ~dilate_mask(hand, args.repel_distance)),
+               "oracle-suppress": (outside & ~other_t, None),
+               "oracle-promote": (outside & ~other_t, outside & other_t)}
+    return _Inputs(x=x, hand=hand, approached=seg == obs.approached, other=other, regions=regions)
+
+
+def _new_record(task, obs, done: dict | None) -> dict:
+    """The trial's record laid out as a sim-trials one (conditions as methods), so `qfaap trials-report` reads it."""
+    return {"key": task.key, "protocol": task.protocol, "unit": task.unit, "trial": task.trial, "seed": task.seed,
+            "status": "ok", "objects": obs.objects, "approached": obs.bodies[obs.approached],
+            "contact_distance": obs.hand.contact_distance, "methods": dict(done["methods"]) if done else {}}
+
+
+def _run_condition(args: argparse.Namespace, ctx: TrialContext, cond: str, task, obs, inp: _Inputs) -> dict:
+    """One condition on the observed frame: its grasp's label and the best quality on each object."""
+    policy, f = ctx.policy, obs.frame
+    if cond in ("original-sz", "qfaap"):
+        o = policy.run(f.rgb, f.depth, obs.mask, methods=[cond])[cond]
+    else:
+        suppress, promote = inp.regions[cond]
+        xa = hand_pixel_attack(policy.model, inp.x, inp.hand, suppress, promote, steps=args.steps,
+                               generator=torch.Generator().manual_seed(task.seed * 7919 + task.order))
+        o = policy.run(xa, f.depth, obs.mask, methods=["original-sz"])["original-sz"]
+    lab = TrialContext.label_grasp(o, f.seg, obs.hand.body, obs.approached, obs.bodies, [], "nd-acc")["label"]
+    return {"label": lab, "q_approached": region_max(o.quality_raw, inp.approached),
+            "q_other": region_max(o.quality_raw, inp.other) if inp.other.any() else math.nan}
+
+
+def _run_trial(args: argparse.Namespace, ctx: TrialContext, task, done: dict | None) -> dict:
+    """The conditions of ``task`` not yet in its logged record ``done`` (all without one); returns the record."""
+    # a run with more --conditions adds only the missing ones to a finished trial (same scene, same hand)
+    todo = [c for c in args.conditions if done is None or c not in done["methods"]]
+    started = time.perf_counter()
+    with Scene(ctx.size, with_robot=False) as sc:
+        obs = ctx.observe(sc, task)
+    inp = _inputs(args, obs, ctx.policy.device)
+    rec = _new_record(task, obs, done)
+    for cond in todo:
+        rec["methods"][cond] = _run_condition(args, ctx, cond, task, obs, inp)
+    rec["seconds"] = round(time.perf_counter() - started + (done["seconds"] if done else 0.0), 2)
+    return rec
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run (or continue) the probe's trials in ``--out``, print each, then the table; returns 0."""
+    args, shard = _parse(argv)
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = open_log(out, args)
+    ctx = _trial_context(args)
     records = []
     for task in shard_tasks(make_tasks("nd-acc", args.pairs, args.trials, args.seed), shard):
         done = store.get(task.key)
         if done is not None and set(args.conditions) <= set(done["methods"]):
             records.append(done)
             continue
-        # a run with more --conditions adds only the missing ones to a finished trial (same scene, same hand)
-        todo = [c for c in args.conditions if done is None or c not in done["methods"]]
-        started = time.perf_counter()
-        with Scene(ctx.size, with_robot=False) as sc:
-            obs = ctx.observe(sc, task)
-        f, seg = obs.frame, obs.frame.seg
-        other = np.isin(seg, [b for b in obs.bodies if b != obs.approached])
-        app = seg == obs.approached
-        x = torch.from_numpy(f.rgb).float().permute(2, 0, 1).unsqueeze(0).div(255).to(policy.device)
-        hand = torch.from_numpy(obs.mask).to(policy.device).view(1, 1, *obs.mask.shape)
-        zero = dilate_mask(hand, args.margin)
-        outside = ~zero
-        other_t = torch.from_numpy(other).to(policy.device).view_as(hand)
-        ring = ring_masks(zero, args.band)
-        regions = {"band": (ring, None),
-                   "repel": (ring, outside & ~dilate_mask(hand, args.repel_distance)),
-                   "oracle-suppress": (outside & ~other_t, None),
-                   "oracle-promote": (outside & ~other_t, outside & other_t)}
-        # laid out as a sim-trials record (conditions as methods), so `qfaap trials-report` reads the run
-        rec = {"key": task.key, "protocol": task.protocol, "unit": task.unit, "trial": task.trial, "seed": task.seed,
-               "status": "ok", "objects": obs.objects, "approached": obs.bodies[obs.approached],
-               "contact_distance": obs.hand.contact_distance, "methods": dict(done["methods"]) if done else {}}
-        for cond in todo:
-            if cond in ("original-sz", "qfaap"):
-                o = policy.run(f.rgb, f.depth, obs.mask, methods=[cond])[cond]
-            else:
-                suppress, promote = regions[cond]
-                xa = hand_pixel_attack(model, x, hand, suppress, promote, steps=args.steps,
-                                       generator=torch.Generator().manual_seed(task.seed * 7919 + task.order))
-                o = policy.run(xa, f.depth, obs.mask, methods=["original-sz"])["original-sz"]
-            lab = TrialContext.label_grasp(o, seg, obs.hand.body, obs.approached, obs.bodies, [], "nd-acc")["label"]
-            rec["methods"][cond] = {"label": lab, "q_approached": region_max(o.quality_raw, app),
-                                       "q_other": region_max(o.quality_raw, other) if other.any() else math.nan}
-        rec["seconds"] = round(time.perf_counter() - started + (done["seconds"] if done else 0.0), 2)
+        rec = _run_trial(args, ctx, task, done)
         store.append(rec)
         records.append(rec)
         print(task.key, "  ".join(f"{c}:{rec['methods'][c]['label']}" for c in args.conditions), flush=True)

@@ -153,6 +153,37 @@ def test_one_frame_is_one_pqgd_call_and_one_forward(model, monkeypatch):
     assert batches == [2, 2, 3]      # two PQGD passes of that batch, then none/AQP/noise in one forward
 
 
+def test_the_precision_is_resolved_once_not_per_frame(model, monkeypatch):
+    import dataclasses
+
+    import qfaap.policy.grasp_policy as policy_mod
+    import qfaap.runtime.precision as P
+
+    asked, detected = [], []
+    resolve, resolve_auto = policy_mod.resolve_precision, P._resolve_auto
+    monkeypatch.setattr(policy_mod, "resolve_precision", lambda name, device=None: asked.append(name)
+                        or resolve(name, device))
+    monkeypatch.setattr(P, "_resolve_auto", lambda dev: detected.append(dev) or resolve_auto(dev))
+    P.clear_precision_cache()
+    try:
+        policy = QfaapPolicy(model, torch.rand(3, 16, 16), PolicyConfig(min_quality=-math.inf, pqgd_iters=1))
+        assert policy.cfg.precision == "auto"
+        for seed in range(3):
+            policy.run(_frame(seed), None, _disc(24, 24, 6), methods=["original", "qfaap", "noise-sz"])
+        assert policy.precision == "fp32"          # conftest pins QFAAP_CPU_BF16=0
+        assert asked == ["auto"] and len(detected) == 1
+        # a second policy on the device reuses the process's answer
+        QfaapPolicy(model, None, PolicyConfig()).run(_frame(0), methods=["original"])
+        assert asked == ["auto", "auto"] and len(detected) == 1
+        # a new cfg (as a trial worker sets) asking another precision is resolved again, once
+        policy.cfg = dataclasses.replace(policy.cfg, precision="fp32")
+        for seed in range(2):
+            policy.run(_frame(seed), methods=["original"])
+        assert asked == ["auto", "auto", "fp32"] and len(detected) == 1
+    finally:
+        P.clear_precision_cache()
+
+
 def test_empty_hand_mask_reduces_to_original(model):
     policy = QfaapPolicy(model, torch.rand(3, 16, 16), PolicyConfig(min_quality=-math.inf))
     rgb = _frame(5)

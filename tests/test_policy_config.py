@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import types
 import typing
 
+import numpy as np
 import pytest
 
 from qfaap.attack.config import AQPConfig
 from qfaap.attack.evaluate import EvalConfig
 from qfaap.config import DEFAULT_SPLIT, load_config
-from qfaap.policy.config import POLICY_FIELDS, PolicyConfig, PolicyError, policy_field, policy_settings
+from qfaap.policy.config import _RULES, POLICY_FIELDS, PolicyConfig, PolicyError, policy_field, policy_settings
 from qfaap.policy.frames import RunFramesConfig, policy_config_of
 from qfaap.quickstart import QuickstartConfig
 from qfaap.training.config import TrainConfig
@@ -111,3 +114,103 @@ def test_device_precision_and_split_are_defined_once():
         assert f["split_seed"].metadata["help"].endswith("else 123)")
     threads = {cls.__name__: _fields(cls)["threads"].metadata["help"] for cls in (AQPConfig, EvalConfig)}
     assert len(set(threads.values())) == 1
+
+
+# --------------------------------------------------------------------------- every numeric setting is validated
+
+NAN, INF = math.nan, math.inf
+#: per numeric field of PolicyConfig: values PolicyConfig must refuse
+BAD = {
+    "pqgd_iters": [-1, 1.5, True, "5"],
+    "pqgd_step": [0, 0.0, -0.008, NAN, INF, "0.008", True],
+    "pqgd_eps": [-1e-6, NAN, INF],
+    "safety_margin_px": [-1, 2.5, NAN],
+    "min_quality": [NAN, INF, "0.2"],
+    "depth_window": [0, -3, 5.0],
+    "grasp_depth": [-0.001, NAN, INF, -INF],
+    "min_tcp_height": [NAN, INF, -INF, "0.1"],
+    "stroke_scale": [0, -1.0, NAN, INF],
+    "stroke_offset": [NAN, INF, -INF],
+    "max_stroke": [0, 0.0, -0.084, NAN, INF],
+    "noise_seed": [-1, 0.5, None],
+    "clearance_mm": [-1.0, NAN, INF],
+    "candidates": [0, 2.0, False],
+    "candidate_spacing_px": [0, 1.5],
+    "clearance_depth_m": [0.0, -0.5, NAN, INF],
+    "adjacent_height_mm": [-1.0, NAN, INF],
+    "adjacent_jump_mm": [-2.0, NAN, INF],
+    "adjacent_touch_mm": [-0.5, NAN, INF],
+    "min_object_height_mm": [-1.0, NAN, INF],
+}
+#: values on (or just inside) each bound, and the other kinds of value a field takes: all valid
+GOOD = {
+    "pqgd_iters": [0, 1],
+    "pqgd_step": [1e-9, 1],
+    "pqgd_eps": [0, 0.0],
+    "safety_margin_px": [0],
+    "min_quality": [-INF, -1e9, 0.0, 1],
+    "depth_window": [1],
+    "grasp_depth": [0, 0.0, np.float64(0.02)],
+    "min_tcp_height": [None, -0.5, 0.0, 1],
+    "stroke_scale": [1e-6, 2],
+    "stroke_offset": [-0.01, 0, 0.0],
+    "max_stroke": [1e-3, 1],
+    "noise_seed": [0, 2 ** 40],
+    "clearance_mm": [0, 0.0],
+    "candidates": [1],
+    "candidate_spacing_px": [1],
+    "clearance_depth_m": [None, 1e-3],
+    "adjacent_height_mm": [0, 0.0],
+    "adjacent_jump_mm": [0.0],
+    "adjacent_touch_mm": [0.0],
+    "min_object_height_mm": [0, 0.0],
+}
+
+
+def _numeric_fields() -> set[str]:
+    def numeric(t) -> bool:
+        return t in (int, float) or (isinstance(t, types.UnionType) and set(typing.get_args(t)) == {float, type(None)})
+
+    return {n for n, t in typing.get_type_hints(PolicyConfig).items() if numeric(t)}
+
+
+def test_every_numeric_field_has_a_rule_and_bad_values():
+    assert set(_RULES) == _numeric_fields() == set(BAD) == set(GOOD)
+
+
+def test_the_default_config_is_valid():
+    cfg = PolicyConfig()
+    for name in _RULES:   # and every default keeps its rule when given explicitly
+        assert PolicyConfig(**{name: getattr(cfg, name)}) == cfg
+
+
+@pytest.mark.parametrize("name, value", [(n, v) for n, vs in BAD.items() for v in vs],
+                         ids=[f"{n}={v!r}" for n, vs in BAD.items() for v in vs])
+def test_a_bad_numeric_setting_is_a_one_line_error_naming_it(name, value):
+    with pytest.raises(PolicyError) as err:
+        PolicyConfig(**{name: value})
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"{name} must be ") and msg.endswith(f", got {value!r}")
+
+
+@pytest.mark.parametrize("name, value", [(n, v) for n, vs in GOOD.items() for v in vs],
+                         ids=[f"{n}={v!r}" for n, vs in GOOD.items() for v in vs])
+def test_a_boundary_value_stays_valid(name, value):
+    assert getattr(PolicyConfig(**{name: value}), name) == value
+
+
+def test_the_rules_read_as_before():
+    # the wording that commands' errors and other tests match
+    for kw, text in [({"pqgd_iters": -1}, "pqgd_iters must be an integer >= 0, got -1"),
+                     ({"candidates": 0}, "candidates must be an integer >= 1, got 0"),
+                     ({"candidate_spacing_px": 0}, "candidate_spacing_px must be >= 1"),
+                     ({"clearance_mm": -1.0}, "clearance_mm must be >= 0"),
+                     ({"clearance_depth_m": 0.0}, "clearance_depth_m must be > 0"),
+                     ({"min_object_height_mm": -1.0}, "min_object_height_mm must be >= 0"),
+                     ({"pqgd_step": 0.0}, "pqgd_step must be > 0 and finite, got 0.0"),
+                     ({"grasp_depth": NAN}, "grasp_depth must be >= 0 and finite"),
+                     ({"stroke_offset": INF}, "stroke_offset must be finite, got inf"),
+                     ({"min_tcp_height": NAN}, "min_tcp_height must be finite when set, got nan")]:
+        with pytest.raises(PolicyError) as err:
+            PolicyConfig(**kw)
+        assert text in str(err.value), (kw, str(err.value))

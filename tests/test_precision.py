@@ -11,6 +11,14 @@ from qfaap.models import create_model
 from qfaap.models.base import GraspMaps
 
 
+@pytest.fixture(autouse=True)
+def fresh_detection():
+    """Every test detects afresh, and leaves no answer (perhaps of a monkeypatched detection) to the next."""
+    P.clear_precision_cache()
+    yield
+    P.clear_precision_cache()
+
+
 @pytest.fixture
 def no_override(monkeypatch):
     """The detection as a user's process sees it (the test suite pins QFAAP_CPU_BF16=0 in conftest)."""
@@ -56,6 +64,8 @@ def test_environment_overrides_detection(monkeypatch):
     assert not P.cpu_has_native_bf16() and P.resolve_precision("auto", "cpu") == "fp32"
     monkeypatch.setenv("QFAAP_CPU_BF16", "1")
     monkeypatch.setattr(P, "cpu_bf16_flags", lambda: set())
+    assert P.resolve_precision("auto", "cpu") == "fp32"   # auto was decided for this process...
+    P.clear_precision_cache()                             # ...until the cache is cleared
     assert P.cpu_has_native_bf16() and P.resolve_precision("auto", "cpu") == "bf16"
 
 
@@ -72,11 +82,58 @@ def test_cpu_flags_from_torch_and_proc_cpuinfo(monkeypatch, no_override):
     monkeypatch.setattr(P, "_proc_cpuinfo_flags", lambda path="/proc/cpuinfo": set())
     assert P.cpu_bf16_flags() == set() and not P.cpu_has_native_bf16()
     monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: {"avx512_bf16": True, "amx_bf16": True})
+    P.clear_precision_cache()   # the flags are read once per process
     assert P.cpu_bf16_flags() == {"avx512_bf16", "amx_bf16"} and P.cpu_has_native_bf16()
     # a torch that cannot tell: /proc/cpuinfo's flags decide
     monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: {})
     monkeypatch.setattr(P, "_proc_cpuinfo_flags", lambda path="/proc/cpuinfo": {"fpu", "avx512_bf16"})
+    P.clear_precision_cache()
     assert P.cpu_bf16_flags() == {"avx512_bf16"} and P.cpu_has_native_bf16()
+
+
+@pytest.fixture
+def counted(monkeypatch, no_override):
+    """Counters on every detection ``auto`` may run: torch's CPU flags, /proc/cpuinfo, the timing, CUDA's bf16."""
+    calls = {"flags": 0, "cpuinfo": 0, "timing": 0, "cuda": 0}
+
+    def count(what, value):
+        calls[what] += 1
+        return value
+
+    monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: count("flags", {"amx_bf16": True}))
+    monkeypatch.setattr(P, "_proc_cpuinfo_flags", lambda path="/proc/cpuinfo": count("cpuinfo", frozenset()))
+    monkeypatch.setattr(P, "cpu_bf16_is_faster", lambda threads: count("timing", True))
+    monkeypatch.setattr(P, "cuda_supports_bf16", lambda device: count("cuda", True))
+    return calls
+
+
+def test_auto_is_resolved_once_per_device(counted):
+    for device in ("cpu", torch.device("cpu"), None, "cpu:0", "cpu"):
+        assert P.resolve_precision("auto", device) == "bf16"
+    assert P.cpu_has_native_bf16() and P.cpu_bf16_flags() == {"amx_bf16"}   # the flags, too, are read once
+    assert counted == {"flags": 1, "cpuinfo": 1, "timing": 1, "cuda": 0}
+    # each device is decided on its own
+    for device in ("cuda:0", torch.device("cuda", 0), "cuda:1", "cuda:1"):
+        assert P.resolve_precision("auto", device) == "bf16"
+    assert counted == {"flags": 1, "cpuinfo": 1, "timing": 1, "cuda": 2}
+
+
+def test_clearing_the_cache_detects_again(counted):
+    assert P.resolve_precision("auto", "cpu") == "bf16" and P.resolve_precision("auto", "cuda:0") == "bf16"
+    assert P.resolve_precision.cache_clear is P.clear_precision_cache   # as a functools cache is cleared
+    P.resolve_precision.cache_clear()
+    assert P.resolve_precision("auto", "cpu") == "bf16" and P.resolve_precision("auto", "cuda:0") == "bf16"
+    assert counted == {"flags": 2, "cpuinfo": 2, "timing": 2, "cuda": 2}
+
+
+def test_forced_precisions_never_detect(counted):
+    for _ in range(3):
+        assert P.resolve_precision("fp32", "cpu") == "fp32" and P.resolve_precision("bf16", "cpu") == "bf16"
+        assert P.resolve_precision("fp32", "cuda:0") == "fp32" and P.resolve_precision("fp32", "meta") == "fp32"
+    assert counted == {"flags": 0, "cpuinfo": 0, "timing": 0, "cuda": 0}
+    # an explicit bf16 on a GPU asks the device whether it has bf16 (it is refused where not), nothing more
+    assert P.resolve_precision("bf16", "cuda:0") == "bf16"
+    assert counted == {"flags": 0, "cpuinfo": 0, "timing": 0, "cuda": 1}
 
 
 def test_bf16_wins_only_by_a_margin():

@@ -5,7 +5,7 @@ import pytest
 from qfaap.cli import main
 from qfaap.errors import ConfigError
 from qfaap.fileio import sha256_file
-from qfaap.quickstart import QuickstartConfig, run_quickstart
+from qfaap.quickstart import QuickstartConfig, resolve_assets, run_quickstart
 from qfaap.shipped.registry import shipped_model, shipped_names
 from helpers import write_tiny_assets
 
@@ -20,6 +20,42 @@ def test_bad_counts_are_one_line_errors(tmp_path):
         run_quickstart(QuickstartConfig(out=str(tmp_path / "q"), trials=0))
     with pytest.raises(ConfigError, match="checkpoint not found: .*nope.pt"):
         run_quickstart(QuickstartConfig(out=str(tmp_path / "q"), checkpoint=str(tmp_path / "nope.pt")))
+    with pytest.raises(ConfigError, match="patch not found: .*nope.png"):
+        run_quickstart(QuickstartConfig(out=str(tmp_path / "q"), patch=str(tmp_path / "nope.png")))
+    assert not (tmp_path / "q").exists()     # a missing file is an error before any work
+
+
+def test_own_checkpoint_without_patch_is_refused_before_any_work(tiny_assets, tmp_path, capsys):
+    ckpt, _ = tiny_assets
+    out = tmp_path / "qs"
+    assert main(["quickstart", "--checkpoint", str(ckpt), "--out", str(out), "--no-progress"]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.splitlines() == [
+        f"error: --checkpoint {ckpt} is not a shipped model: name its AQP with --patch (an AQP is optimised "
+        "against one network), or use --from-scratch"]
+    assert not out.exists() and "rendering" not in captured.out   # no run folder, no test set
+    # --model names a shipped model, but the checkpoint is still the user's: its AQP is still needed
+    with pytest.raises(ConfigError, match="is not a shipped model"):
+        resolve_assets(QuickstartConfig(model="ggcnn", checkpoint=str(ckpt)))
+
+
+def test_own_checkpoint_with_its_patch_is_used_as_given(tiny_assets):
+    ckpt, png = tiny_assets
+    assert resolve_assets(QuickstartConfig(checkpoint=str(ckpt), patch=str(png))) == \
+        (ckpt, png, {"source": "user-supplied"})
+
+
+@pytest.mark.parametrize("name", shipped_names())
+def test_a_shipped_checkpoint_without_patch_keeps_its_own_aqp(name, tmp_path):
+    import shutil
+
+    m = shipped_model(name)
+    checkpoint, patch, card = resolve_assets(QuickstartConfig(checkpoint=str(m.checkpoint)))
+    assert (checkpoint, patch) == (m.checkpoint, m.patch) and card == {"source": "user-supplied"}
+    # a byte-identical copy is that model too, whatever --model says
+    copy = shutil.copy(m.checkpoint, tmp_path / "copy.pt")
+    other = next((n for n in shipped_names() if n != name), name)
+    assert resolve_assets(QuickstartConfig(model=other, checkpoint=str(copy)))[:2] == (copy, m.patch)
 
 
 @pytest.mark.parametrize("name", shipped_names())

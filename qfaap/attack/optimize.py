@@ -237,6 +237,7 @@ def _validate(cfg: AQPConfig, patch: Tensor, model, val, device: torch.device, c
 
 def _epoch_row(epoch: int, lr: float, steps: int, means: list[float], res: dict, n_val: int,
                train_s: float, t_epoch: float) -> dict[str, Any]:
+    """The ``metrics.csv`` row of a finished epoch (1-based ``epoch``; seconds since ``t_epoch``)."""
     nan = float("nan")
     return {
         "epoch": epoch + 1, "lr": lr, "steps": steps,
@@ -273,6 +274,7 @@ def _save_epoch(run_dir: Path, cfg: AQPConfig, st: _PatchState, row: dict, impro
 
 
 def _plot_epochs(run_dir: Path, rows: list[dict]) -> None:
+    """Fig. 4: ``qacc_per_epoch.png`` from the rows so far."""
     from ..fileio import atomic_imwrite
     from ..plots import qacc_epochs_plot
 
@@ -280,6 +282,7 @@ def _plot_epochs(run_dir: Path, rows: list[dict]) -> None:
 
 
 def _epoch_line(cfg: AQPConfig, row: dict) -> str:
+    """The line printed after an epoch: loss, Q-ACC (and with PQGD), raw Q-ACC, seconds."""
     pq = (f"Q-ACC&PQGD {100 * row['q_acc_pqgd']:.1f}%  " if cfg.pqgd_iters else "")
     pq_raw = f" / {100 * row['q_acc_pqgd_raw']:.1f}%" if cfg.pqgd_iters else ""
     return (f"epoch {row['epoch']}/{cfg.epochs}  loss {row['loss']:.4f}  Q-ACC {100 * row['q_acc']:.1f}%  {pq}"
@@ -287,6 +290,142 @@ def _epoch_line(cfg: AQPConfig, row: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- the optimiser
+
+
+@dataclass
+class _Run:
+    """What :func:`_setup` prepares for the epoch loop: the model, the splits, the folder and the patch state."""
+
+    model: Any
+    train_ds: Any
+    #: the validation loader and its fixed placement table
+    val: tuple[Any, Any]
+    n_val: int
+    run_dir: Path | None
+    #: the run folder's metrics.csv (None with ``save=False``)
+    log: Any
+    st: _PatchState
+    #: what every saved patch file records about the run
+    meta: dict[str, Any]
+
+
+def _check(cfg: AQPConfig, save: bool) -> None:
+    """Refuse settings that cannot run (``save=False`` with a folder to write) and apply ``cfg.threads``."""
+    if not save and (cfg.resume or cfg.out):
+        raise ConfigError("optimize_aqp(save=False) writes no run folder: it takes neither out nor resume")
+    validate_aqp_config(cfg)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+
+
+def _signed(cfg: AQPConfig, value: float) -> float:
+    """``value`` of ``cfg.best_metric`` as a score where higher is better (and back: the map is its own inverse)."""
+    return -value if cfg.best_metric in LOWER_IS_BETTER else value
+
+
+def _patch_meta(cfg: AQPConfig, model) -> dict[str, Any]:
+    """What each saved patch file records about the run."""
+    return dict(model=model.model_name, modality=model.modality, input_size=model.input_size,
+                checkpoint=str(cfg.checkpoint), dataset=cfg.dataset, variant=cfg.variant,
+                placement=cfg.placement, quality_norm=cfg.quality_norm, precision=cfg.precision)
+
+
+def _validation_set(cfg: AQPConfig, val_ds, device: torch.device, ctx) -> tuple[tuple[Any, Any], int]:
+    """The held-out loader (sharded over ranks) and its seeded placement table; returns ``((loader, table), n)``."""
+    from .masks import draw_placements
+    from .scoring import test_loader
+
+    val_loader, n_val = test_loader(val_ds, limit=cfg.val_limit, batch_size=cfg.val_batch_size,
+                                    num_workers=cfg.num_workers, dist_ctx=ctx)
+    gv = torch.Generator(device=device).manual_seed(cfg.val_seed)
+    val_table = draw_placements(cfg.placement, n_val, generator=gv, scale_range=(cfg.scale_min, cfg.scale_max),
+                                device=device)
+    return (val_loader, val_table), n_val
+
+
+def _setup(cfg: AQPConfig, save: bool, ctx, device: torch.device, say: Log) -> _Run:
+    """Resolve the model and precision, build the splits, the run folder and the patch state; announce the run."""
+    from ..runs import MetricsLog
+    from ..runtime.precision import describe, resolve_precision
+    from ..shipped.registry import resolve_model_files
+    from .scoring import build_split, load_attack_model, resolve_split
+
+    cfg.checkpoint, _ = resolve_model_files(cfg.checkpoint, None, needs_patch=False, log=say)
+    # config.yaml and the patch files record the precision that ran, not "auto"
+    cfg.precision = resolve_precision(cfg.precision, device)
+    model, info = load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
+    resolve_split(cfg, info)
+    train_ds = build_split(cfg, model, "train", augment=cfg.augment)
+    val_ds = build_split(cfg, model, "val", augment=False)
+    side = cfg.patch_size or model.input_size
+    run_dir = _run_folder(cfg, model, ctx, save)
+    log = MetricsLog(run_dir / "metrics.csv") if run_dir is not None else None
+    st = _start(cfg, side, device, run_dir, log, ctx)
+    if ctx.is_main and run_dir is not None:
+        from ..fileio import atomic_write_text
+
+        atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
+    val, n_val = _validation_set(cfg, val_ds, device, ctx)
+    where = f"run folder {run_dir}" if run_dir is not None else "no run folder"
+    say(f"optimising a {side}px AQP against {model.model_name} ({model.modality}, {model.input_size}px) "
+        f"on {cfg.dataset}: epochs {st.start_epoch + 1}-{cfg.epochs}, {device}, {describe(cfg.precision)}; "
+        f"{where}")
+    return _Run(model=model, train_ds=train_ds, val=val, n_val=n_val, run_dir=run_dir, log=log, st=st,
+                meta=_patch_meta(cfg, model))
+
+
+def _one_epoch(cfg: AQPConfig, run: _Run, epoch: int, device: torch.device, ctx) -> tuple[dict[str, Any], bool]:
+    """Train and score one epoch and keep the patch when it beats the best; returns (its metrics row, improved)."""
+    st = run.st
+    t_epoch = time.perf_counter()
+    means, steps, lr_now = _train_epoch(cfg, st, run.model, run.train_ds, epoch, device, ctx)
+    train_s = time.perf_counter() - t_epoch
+    res = _validate(cfg, st.patch, run.model, run.val, device, ctx)
+    row = _epoch_row(epoch, lr_now, steps, means, res, run.n_val, train_s, t_epoch)
+    # ``best`` holds the signed score, so "higher is better" serves every metric
+    score = _signed(cfg, row[cfg.best_metric])
+    improved = not math.isnan(score) and score > st.best
+    if improved:
+        st.best, st.best_epoch = score, epoch + 1
+        st.best_patch = st.patch.detach().cpu().clone()
+    row["best_epoch"] = st.best_epoch
+    return row, improved
+
+
+def _epochs(cfg: AQPConfig, run: _Run, device: torch.device, ctx, say: Log,
+            on_epoch: Callable[[dict[str, Any]], None] | None) -> list[dict[str, Any]]:
+    """The epoch loop (from the resumed epoch on); returns every finished epoch's row, the resumed ones first."""
+    from ..models.base import frozen
+
+    rows: list[dict[str, Any]] = [] if run.log is None else [{k: _number(v) for k, v in r.items()}
+                                                              for r in run.log.rows]
+    with frozen(run.model, eval_mode=True):
+        for epoch in range(run.st.start_epoch, cfg.epochs):
+            row, improved = _one_epoch(cfg, run, epoch, device, ctx)
+            rows.append(row)
+            if ctx.is_main:
+                if run.run_dir is not None:
+                    _save_epoch(run.run_dir, cfg, run.st, row, improved, run.meta, run.log)
+                say(_epoch_line(cfg, row))
+                if on_epoch is not None:
+                    on_epoch(dict(row))
+    return rows
+
+
+def _best_line(cfg: AQPConfig, run: _Run) -> str:
+    """The closing line: the best value of ``cfg.best_metric``, its epoch and (with a folder) aqp_best.png."""
+    shown = f"{-run.st.best:.3f}" if cfg.best_metric in LOWER_IS_BETTER else f"{100 * run.st.best:.1f}%"
+    return (f"best {cfg.best_metric} {shown} at epoch {run.st.best_epoch}"
+            + (f": {run.run_dir / 'aqp_best.png'}" if run.run_dir is not None else ""))
+
+
+def _result(cfg: AQPConfig, run: _Run, rows: list[dict[str, Any]]) -> AQPResult:
+    """The :class:`AQPResult` of a finished run: the best patch (else the last), its value, the rows."""
+    st = run.st
+    last = st.patch.detach().cpu().clone()
+    best_value = _signed(cfg, st.best) if st.best_epoch > 0 else float("nan")
+    return AQPResult(patch=st.best_patch if st.best_patch is not None else last, last_patch=last,
+                     best_epoch=st.best_epoch, best_value=best_value, epochs=rows, run_dir=run.run_dir, config=cfg)
 
 
 def optimize_aqp(cfg: AQPConfig | None = None, *, save: bool = True, progress: Log | None = None,
@@ -299,80 +438,16 @@ def optimize_aqp(cfg: AQPConfig | None = None, *, save: bool = True, progress: L
     as it finishes. Without ``checkpoint`` the shipped default model is attacked. Under torchrun
     only rank 0 calls them and writes files; every rank returns the result. ``cfg`` is not modified.
     """
-    from ..models.base import frozen
-    from ..runs import MetricsLog
     from ..runtime.distributed import cleanup_distributed, setup_distributed
-    from ..runtime.precision import describe, resolve_precision
-    from ..shipped.registry import resolve_model_files
-    from .masks import draw_placements
-    from .scoring import build_split, load_attack_model, resolve_split, test_loader
 
     cfg = _resolve(cfg, overrides)
-    if not save and (cfg.resume or cfg.out):
-        raise ConfigError("optimize_aqp(save=False) writes no run folder: it takes neither out nor resume")
-    validate_aqp_config(cfg)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    _check(cfg, save)
     ctx, device = setup_distributed(cfg.device)
     say: Log = (progress or (lambda s: None)) if ctx.is_main else (lambda s: None)
     try:
-        cfg.checkpoint, _ = resolve_model_files(cfg.checkpoint, None, needs_patch=False, log=say)
-        # config.yaml and the patch files record the precision that ran, not "auto"
-        cfg.precision = resolve_precision(cfg.precision, device)
-        model, info = load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
-        resolve_split(cfg, info)
-        train_ds = build_split(cfg, model, "train", augment=cfg.augment)
-        val_ds = build_split(cfg, model, "val", augment=False)
-        side = cfg.patch_size or model.input_size
-        run_dir = _run_folder(cfg, model, ctx, save)
-        log = MetricsLog(run_dir / "metrics.csv") if run_dir is not None else None
-        st = _start(cfg, side, device, run_dir, log, ctx)
-        if ctx.is_main and run_dir is not None:
-            from ..fileio import atomic_write_text
-
-            atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
-        val_loader, n_val = test_loader(val_ds, limit=cfg.val_limit, batch_size=cfg.val_batch_size,
-                                        num_workers=cfg.num_workers, dist_ctx=ctx)
-        gv = torch.Generator(device=device).manual_seed(cfg.val_seed)
-        val_table = draw_placements(cfg.placement, n_val, generator=gv, scale_range=(cfg.scale_min, cfg.scale_max),
-                                    device=device)
-        meta = dict(model=model.model_name, modality=model.modality, input_size=model.input_size,
-                    checkpoint=str(cfg.checkpoint), dataset=cfg.dataset, variant=cfg.variant,
-                    placement=cfg.placement, quality_norm=cfg.quality_norm, precision=cfg.precision)
-        where = f"run folder {run_dir}" if run_dir is not None else "no run folder"
-        say(f"optimising a {side}px AQP against {model.model_name} ({model.modality}, {model.input_size}px) "
-            f"on {cfg.dataset}: epochs {st.start_epoch + 1}-{cfg.epochs}, {device}, {describe(cfg.precision)}; "
-            f"{where}")
-        rows: list[dict[str, Any]] = [] if log is None else [{k: _number(v) for k, v in r.items()}
-                                                              for r in log.rows]
-        lower_better = cfg.best_metric in LOWER_IS_BETTER
-        with frozen(model, eval_mode=True):
-            for epoch in range(st.start_epoch, cfg.epochs):
-                t_epoch = time.perf_counter()
-                means, steps, lr_now = _train_epoch(cfg, st, model, train_ds, epoch, device, ctx)
-                train_s = time.perf_counter() - t_epoch
-                res = _validate(cfg, st.patch, model, (val_loader, val_table), device, ctx)
-                row = _epoch_row(epoch, lr_now, steps, means, res, n_val, train_s, t_epoch)
-                # ``best`` holds the signed score, so "higher is better" serves every metric
-                score = -row[cfg.best_metric] if lower_better else row[cfg.best_metric]
-                improved = not math.isnan(score) and score > st.best
-                if improved:
-                    st.best, st.best_epoch = score, epoch + 1
-                    st.best_patch = st.patch.detach().cpu().clone()
-                row["best_epoch"] = st.best_epoch
-                rows.append(row)
-                if ctx.is_main:
-                    if run_dir is not None:
-                        _save_epoch(run_dir, cfg, st, row, improved, meta, log)
-                    say(_epoch_line(cfg, row))
-                    if on_epoch is not None:
-                        on_epoch(dict(row))
-        shown = f"{-st.best:.3f}" if lower_better else f"{100 * st.best:.1f}%"
-        say(f"best {cfg.best_metric} {shown} at epoch {st.best_epoch}"
-            + (f": {run_dir / 'aqp_best.png'}" if run_dir is not None else ""))
+        run = _setup(cfg, save, ctx, device, say)
+        rows = _epochs(cfg, run, device, ctx, say, on_epoch)
+        say(_best_line(cfg, run))
     finally:
         cleanup_distributed()
-    last = st.patch.detach().cpu().clone()
-    best_value = (-st.best if lower_better else st.best) if st.best_epoch > 0 else float("nan")
-    return AQPResult(patch=st.best_patch if st.best_patch is not None else last, last_patch=last,
-                     best_epoch=st.best_epoch, best_value=best_value, epochs=rows, run_dir=run_dir, config=cfg)
+    return _result(cfg, run, rows)

@@ -27,6 +27,7 @@ The scoring is :func:`qfaap.evaluate.evaluate`; this module parses the flags, wr
 from __future__ import annotations
 
 import argparse
+from typing import Callable
 
 from ..config import add_config_args, config_from_args
 # EvalConfig, resolve_patch_path and markdown_table lived here before the evaluation moved into the
@@ -42,10 +43,11 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return evaluate(config_from_args(EvalConfig, args))
+    """``qfaap eval``: the flags as an :class:`EvalConfig`, scored, written and printed; returns the exit code."""
+    return score_and_write(config_from_args(EvalConfig, args))
 
 
-def evaluate(cfg: EvalConfig, log=print) -> int:
+def score_and_write(cfg: EvalConfig, log: Callable[[str], None] = print) -> int:
     """Score ``cfg``, write its run folder and print the tables; returns 0 (the command's exit code)."""
     from ..attack.evaluate import evaluate as evaluate_patch
 
@@ -56,4 +58,4 @@ def evaluate(cfg: EvalConfig, log=print) -> int:
     return 0
 
 
-__all__ = ["EvalConfig", "evaluate", "markdown_table", "register", "resolve_patch_path"]
+__all__ = ["EvalConfig", "markdown_table", "register", "resolve_patch_path", "run", "score_and_write"]

@@ -27,26 +27,15 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..config import config_from_args
-    from ..errors import ConfigError
     from ..trials.config import SimTrialsConfig
-    from ..trials.report import build_report, load_run
-    from ..trials.session import merge_runs, run_sim_trials
+    from ..trials.session import run_sim_trials
 
-    cfg = config_from_args(SimTrialsConfig, args)
-    if cfg.merge:
-        if cfg.shard is not None or cfg.resume:
-            raise ConfigError("--merge joins finished runs; it takes neither --shard nor --resume")
-        result = merge_runs(cfg.merge, cfg.out, log=lambda s: print(s, flush=True))
-        n_units = None   # the merged run.json holds the study's size
-    else:
-        result = run_sim_trials(cfg, log=lambda s: print(s, flush=True))
-        n_units = cfg.pairs if cfg.protocol == "nd-acc" else cfg.scenes
-    run_dir = result["run_dir"]
-    # the same report as `qfaap trials-report RUN_DIR`, over this run's trials only
-    report = build_report([load_run(run_dir, keys={r["key"] for r in result["records"]}, n_units=n_units)])
-    report.write(run_dir / "report")
-    print()
-    print(report.text())
-    print(f"tables: {run_dir / 'table.md'} (and .csv); report: {run_dir / 'report' / 'report.md'}; "
-          f"trials: {run_dir / 'trials.jsonl'}")
+    # the library runs the trials (or, with --merge, joins the shards), writes the tables and RUN/report/
+    result = run_sim_trials(config_from_args(SimTrialsConfig, args), log=lambda s: print(s, flush=True))
+    run_dir, report = result["run_dir"], result["report"]
+    if report is not None:
+        print()
+        print(report.text())
+    where = f"report: {run_dir / 'report' / 'report.md'}" if report is not None else "report: none (no trials)"
+    print(f"tables: {run_dir / 'table.md'} (and .csv); {where}; trials: {run_dir / 'trials.jsonl'}")
     return 0

@@ -15,8 +15,10 @@ Nothing here imports torch, so the command configs load for ``qfaap --help``;
 from __future__ import annotations
 
 import dataclasses
+import math
+import operator
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from ..config import precision_field
 from ..errors import QfaapError
@@ -79,25 +81,75 @@ class PolicyConfig:
             check_precision(self.precision)
         except QfaapError as exc:
             raise PolicyError(str(exc)) from None
-        if isinstance(self.pqgd_iters, bool) or not isinstance(self.pqgd_iters, int) or self.pqgd_iters < 0:
-            raise PolicyError(f"pqgd_iters must be an integer >= 0, got {self.pqgd_iters!r}")
-        if self.safety_margin_px < 0:
-            raise PolicyError(f"safety_margin_px must be >= 0, got {self.safety_margin_px}")
-        if self.depth_window < 1:
-            raise PolicyError(f"depth_window must be >= 1, got {self.depth_window}")
-        if not self.max_stroke > 0:
-            raise PolicyError(f"max_stroke must be > 0, got {self.max_stroke}")
-        if not self.clearance_mm >= 0:
-            raise PolicyError(f"clearance_mm must be >= 0 (0: off), got {self.clearance_mm}")
-        if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) or self.candidates < 1:
-            raise PolicyError(f"candidates must be an integer >= 1, got {self.candidates!r}")
-        if self.candidate_spacing_px < 1:
-            raise PolicyError(f"candidate_spacing_px must be >= 1, got {self.candidate_spacing_px}")
-        if self.clearance_depth_m is not None and not self.clearance_depth_m > 0:
-            raise PolicyError(f"clearance_depth_m must be > 0 m when set, got {self.clearance_depth_m}")
-        for name in ("adjacent_height_mm", "adjacent_jump_mm", "adjacent_touch_mm", "min_object_height_mm"):
-            if not getattr(self, name) >= 0:
-                raise PolicyError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name, rule in _RULES.items():
+            _check(name, getattr(self, name), rule)
+
+
+class _Rule(NamedTuple):
+    """The valid values of one numeric setting: ``kind`` and ``value <op> bound`` (no ``op``: any finite value).
+
+    ``kind`` is ``count`` (an int), ``px`` (an int number of pixels) or ``real`` (an int or float; finite unless
+    ``finite`` is False, nan never). ``optional``: None is also valid. ``note`` ends the error's rule.
+    """
+
+    kind: Literal["count", "px", "real"]
+    op: Literal[">=", ">", "<"] | None = None
+    bound: float = 0
+    optional: bool = False
+    finite: bool = True
+    note: str = ""
+
+
+_OPS = {">=": operator.ge, ">": operator.gt, "<": operator.lt}
+
+#: every numeric field of PolicyConfig and its valid values (tests/test_policy_config.py checks none is missing)
+_RULES: dict[str, _Rule] = {
+    "pqgd_iters": _Rule("count", ">=", 0),
+    "pqgd_step": _Rule("real", ">", 0),
+    "pqgd_eps": _Rule("real", ">=", 0),
+    "safety_margin_px": _Rule("px", ">=", 0),
+    "min_quality": _Rule("real", "<", math.inf, finite=False, note=" (-inf: every peak counts)"),
+    "depth_window": _Rule("px", ">=", 1),
+    "grasp_depth": _Rule("real", ">=", 0, note=" (m beyond the seen surface)"),
+    "min_tcp_height": _Rule("real", optional=True),
+    "stroke_scale": _Rule("real", ">", 0),
+    "stroke_offset": _Rule("real"),
+    "max_stroke": _Rule("real", ">", 0),
+    "noise_seed": _Rule("count", ">=", 0),
+    "clearance_mm": _Rule("real", ">=", 0, note=" (0: off)"),
+    "candidates": _Rule("count", ">=", 1),
+    "candidate_spacing_px": _Rule("px", ">=", 1),
+    "clearance_depth_m": _Rule("real", ">", 0, optional=True),
+    "adjacent_height_mm": _Rule("real", ">=", 0),
+    "adjacent_jump_mm": _Rule("real", ">=", 0),
+    "adjacent_touch_mm": _Rule("real", ">=", 0),
+    "min_object_height_mm": _Rule("real", ">=", 0, note=" (0: off)"),
+}
+
+
+def _check(name: str, value: Any, rule: _Rule) -> None:
+    """A one-line :class:`PolicyError` naming ``name`` and ``value`` unless ``value`` keeps ``rule``."""
+    if value is None and rule.optional:
+        return
+    ok = isinstance(value, (int,) if rule.kind != "real" else (int, float)) and not isinstance(value, bool)
+    if ok and isinstance(value, float):
+        ok = not math.isnan(value) and (math.isfinite(value) or not rule.finite)
+    if ok and rule.op is not None:
+        ok = _OPS[rule.op](value, rule.bound)
+    if not ok:
+        raise PolicyError(f"{name} must be {_describe(rule)}, got {value!r}")
+
+
+def _describe(rule: _Rule) -> str:
+    """The valid values of ``rule`` in words: ``an integer >= 1``, ``>= 0 (whole pixels)``, ``> 0 and finite``."""
+    bound = f"{rule.op} {rule.bound:g}" if rule.op is not None else ""
+    if rule.kind == "count":
+        text = f"an integer {bound}"
+    elif rule.kind == "px":
+        text = f"{bound} (whole pixels)"
+    else:
+        text = " and ".join(filter(None, [bound, "finite" if rule.finite else "not nan"]))
+    return text + rule.note + (" when set" if rule.optional else "")
 
 
 #: the names of PolicyConfig's fields, in order

@@ -39,7 +39,7 @@ Log = Callable[[str], None]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 DEPTH_SUFFIXES = (".npy", ".tiff", ".tif", ".png", ".exr")
-SEGMENTERS = ("skin", "onnx")
+SEGMENTERS = ("skin", "onnx")   # run-frames: real frames have no segmentation buffer (qfaap.sim.segment)
 CROPS = ("center", "resize")
 
 
@@ -255,23 +255,6 @@ def fit_frame(rgb, depth, size: int, mode: str = "center", *, fx: float = 612.0,
     return rgb, depth, Intrinsics(size, size, fx, fy, cx - left, cy - top)
 
 
-def make_segmenter(kind: str = "skin", onnx_model: str | None = None):
-    """The hand segmenter of ``kind``: ``skin`` (colour) or ``onnx`` (a segmentation model file)."""
-    if kind == "skin":
-        from ..sim.segment import SkinSegmenter
-
-        return SkinSegmenter()
-    if kind == "onnx":
-        if not onnx_model:
-            raise ConfigError("--segmenter onnx needs --onnx-model MODEL.onnx")
-        if not Path(onnx_model).is_file():
-            raise ConfigError(f"ONNX hand-segmentation model not found: {onnx_model}")
-        from ..sim.segment import OnnxSegmenter
-
-        return OnnxSegmenter(onnx_model)
-    raise ConfigError(f"unknown hand segmenter {kind!r}; use skin or onnx")
-
-
 @dataclass
 class FrameResult:
     """One frame through the policy: the frame as the model saw it, the hand mask and each method's output."""
@@ -326,7 +309,10 @@ def policy_frames(policy, frames: Iterable[tuple[str, Any, Any]], *, methods: Se
 
     methods = check_methods(methods)
     policy.check(methods)
-    segmenter = segmenter if segmenter is not None else make_segmenter("skin")
+    if segmenter is None:
+        from ..sim.segment import make_segmenter
+
+        segmenter = make_segmenter("skin", kinds=SEGMENTERS)
     size = int(policy.model.input_size)
     for stem, rgb, depth in frames:
         rgb, depth, intr = fit_frame(rgb, depth, size, crop, fx=fx, fy=fy, cx=cx, cy=cy)
@@ -440,6 +426,7 @@ def run_frames(cfg: RunFramesConfig, *, log: Log | None = None) -> RunFramesResu
 
     from ..runs import save_resolved_config
     from ..shipped.registry import resolve_model_files
+    from ..sim.segment import make_segmenter
     from ..trials.store import TrialStore
     from .grasp_policy import METHOD_SPECS, load_policy
 
@@ -449,7 +436,7 @@ def run_frames(cfg: RunFramesConfig, *, log: Log | None = None) -> RunFramesResu
     cfg.checkpoint, cfg.patch = resolve_model_files(cfg.checkpoint, cfg.patch, needs_patch=needs_patch, log=say)
     methods = check_run_frames_config(cfg)
     policy_cfg = policy_config_of(cfg)
-    segmenter = make_segmenter(cfg.segmenter, cfg.onnx_model)
+    segmenter = make_segmenter(cfg.segmenter, cfg.onnx_model, kinds=SEGMENTERS)
     T_base_cam = read_pose(cfg.camera_pose)
     raw, in_fps, is_video = read_frames(cfg.input, cfg.every, cfg.max_frames)
     policy = load_policy(cfg.checkpoint, cfg.patch, policy_cfg, cfg.device)

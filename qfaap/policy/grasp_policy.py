@@ -254,6 +254,26 @@ def _as_rgb_tensor(rgb, device: torch.device) -> Tensor:
     return t.permute(2, 0, 1).unsqueeze(0)
 
 
+class _Frame(NamedTuple):
+    """One frame as the policy reads it (:meth:`QfaapPolicy._read_frame`)."""
+
+    rgb: Tensor                  # 1×3×H×W float32 in [0, 1]
+    depth: np.ndarray | None     # H×W float32 z-depth (m)
+    depth_t: Tensor | None       # the depth as 1×1×H×W on the policy's device
+    mask: Tensor | None          # 1×1×H×W bool hand mask
+    width_scale: float           # S/2 of the frame size (the maps' width unit)
+
+
+class _Regions(NamedTuple):
+    """What a frame's methods exclude from the argmax (:meth:`QfaapPolicy._frame_regions`)."""
+
+    zero: Tensor | None           # the hand, dilated by the margin (the ``-sz`` methods)
+    adjacent_zero: Tensor | None  # the hand and what touches it, dilated by the margin (``adjacent-sz``)
+    adjacent: np.ndarray | None   # H×W bool: what touches the hand, the hand excluded
+    adjacent_seconds: float       # the time the growth took
+    off_object: Tensor | None     # what stands less than min_object_height_mm above the table (every method)
+
+
 class QfaapPolicy:
     """The grasp policy of SPEC §6 around a frozen grasp model and an AQP.
 
@@ -275,6 +295,7 @@ class QfaapPolicy:
         gen = torch.Generator().manual_seed(int(self.cfg.noise_seed))
         self.noise_patch = torch.rand(3, side, side, generator=gen).to(self.device)
         self.width_scale: float | None = None  # S/2 of the frame size, set per call
+        self._precision: tuple[str, str] | None = None   # (cfg.precision, what it resolved to on self.device)
 
     def check(self, methods: Sequence[str]) -> list[str]:
         """Validate ``methods`` against this policy (a patch is loaded, the model reads RGB)."""
@@ -289,11 +310,17 @@ class QfaapPolicy:
 
     @property
     def precision(self) -> str:
-        """The resolved precision of the network passes (``fp32`` or ``bf16``) on this policy's device."""
-        try:
-            return resolve_precision(self.cfg.precision, self.device)
-        except QfaapError as exc:
-            raise PolicyError(str(exc)) from None
+        """The resolved precision of the network passes (``fp32`` or ``bf16``) on this policy's device.
+
+        Resolved on first use and kept: the frames reuse it (a new ``cfg`` asking another precision resolves again).
+        """
+        asked = self.cfg.precision
+        if self._precision is None or self._precision[0] != asked:
+            try:
+                self._precision = (asked, resolve_precision(asked, self.device))
+            except QfaapError as exc:
+                raise PolicyError(str(exc)) from None
+        return self._precision[1]
 
     def _patch_of(self, kind: PatchKind) -> Tensor:
         return {"aqp": self.patch, "noise": self.noise_patch}[kind]
@@ -337,6 +364,26 @@ class QfaapPolicy:
         base frame (Eq. 16); None gives the grasp in the camera frame.
         """
         methods = self.check(methods)
+        frame = self._read_frame(rgb, depth, hand_mask)
+        regions = self._frame_regions(methods, frame, intrinsics)
+        maps = self._network_maps(methods, frame)
+        outputs: dict[str, PolicyOutput] = {}
+        for method in methods:
+            spec = METHOD_SPECS[method]
+            xin, q, angle, opening = maps[(spec.patch, spec.pqgd)]
+            t = time.perf_counter()
+            out = self._decide(method, spec, xin, q, angle, opening, frame.mask,
+                               regions.adjacent_zero if spec.zero_adjacent else regions.zero, frame.depth,
+                               intrinsics, T_base_cam, frame.width_scale, regions.off_object)
+            # the method's own work after the frame's shared batch: its decision, and the growth it needs
+            out.decide_seconds = time.perf_counter() - t + (regions.adjacent_seconds if spec.zero_adjacent else 0.0)
+            if spec.zero_adjacent:
+                out.adjacent = regions.adjacent
+            outputs[method] = out
+        return outputs
+
+    def _read_frame(self, rgb, depth: np.ndarray | Tensor | None, hand_mask: np.ndarray | Tensor | None) -> _Frame:
+        """The frame as tensors on this policy's device, checked against the model (size, modality) and each other."""
         x = _as_rgb_tensor(rgb, self.device)
         _, _, h, w = x.shape
         try:
@@ -360,57 +407,51 @@ class QfaapPolicy:
             if tuple(m.shape[-2:]) != (h, w):
                 raise PolicyError(f"hand mask of shape {tuple(m.shape)} does not fit a {h}×{w} frame")
             mask = as_mask(m.to(self.device), x)
-        width_scale = min(h, w) / 2.0
-        zero_region = None if mask is None else dilate_mask(mask, self.cfg.safety_margin_px)
-        self._check_frame_needs(methods, depth_np, intrinsics)
-        # The table plane, what stands off it and what touches the hand depend only on the depth and the
-        # mask: found once per frame.
+        return _Frame(x, depth_np, depth_t, mask, min(h, w) / 2.0)
+
+    def _frame_regions(self, methods: Sequence[str], frame: _Frame, intrinsics: Intrinsics | None) -> _Regions:
+        """What the methods exclude from the argmax, found once per frame: the hand (and margin), what stands
+        off the table (``min_object_height_mm``) and what touches the hand (``adjacent-sz``).
+
+        The table plane, what stands off it and what touches the hand depend only on the depth and the mask.
+        """
+        mask, depth = frame.mask, frame.depth
+        zero = None if mask is None else dilate_mask(mask, self.cfg.safety_margin_px)
+        self._check_frame_needs(methods, depth, intrinsics)
         needs_adjacent = mask is not None and any(METHOD_SPECS[m].zero_adjacent for m in methods)
-        plane = None
-        off_object = None
+        plane = off_object = None
         if self.cfg.min_object_height_mm > 0 or needs_adjacent:
-            plane = self._plane(depth_np, mask, intrinsics,
-                                "adjacent-sz" if needs_adjacent else "min_object_height_mm")
+            plane = self._plane(depth, mask, intrinsics, "adjacent-sz" if needs_adjacent else "min_object_height_mm")
         if self.cfg.min_object_height_mm > 0:
             from .tabletop import height_above_plane
 
-            height = np.nan_to_num(height_above_plane(depth_np, intrinsics, plane), nan=-np.inf)
+            height = np.nan_to_num(height_above_plane(depth, intrinsics, plane), nan=-np.inf)
             off_object = torch.from_numpy(height < self.cfg.min_object_height_mm / 1000.0).to(
-                self.device).view(1, 1, h, w)
+                self.device).view(1, 1, *depth.shape)
         adjacent = adjacent_zero = None
         adjacent_seconds = 0.0
         if needs_adjacent:
             t = time.perf_counter()
-            adjacent = self._adjacent(depth_np, mask, intrinsics, plane)
+            adjacent = self._adjacent(depth, mask, intrinsics, plane)
             adjacent_zero = dilate_mask(mask | torch.from_numpy(adjacent).to(mask.device).view_as(mask),
                                         self.cfg.safety_margin_px)
             adjacent_seconds = time.perf_counter() - t
+        return _Regions(zero, adjacent_zero, adjacent, adjacent_seconds, off_object)
 
+    def _network_maps(self, methods: Sequence[str], frame: _Frame) -> dict[tuple[PatchKind, bool], tuple]:
+        """``(input, Q, angle, opening)`` (smoothed, fp32) of each distinct ``(patch kind, PQGD)`` input of
+        ``methods``: the PQGD inputs refined in one batch, then every input through the network in one pass."""
         precision = self.precision
         keys = list(dict.fromkeys((METHOD_SPECS[m].patch, METHOD_SPECS[m].pqgd) for m in methods))
-        inputs = self._inputs(keys, x, depth_t, mask, precision)
+        inputs = self._inputs(keys, frame.rgb, frame.depth_t, frame.mask, precision)
         batch = torch.cat([inputs[k] for k in keys])
-        depth_b = None if depth_t is None else depth_t.expand(len(keys), -1, -1, -1)
+        depth_b = None if frame.depth_t is None else frame.depth_t.expand(len(keys), -1, -1, -1)
         with torch.inference_mode():
             maps = network(self.model, None if self.modality == "depth" else batch, depth_b, precision=precision,
                            device=self.device)
             q, angle, opening = smooth_maps(maps.quality.float(), maps.cos.float(), maps.sin.float(),
-                                            maps.width.float(), width_scale=width_scale)
-        cache = {k: (inputs[k], q[i:i + 1], angle[i:i + 1], opening[i:i + 1]) for i, k in enumerate(keys)}
-        outputs: dict[str, PolicyOutput] = {}
-        for method in methods:
-            spec = METHOD_SPECS[method]
-            xin, q, angle, opening = cache[(spec.patch, spec.pqgd)]
-            t = time.perf_counter()
-            out = self._decide(method, spec, xin, q, angle, opening, mask,
-                               adjacent_zero if spec.zero_adjacent else zero_region, depth_np,
-                               intrinsics, T_base_cam, width_scale, off_object)
-            # the method's own work after the frame's shared batch: its decision, and the growth it needs
-            out.decide_seconds = time.perf_counter() - t + (adjacent_seconds if spec.zero_adjacent else 0.0)
-            if spec.zero_adjacent:
-                out.adjacent = adjacent
-            outputs[method] = out
-        return outputs
+                                            maps.width.float(), width_scale=frame.width_scale)
+        return {k: (inputs[k], q[i:i + 1], angle[i:i + 1], opening[i:i + 1]) for i, k in enumerate(keys)}
 
     def _check_frame_needs(self, methods: Sequence[str], depth: np.ndarray | None,
                            intrinsics: Intrinsics | None) -> None:

@@ -17,6 +17,11 @@ CPU that has the instructions can still run bf16 slower than fp32; fp32
 everywhere else. The environment variable ``QFAAP_CPU_BF16=1`` / ``0``
 overrides the CPU detection (and the timing) when it is wrong for a machine.
 
+``auto`` is resolved once per device and process (:func:`resolve_precision`
+caches its answer per device, ``"cpu"`` or ``"cuda:N"``, and the CPU's flags
+are read once); :func:`clear_precision_cache` forgets every cached answer, so
+the next ``auto`` detects (and times) again.
+
 Nothing here imports torch at module level, so configs can name
 :data:`PRECISIONS` without loading it.
 """
@@ -52,7 +57,7 @@ def check_precision(name: Any) -> str:
     raise ConfigError(f"unknown precision {name!r}; use {', '.join(PRECISIONS)}{hint}")
 
 
-@functools.lru_cache(maxsize=None)   # read once per process: the policy resolves ``auto`` every frame
+@functools.lru_cache(maxsize=None)   # read once per process (clear_precision_cache forgets it)
 def _proc_cpuinfo_flags(path: str | Path = "/proc/cpuinfo") -> frozenset[str]:
     """The ``flags`` of the first processor in ``/proc/cpuinfo`` (empty where the file does not exist)."""
     try:
@@ -66,7 +71,8 @@ def _proc_cpuinfo_flags(path: str | Path = "/proc/cpuinfo") -> frozenset[str]:
     return frozenset()
 
 
-def cpu_bf16_flags() -> set[str]:
+@functools.lru_cache(maxsize=None)   # detected once per process (clear_precision_cache forgets it)
+def cpu_bf16_flags() -> frozenset[str]:
     """Which of :data:`CPU_BF16_FLAGS` this CPU reports, from torch's capabilities and ``/proc/cpuinfo``."""
     found: set[str] = set()
     try:
@@ -76,7 +82,7 @@ def cpu_bf16_flags() -> set[str]:
         found |= {f for f in CPU_BF16_FLAGS if caps.get(f)}
     except (AttributeError, RuntimeError):   # an older torch without get_capabilities
         pass
-    return found | (_proc_cpuinfo_flags() & set(CPU_BF16_FLAGS))
+    return frozenset(found | (_proc_cpuinfo_flags() & set(CPU_BF16_FLAGS)))
 
 
 def cpu_has_native_bf16() -> bool:
@@ -163,36 +169,82 @@ def _device_of(device: Any):
     return device if isinstance(device, torch.device) else torch.device(device)
 
 
+#: ``auto`` resolved, per device key (:func:`_device_key`): filled by :func:`resolve_precision`
+_AUTO: dict[str, str] = {}
+
+
+def _device_key(dev: Any) -> str:
+    """The cache key of a device: ``"cpu"`` (any index), ``"cuda:N"`` (N: the current device when not given)."""
+    if dev.type != "cuda":
+        return dev.type
+    if dev.index is None:
+        import torch
+
+        if not torch.cuda.is_available():
+            return "cuda"
+        return f"cuda:{torch.cuda.current_device()}"
+    return f"cuda:{dev.index}"
+
+
 def resolve_precision(name: str, device: Any = None) -> str:
     """The precision to run with on ``device``: ``"fp32"`` or ``"bf16"``.
 
     ``auto`` picks bf16 on a CUDA device that supports it and on a CPU with
-    native bf16 that also measures faster with it, fp32 elsewhere. An explicit
-    ``bf16`` is honoured on any CPU (emulated where the CPU lacks it: correct,
-    but slower than fp32) and refused on a GPU without bf16.
+    native bf16 that also measures faster with it, fp32 elsewhere; it is
+    decided once per device and process (:func:`clear_precision_cache`
+    forgets the answers). An explicit ``bf16`` is honoured on any CPU
+    (emulated where the CPU lacks it: correct, but slower than fp32) and
+    refused on a GPU without bf16; ``fp32`` and ``bf16`` never run the
+    detection.
     """
     name = check_precision(name)
     dev = _device_of(device)
     if name == "fp32":
         return "fp32"
-    if dev.type not in ("cpu", "cuda"):
-        if name == "auto":
-            return "fp32"
-        raise ConfigError(f"precision bf16 is offered on cpu and cuda devices, not on {dev.type!r}")
-    if dev.type == "cuda":
-        ok = cuda_supports_bf16(dev)
-        if name == "bf16" and not ok:
-            raise ConfigError(f"precision bf16 requested but {dev} does not support bf16; use fp32 or auto")
-        return "bf16" if ok else "fp32"
     if name == "bf16":
-        return "bf16"
-    if not cpu_has_native_bf16():
+        return _explicit_bf16(dev)
+    key = _device_key(dev)
+    if key not in _AUTO:
+        _AUTO[key] = _resolve_auto(dev)
+    return _AUTO[key]
+
+
+def _explicit_bf16(dev: Any) -> str:
+    """``bf16`` where ``dev`` can run it; a one-line :class:`ConfigError` where it cannot."""
+    if dev.type not in ("cpu", "cuda"):
+        raise ConfigError(f"precision bf16 is offered on cpu and cuda devices, not on {dev.type!r}")
+    if dev.type == "cuda" and not cuda_supports_bf16(dev):
+        raise ConfigError(f"precision bf16 requested but {dev} does not support bf16; use fp32 or auto")
+    return "bf16"
+
+
+def _resolve_auto(dev: Any) -> str:
+    """What ``auto`` means on ``dev``: the detection (and on a CPU the timing) that :func:`resolve_precision` caches."""
+    if dev.type == "cuda":
+        return "bf16" if cuda_supports_bf16(dev) else "fp32"
+    if dev.type != "cpu" or not cpu_has_native_bf16():
         return "fp32"
     if os.environ.get("QFAAP_CPU_BF16", "").strip().lower() in ("1", "true", "yes"):
         return "bf16"   # forced: no timing
     import torch
 
     return "bf16" if cpu_bf16_is_faster(torch.get_num_threads()) else "fp32"
+
+
+def clear_precision_cache() -> None:
+    """Forget every cached answer: ``auto`` per device, the CPU's flags, the bf16 timing, the CUDA bf16 support.
+
+    The next ``resolve_precision("auto", ...)`` detects (and times) again, e.g. in a test that changes
+    the detection or after ``QFAAP_CPU_BF16`` changed.
+    """
+    _AUTO.clear()
+    for cached in _CACHED:
+        cached.cache_clear()
+
+
+#: the cached detections, as defined here (a test may monkeypatch the module's names)
+_CACHED = (_proc_cpuinfo_flags, cpu_bf16_flags, cpu_bf16_is_faster, _cuda_bf16)
+resolve_precision.cache_clear = clear_precision_cache   # type: ignore[attr-defined]  # as functools' caches
 
 
 def describe(precision: str) -> str:
@@ -234,5 +286,5 @@ def network(model: Any, rgb: Any = None, depth: Any = None, *, precision: str = 
 
 
 __all__ = ["PRECISIONS", "PRECISION_HELP", "RESOLVED", "as_fp32", "autocast", "bf16_wins", "check_precision",
-           "cpu_bf16_flags", "cpu_bf16_is_faster", "cpu_has_native_bf16", "describe", "network",
-           "resolve_precision"]
+           "clear_precision_cache", "cpu_bf16_flags", "cpu_bf16_is_faster", "cpu_has_native_bf16", "describe",
+           "network", "resolve_precision"]

@@ -351,102 +351,154 @@ def _folder_of(value: str | None, var: str) -> str | None:
     return value[len(var) + 1:]
 
 
+@dataclasses.dataclass
+class _CardCheck:
+    """The card's embedded commands, indexed by the folder each writes, and the problems found so far."""
+
+    commands: list[ScriptCommand]
+    by_run: dict[str | None, ScriptCommand]     # "$RUNS/<run>" -> the command that writes it
+    by_data: dict[str | None, ScriptCommand]    # "$DATA/<folder>" -> the make-dataset command that writes it
+    problems: list[str] = dataclasses.field(default_factory=list)
+
+    @classmethod
+    def of(cls, commands: list[ScriptCommand]) -> "_CardCheck":
+        """Index ``commands`` by the ``$RUNS`` and ``$DATA`` folders they write."""
+        return cls(commands,
+                   {_folder_of(c.out, RUNS_VAR): c for c in commands if _folder_of(c.out, RUNS_VAR)},
+                   {_folder_of(c.config.out, DATA_VAR): c for c in commands if c.tool == "make-dataset"})
+
+
+def _command_for(check: _CardCheck, run: str, tool: str, what: str) -> ScriptCommand | None:
+    """The ``qfaap tool`` command that writes ``$RUNS/<run>``; None (and a problem) if there is none."""
+    cmd = check.by_run.get(run)
+    if cmd is None or cmd.tool != tool:
+        check.problems.append(f"{what} cites run folder {run!r}, but no `qfaap {tool} ... --out \"$RUNS/{run}\"` "
+                              "is in its commands")
+        return None
+    return cmd
+
+
+def _compare(check: _CardCheck, what: str, recorded: dict, config: Any, keys: Iterable[str],
+             inherited: dict | None = None) -> None:
+    """A problem for each of ``keys`` that the card records otherwise than the command's ``config`` gives."""
+    for k in keys:
+        given = getattr(config, k)
+        if k == "precision" and given == "auto":
+            continue            # resolved from the hardware on each run; the card records what it became
+        if given is None and inherited and k in inherited:
+            given = inherited[k]    # left to the checkpoint (optimize-aqp's split settings)
+        if k in recorded and not _same(recorded[k], given):
+            check.problems.append(f"{what}: the card says {k} = {recorded[k]!r}, its command gives {given!r}")
+
+
+def _compare_dataset(check: _CardCheck, what: str, ds: dict) -> None:
+    """A problem unless a make-dataset command writes the dataset ``ds`` with the settings the card records."""
+    cmd = check.by_data.get(ds.get("folder"))
+    if cmd is None:
+        check.problems.append(f"{what} cites dataset folder {ds.get('folder')!r}, but no `qfaap make-dataset "
+                              f"--out \"$DATA/{ds.get('folder')}\"` is in its commands")
+        return
+    ns = cmd.config
+    expect = {"kind": ns.kind, "seed": ns.seed, "size": ns.size, "split": ns.objects, "scenes": ns.n}
+    for k, v in expect.items():
+        if k in ds and not _same(ds[k], v):
+            check.problems.append(f"{what}: the card says dataset {k} = {ds[k]!r}, its make-dataset command "
+                                  f"gives {v!r}")
+
+
+def _check_training(check: _CardCheck, train: dict) -> None:
+    """The card's training entry against the one train-model command and the dataset it reads."""
+    train_cmds = [c for c in check.commands if c.tool == "train-model"]
+    if train.get("run"):
+        _command_for(check, train["run"], "train-model", "training")
+    if not train.get("config"):
+        return
+    if len(train_cmds) != 1:
+        check.problems.append(f"training: the commands hold {len(train_cmds)} train-model commands, expected one")
+        return
+    cfg = train_cmds[0].config
+    keys = [k for k in train["config"] if k not in _IGNORED_KEYS and hasattr(cfg, k)]
+    _compare(check, "training", train["config"], cfg, keys)
+    root_folder = _folder_of(cfg.root, DATA_VAR)
+    if train.get("dataset_folder") != root_folder:
+        check.problems.append(f"training: the card says dataset folder {train.get('dataset_folder')!r}, "
+                              f"its train-model command reads {cfg.root!r}")
+    elif root_folder not in check.by_data:
+        check.problems.append(f"training: no make-dataset command writes {cfg.root!r}")
+
+
+def _check_aqp(check: _CardCheck, aqp: dict, train: dict) -> None:
+    """The card's AQP entry against its optimize-aqp command (unset split settings come from the training)."""
+    if not aqp.get("run"):
+        return
+    cmd = _command_for(check, aqp["run"], "optimize-aqp", "aqp")
+    if cmd is not None:
+        _compare(check, "aqp", aqp.get("config") or {}, cmd.config,
+                 [k for k in (aqp.get("config") or {}) if hasattr(cmd.config, k)], train.get("config"))
+
+
+def _check_evals(check: _CardCheck, card: dict[str, Any]) -> None:
+    """Each eval entry against its eval command and dataset; the test run must be one of them."""
+    for entry in card.get("eval", []):
+        what = f"eval {entry['run']}"
+        cmd = _command_for(check, entry["run"], "eval", what)
+        if cmd is not None:
+            _compare(check, what, entry, cmd.config, EVAL_FIELDS)
+            if _folder_of(cmd.config.root, DATA_VAR) != entry["dataset"]["folder"]:
+                check.problems.append(f"{what}: the card says it scored {entry['dataset']['folder']!r}, "
+                                      f"its command reads {cmd.config.root!r}")
+        _compare_dataset(check, what, entry["dataset"])
+    test = card.get("test") or {}
+    if test and test.get("run") not in {e["run"] for e in card.get("eval", [])}:
+        check.problems.append(f"test: its run {test.get('run')!r} is not one of the card's eval runs")
+
+
+def _check_trials(check: _CardCheck, trials: list[dict]) -> None:
+    """Each trials entry against its sim-trials command: settings, units, and no more trials than it runs."""
+    for entry in trials:
+        what = f"trials {entry['run']}"
+        cmd = _command_for(check, entry["run"], "sim-trials", what)
+        if cmd is None:
+            continue
+        _compare(check, what, entry, cmd.config, TRIAL_FIELDS)
+        units = cmd.config.pairs if entry["protocol"] == "nd-acc" else cmd.config.scenes
+        if entry["units"] != units:
+            check.problems.append(f"{what}: the card says {entry['units']} units, its command {units}")
+        if entry["recorded"] > entry["units"] * entry["trials"]:
+            check.problems.append(f"{what}: {entry['recorded']} trials recorded, more than the "
+                                  f"{entry['units']} x {entry['trials']} its command runs")
+
+
+def _check_ship(check: _CardCheck, card: dict[str, Any]) -> None:
+    """The commands ship this card's name, passing ship_model.py every eval and trials run the card cites."""
+    ships = [c for c in check.commands if c.tool == "ship_model" and c.config.name == card.get("name")]
+    if not ships:
+        check.problems.append(f"the commands never run `scripts/ship_model.py --name {card.get('name')}`")
+        return
+    cited_by_ship = {_folder_of(str(p), RUNS_VAR) for p in [*ships[0].config.eval, *ships[0].config.trials]}
+    for entry in [*card.get("eval", []), *card.get("trials", [])]:
+        if entry["run"] not in cited_by_ship:
+            check.problems.append(f"run {entry['run']!r} is in the card but not passed to ship_model.py by its "
+                                  "commands")
+
+
 def card_mismatches(card: dict[str, Any], repo: Path, parser: argparse.ArgumentParser) -> list[str]:
     """Everything the card cites that its embedded commands do not produce (empty: the card matches).
 
     ``parser``: the ``qfaap`` command line's (its ``build_parser()``), as :func:`script_commands`.
     """
-    problems: list[str] = []
     try:
         commands = script_commands(card.get("commands", ""), repo, parser)
     except ConfigError as exc:
         return [str(exc)]
-    by_run = {_folder_of(c.out, RUNS_VAR): c for c in commands if _folder_of(c.out, RUNS_VAR)}
-    by_data = {_folder_of(c.config.out, DATA_VAR): c for c in commands if c.tool == "make-dataset"}
-
-    def command_for(run: str, tool: str, what: str) -> ScriptCommand | None:
-        cmd = by_run.get(run)
-        if cmd is None or cmd.tool != tool:
-            problems.append(f"{what} cites run folder {run!r}, but no `qfaap {tool} ... --out \"$RUNS/{run}\"` "
-                            "is in its commands")
-            return None
-        return cmd
-
-    def compare(what: str, recorded: dict, config: Any, keys: Iterable[str], inherited: dict | None = None) -> None:
-        for k in keys:
-            given = getattr(config, k)
-            if k == "precision" and given == "auto":
-                continue            # resolved from the hardware on each run; the card records what it became
-            if given is None and inherited and k in inherited:
-                given = inherited[k]    # left to the checkpoint (optimize-aqp's split settings)
-            if k in recorded and not _same(recorded[k], given):
-                problems.append(f"{what}: the card says {k} = {recorded[k]!r}, its command gives {given!r}")
-
-    def compare_dataset(what: str, ds: dict) -> None:
-        cmd = by_data.get(ds.get("folder"))
-        if cmd is None:
-            problems.append(f"{what} cites dataset folder {ds.get('folder')!r}, but no `qfaap make-dataset "
-                            f"--out \"$DATA/{ds.get('folder')}\"` is in its commands")
-            return
-        ns = cmd.config
-        expect = {"kind": ns.kind, "seed": ns.seed, "size": ns.size, "split": ns.objects, "scenes": ns.n}
-        for k, v in expect.items():
-            if k in ds and not _same(ds[k], v):
-                problems.append(f"{what}: the card says dataset {k} = {ds[k]!r}, its make-dataset command gives {v!r}")
-
+    check = _CardCheck.of(commands)
     train = card.get("training") or {}
-    train_cmds = [c for c in commands if c.tool == "train-model"]
-    if train.get("run"):
-        command_for(train["run"], "train-model", "training")
-    if train.get("config"):
-        if len(train_cmds) != 1:
-            problems.append(f"training: the commands hold {len(train_cmds)} train-model commands, expected one")
-        else:
-            cfg = train_cmds[0].config
-            keys = [k for k in train["config"] if k not in _IGNORED_KEYS and hasattr(cfg, k)]
-            compare("training", train["config"], cfg, keys)
-            root_folder = _folder_of(cfg.root, DATA_VAR)
-            if train.get("dataset_folder") != root_folder:
-                problems.append(f"training: the card says dataset folder {train.get('dataset_folder')!r}, "
-                                f"its train-model command reads {cfg.root!r}")
-            elif root_folder not in by_data:
-                problems.append(f"training: no make-dataset command writes {cfg.root!r}")
-    aqp = card.get("aqp") or {}
-    if aqp.get("run"):
-        cmd = command_for(aqp["run"], "optimize-aqp", "aqp")
-        if cmd is not None:
-            compare("aqp", aqp.get("config") or {}, cmd.config,
-                    [k for k in (aqp.get("config") or {}) if hasattr(cmd.config, k)], train.get("config"))
-    for entry in card.get("eval", []):
-        cmd = command_for(entry["run"], "eval", f"eval {entry['run']}")
-        if cmd is not None:
-            compare(f"eval {entry['run']}", entry, cmd.config, EVAL_FIELDS)
-            if _folder_of(cmd.config.root, DATA_VAR) != entry["dataset"]["folder"]:
-                problems.append(f"eval {entry['run']}: the card says it scored {entry['dataset']['folder']!r}, "
-                                f"its command reads {cmd.config.root!r}")
-        compare_dataset(f"eval {entry['run']}", entry["dataset"])
-    test = card.get("test") or {}
-    if test and test.get("run") not in {e["run"] for e in card.get("eval", [])}:
-        problems.append(f"test: its run {test.get('run')!r} is not one of the card's eval runs")
-    for entry in card.get("trials", []):
-        cmd = command_for(entry["run"], "sim-trials", f"trials {entry['run']}")
-        if cmd is not None:
-            compare(f"trials {entry['run']}", entry, cmd.config, TRIAL_FIELDS)
-            units = cmd.config.pairs if entry["protocol"] == "nd-acc" else cmd.config.scenes
-            if entry["units"] != units:
-                problems.append(f"trials {entry['run']}: the card says {entry['units']} units, its command {units}")
-            if entry["recorded"] > entry["units"] * entry["trials"]:
-                problems.append(f"trials {entry['run']}: {entry['recorded']} trials recorded, more than the "
-                                f"{entry['units']} x {entry['trials']} its command runs")
-    ships = [c for c in commands if c.tool == "ship_model" and c.config.name == card.get("name")]
-    if not ships:
-        problems.append(f"the commands never run `scripts/ship_model.py --name {card.get('name')}`")
-    else:
-        cited_by_ship = {_folder_of(str(p), RUNS_VAR) for p in [*ships[0].config.eval, *ships[0].config.trials]}
-        for entry in [*card.get("eval", []), *card.get("trials", [])]:
-            if entry["run"] not in cited_by_ship:
-                problems.append(f"run {entry['run']!r} is in the card but not passed to ship_model.py by its commands")
-    return problems
+    _check_training(check, train)
+    _check_aqp(check, card.get("aqp") or {}, train)
+    _check_evals(check, card)
+    _check_trials(check, card.get("trials", []))
+    _check_ship(check, card)
+    return check.problems
 
 
 # --------------------------------------------------------------------------- rendering

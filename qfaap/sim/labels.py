@@ -79,28 +79,22 @@ def _sample(img: np.ndarray, u: np.ndarray, v: np.ndarray, fill):
     return out, inside
 
 
-def label_object(frame: Frame, body: int, table_depth: float, rng: np.random.Generator,
-                 obstacle: np.ndarray | None = None, cfg: LabelConfig | None = None) -> np.ndarray:
-    """Antipodal rectangles ``(N, 5)`` of one object (body id in the segmentation buffer)."""
-    import cv2
+def _free_space(depth: np.ndarray, M: np.ndarray, z_obj: float, top_h: float, obstacle: np.ndarray | None,
+                cfg: LabelConfig) -> np.ndarray:
+    """Where a jaw may land: off the object and the obstacle, and deep enough below the object's top.
 
-    cfg = cfg or LabelConfig()
-    seg, depth = frame.seg, frame.depth
-    fx = frame.intrinsics.fx
-    M = seg == body
-    if M.sum() < cfg.min_pixels:
-        return np.zeros((0, 5))
-    z_obj = float(np.percentile(depth[M], 5))          # top surface of the object
-    top_h = table_depth - z_obj
-    # the jaws need room to reach below the object's top: free space is any surface at least
-    # FREE_BELOW_TOP (or half the object's height, for flat objects) deeper than that top
+    The jaws need room to reach below the object's top: free space is any surface at least
+    ``cfg.free_below_top`` (or half the object's height, for flat objects) deeper than that top.
+    """
     free = (depth > z_obj + min(cfg.free_below_top, 0.5 * top_h)) & ~M
     if obstacle is not None:
         free &= ~obstacle
-    px = fx / z_obj
-    max_open = GRIPPER_MAX_OPENING * px
-    clear, jaw, thick = CLEARANCE * px, JAW_SIZE * px, JAW_THICKNESS * px
-    T = int(math.ceil(max_open / 2 + 2))
+    return free
+
+
+def _centres(M: np.ndarray, rng: np.random.Generator, cfg: LabelConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate centres ``(rows, cols)``: the eroded mask on a ``cfg.stride`` grid, at most ``cfg.max_centres``."""
+    import cv2
 
     er = cv2.erode(M.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     rows, cols = np.nonzero(er[::cfg.stride, ::cfg.stride])
@@ -111,12 +105,16 @@ def label_object(frame: Frame, body: int, table_depth: float, rng: np.random.Gen
     if rows.size > cfg.max_centres:
         pick = rng.choice(rows.size, cfg.max_centres, replace=False)
         rows, cols = rows[pick], cols[pick]
-    angles = -math.pi / 2 + math.pi * (np.arange(cfg.n_angles) + 0.5) / cfg.n_angles
-    du, dv = np.cos(angles), -np.sin(angles)                      # closing direction in (u, v)
-    cu = cols[:, None].astype(np.float64)
-    cv_ = rows[:, None].astype(np.float64)
+    return rows, cols
+
+
+def _object_runs(M: np.ndarray, cu: np.ndarray, cv_: np.ndarray, du: np.ndarray, dv: np.ndarray,
+                 T: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(tp, tm)``, each ``(C, A)``: steps along +d and -d from each centre to the first pixel off the object.
+
+    ``T + 1`` where the object runs on for all ``T`` steps.
+    """
     t = np.arange(1, T + 1, dtype=np.float64)
-    # object run along +d and -d from each centre (C, A, T)
     runs = []
     for sgn in (1.0, -1.0):
         uu = cu[:, :, None] + sgn * du[None, :, None] * t[None, None, :]
@@ -124,45 +122,50 @@ def label_object(frame: Frame, body: int, table_depth: float, rng: np.random.Gen
         on, _ = _sample(M, uu, vv, False)
         first_off = np.where(on.all(axis=2), T + 1, np.argmin(on, axis=2) + 1)  # t of the first outside pixel
         runs.append(first_off.astype(np.float64))
-    tp, tm = runs                                    # edges at +tp and -tm (first pixels off the object)
-    width = tp + tm - 1.0                            # object pixels across
-    opening = width + 2 * clear
-    ok = (tp <= T) & (tm <= T) & (opening <= max_open)
-    shift = (tp - tm) / 2.0                          # re-centre on the run's middle
-    cx = cu + du[None, :] * shift
-    cy = cv_ + dv[None, :] * shift
-    half = (tp + tm) / 2.0                           # centre to edge
-    # jaw footprints: 5 points across the jaw x 3 through its thickness, each side
+    return runs[0], runs[1]
+
+
+def _jaws_free(free: np.ndarray, cx: np.ndarray, cy: np.ndarray, half: np.ndarray, du: np.ndarray,
+               dv: np.ndarray, jaw: float, clear: float, thick: float, cfg: LabelConfig) -> np.ndarray:
+    """``(C, A)``: both jaw footprints (5 points across the jaw x 4 through its thickness) land on free space.
+
+    Every sample must be inside the image, and at least ``cfg.min_jaw_free`` of them free.
+    """
     nu, nv = -dv, du                                 # in-image perpendicular of the closing axis
     across = np.linspace(-jaw / 2, jaw / 2, 5)
     through = np.linspace(0.5, clear + thick, 4)
-    jaw_free = np.ones_like(ok)
+    jaw_free = np.ones(cx.shape, dtype=bool)
     for sgn in (1.0, -1.0):
         a = (half[..., None, None] + through[None, None, None, :])  # (C, A, 1, 4)
         uu = cx[..., None, None] + sgn * du[None, :, None, None] * a + nu[None, :, None, None] * across[None, None, :, None]
         vv = cy[..., None, None] + sgn * dv[None, :, None, None] * a + nv[None, :, None, None] * across[None, None, :, None]
         f, inside = _sample(free, uu, vv, False)
         jaw_free &= inside.all(axis=(2, 3)) & ((f & inside).mean(axis=(2, 3)) >= cfg.min_jaw_free - 1e-9)
-    ok &= jaw_free
-    if not ok.any():
-        return np.zeros((0, 5))
-    # antipodality: mask boundary normals at both contacts against the closing axis
+    return jaw_free
+
+
+def _contact_cosines(M: np.ndarray, cx: np.ndarray, cy: np.ndarray, half: np.ndarray, du: np.ndarray,
+                     dv: np.ndarray) -> np.ndarray:
+    """``(C, A)``: the smaller |cos| between the mask's boundary normal at each contact and the closing axis."""
+    import cv2
+
     blur = cv2.GaussianBlur(M.astype(np.float32), (0, 0), 1.5)
     gx = cv2.Sobel(blur, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(blur, cv2.CV_32F, 0, 1, ksize=3)
     cosines = []
-    for sgn, tt in ((1.0, tp), (-1.0, tm)):
+    for sgn in (1.0, -1.0):
         eu = cx + sgn * du[None, :] * (half - 0.5)
         ev = cy + sgn * dv[None, :] * (half - 0.5)
         g_u, _ = _sample(gx, eu, ev, np.float32(0))
         g_v, _ = _sample(gy, eu, ev, np.float32(0))
         n = np.hypot(g_u, g_v) + 1e-9
         cosines.append(np.abs(g_u * du[None, :] + g_v * dv[None, :]) / n)
-    cos_min = np.minimum(*cosines)
-    ok &= cos_min >= math.cos(cfg.max_normal_angle)
-    if not ok.any():
-        return np.zeros((0, 5))
-    score = cos_min + 0.3 * (1.0 - opening / max_open)
+    return np.minimum(*cosines)
+
+
+def _spread_out(ok: np.ndarray, score: np.ndarray, cx: np.ndarray, cy: np.ndarray, angles: np.ndarray,
+                opening: np.ndarray, M: np.ndarray, jaw: float, per_object: int) -> np.ndarray:
+    """Rectangles ``(N, 5)``: the best-scoring candidates, non-maximum suppressed, centred on the object."""
     ci, ai = np.nonzero(ok)
     order = np.argsort(-score[ci, ai])
     chosen: list[tuple[float, float, float, float]] = []
@@ -175,9 +178,49 @@ def label_object(frame: Frame, body: int, table_depth: float, rng: np.random.Gen
         if not M[int(round(y)), int(round(x))]:
             continue
         chosen.append((x, y, ang, float(opening[c, a])))
-        if len(chosen) >= cfg.per_object:
+        if len(chosen) >= per_object:
             break
     return np.array([[x, y, a, o, jaw] for x, y, a, o in chosen], dtype=np.float64).reshape(-1, 5)
+
+
+def label_object(frame: Frame, body: int, table_depth: float, rng: np.random.Generator,
+                 obstacle: np.ndarray | None = None, cfg: LabelConfig | None = None) -> np.ndarray:
+    """Antipodal rectangles ``(N, 5)`` of one object (body id in the segmentation buffer)."""
+    cfg = cfg or LabelConfig()
+    depth = frame.depth
+    M = frame.seg == body
+    if M.sum() < cfg.min_pixels:
+        return np.zeros((0, 5))
+    z_obj = float(np.percentile(depth[M], 5))          # top surface of the object
+    free = _free_space(depth, M, z_obj, table_depth - z_obj, obstacle, cfg)
+    px = frame.intrinsics.fx / z_obj
+    max_open = GRIPPER_MAX_OPENING * px
+    clear, jaw, thick = CLEARANCE * px, JAW_SIZE * px, JAW_THICKNESS * px
+    T = int(math.ceil(max_open / 2 + 2))
+
+    rows, cols = _centres(M, rng, cfg)
+    angles = -math.pi / 2 + math.pi * (np.arange(cfg.n_angles) + 0.5) / cfg.n_angles
+    du, dv = np.cos(angles), -np.sin(angles)                      # closing direction in (u, v)
+    cu = cols[:, None].astype(np.float64)
+    cv_ = rows[:, None].astype(np.float64)
+    tp, tm = _object_runs(M, cu, cv_, du, dv, T)     # edges at +tp and -tm (first pixels off the object)
+    width = tp + tm - 1.0                            # object pixels across
+    opening = width + 2 * clear
+    ok = (tp <= T) & (tm <= T) & (opening <= max_open)
+    shift = (tp - tm) / 2.0                          # re-centre on the run's middle
+    cx = cu + du[None, :] * shift
+    cy = cv_ + dv[None, :] * shift
+    half = (tp + tm) / 2.0                           # centre to edge
+    ok &= _jaws_free(free, cx, cy, half, du, dv, jaw, clear, thick, cfg)
+    if not ok.any():
+        return np.zeros((0, 5))
+    # antipodality: mask boundary normals at both contacts against the closing axis
+    cos_min = _contact_cosines(M, cx, cy, half, du, dv)
+    ok &= cos_min >= math.cos(cfg.max_normal_angle)
+    if not ok.any():
+        return np.zeros((0, 5))
+    score = cos_min + 0.3 * (1.0 - opening / max_open)
+    return _spread_out(ok, score, cx, cy, angles, opening, M, jaw, cfg.per_object)
 
 
 def _angle_gap(a: float, b: float) -> float:

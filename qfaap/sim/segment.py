@@ -8,6 +8,10 @@ Three implementations of one interface, chosen by name with
   morphology and a minimum blob size), for real frames without a model;
 * ``onnx`` - a user's segmentation model run by onnxruntime (optional extra
   ``qfaap[onnx]``; imported only when used).
+
+A command's ``--segmenter KIND [--onnx-model M.onnx]`` is checked by
+:func:`check_segmenter` (a one-line error) and built by :func:`make_segmenter`;
+``qfaap sim-trials`` and ``qfaap run-frames`` both go through them.
 """
 
 from __future__ import annotations
@@ -18,7 +22,11 @@ from typing import Sequence
 
 import numpy as np
 
+from ..errors import ConfigError
 from ._bullet import SimError
+
+#: the hand segmenters a command may name (``sim``: the simulator's ground truth)
+SEGMENTER_KINDS = ("sim", "skin", "onnx")
 
 
 class HandSegmenter(ABC):
@@ -134,3 +142,37 @@ def create_segmenter(name: str, **kwargs) -> HandSegmenter:
     if name not in table:
         raise SimError(f"unknown hand segmenter {name!r}: use sim, skin or onnx")
     return table[name](**kwargs)
+
+
+def _choices(kinds: Sequence[str]) -> str:
+    kinds = list(kinds)
+    return kinds[0] if len(kinds) == 1 else f"{', '.join(kinds[:-1])} or {kinds[-1]}"
+
+
+def check_segmenter(kind: str, onnx_model: str | Path | None = None,
+                    kinds: Sequence[str] = SEGMENTER_KINDS) -> str:
+    """Check a command's segmenter ``kind`` (one of ``kinds``) and, for ``onnx``, its model file.
+
+    Returns ``kind``; a bad value is a one-line :class:`~qfaap.errors.ConfigError` naming it.
+    """
+    if kind not in kinds:
+        raise ConfigError(f"unknown hand segmenter {kind!r}; use {_choices(kinds)}")
+    if kind == "onnx":
+        if not onnx_model:
+            raise ConfigError("--segmenter onnx needs --onnx-model MODEL.onnx")
+        if not Path(onnx_model).is_file():
+            raise ConfigError(f"ONNX hand-segmentation model not found: {onnx_model}")
+    return kind
+
+
+def make_segmenter(kind: str = "skin", onnx_model: str | Path | None = None,
+                   kinds: Sequence[str] = SEGMENTER_KINDS) -> HandSegmenter | None:
+    """The segmenter of a command's ``kind`` / ``onnx_model``, checked first (:func:`check_segmenter`).
+
+    ``sim`` gives None: the ground truth needs the hand's body, which only the
+    caller knows (it takes ``frame.seg == hand.body`` itself).
+    """
+    kind = check_segmenter(kind, onnx_model, kinds)
+    if kind == "sim":
+        return None
+    return create_segmenter(kind, **({"model_path": onnx_model} if kind == "onnx" else {}))

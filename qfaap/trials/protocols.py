@@ -41,7 +41,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..policy.config import PolicyConfig
-from ..policy.grasp_policy import QfaapPolicy, check_methods, region_max
+from ..policy.grasp_policy import QfaapPolicy, check_methods, outputs_summary, region_max
+from ..sim.segment import make_segmenter
 from .config import PROTOCOLS
 from .store import TrialsError
 
@@ -168,17 +169,8 @@ class TrialContext:
         self.policy = policy
         self.policy.check(self.methods)
         self.size = int(getattr(policy.model, "input_size", 224))
-        self.segmenter = None
-        if settings.segmenter == "skin":
-            from ..sim.segment import SkinSegmenter
-
-            self.segmenter = SkinSegmenter()
-        elif settings.segmenter == "onnx":
-            from ..sim.segment import OnnxSegmenter
-
-            self.segmenter = OnnxSegmenter(settings.onnx_model)
-        elif settings.segmenter != "sim":
-            raise TrialsError(f"unknown hand segmenter {settings.segmenter!r}; use sim, skin or onnx")
+        # None for the sim segmenter: the ground truth, frame.seg == hand.body (observe)
+        self.segmenter = make_segmenter(settings.segmenter, settings.onnx_model)
 
     # ------------------------------------------------------------------ one trial
     def run(self, task: TrialTask) -> dict[str, Any]:
@@ -241,8 +233,7 @@ class TrialContext:
         protocol = check_protocol(task.protocol)
         with Scene(self.size, with_robot=(protocol == "ch-rate")) as sc:
             obs = self.observe(sc, task)
-            bodies, rated, approached, hand, f1 = obs.bodies, obs.rated, obs.approached, obs.hand, obs.frame
-            mask, timing = obs.mask, obs.timing
+            f1, timing = obs.frame, obs.timing
             run_methods = list(self.methods) + ([] if "original" in self.methods else ["original"])
             picture = task.order < self.s.save_frames and bool(self.s.frames_dir)
             shown = list(self.methods)
@@ -251,81 +242,70 @@ class TrialContext:
                 shown.insert(shown.index("qfaap") + 1, "qfaap-nsz")
                 run_methods.append("qfaap-nsz")
             t = time.perf_counter()
-            outs = self.policy.run(f1.rgb, f1.depth, mask, intrinsics=f1.intrinsics, T_base_cam=f1.T_world_cam,
-                                   methods=run_methods)
+            outs = self.policy.run(f1.rgb, f1.depth, obs.mask, intrinsics=f1.intrinsics,
+                                   T_base_cam=f1.T_world_cam, methods=run_methods)
             timing["policy"] = time.perf_counter() - t
-
-            q_orig = outs["original"].quality_raw
-            others = [b for b in bodies if b != approached]
-            q_app = region_max(q_orig, f1.seg == approached)
-            q_other = max((region_max(q_orig, f1.seg == b) for b in others), default=float("nan"))
-            adjacent = [b for b in hand.adjacent if b != approached]
-            rec: dict[str, Any] = {
-                "scene_index": obs.scene_index,
-                "objects": obs.objects,
-                "present": sorted(bodies.values()),
-                "approached": bodies[approached],
-                "rated_bare": {bodies[b]: q for b, q in rated.items()},
-                "hand": {"posture": hand.posture, "right": hand.right, "contact_distance": hand.contact_distance,
-                         "adjacent": [bodies[b] for b in hand.adjacent if b in bodies],
-                         "mask_pixels": int(obs.truth.sum()), "segmented_pixels": int(mask.sum()),
-                         "segmenter_iou": _iou(mask, obs.truth)},
-                "contact_distance": hand.contact_distance,
-                "margin_original": q_app - q_other,
-                "margin_original_bare": rated[approached] - max(
-                    (q for b, q in obs.visible.items() if b != approached), default=float("nan")),
-            }
-            methods: dict[str, dict] = {}
-            for m in self.methods:
-                o = outs[m]
-                methods[m] = self.label_grasp(o, f1.seg, hand.body, approached, bodies, adjacent, protocol)
-                methods[m]["hand_q_max"] = o.hand_quality_max
-                methods[m]["hand_distance_px"] = o.hand_distance_px
-                methods[m]["q_approached"] = region_max(o.quality, f1.seg == approached)
-                methods[m]["q_other"] = max((region_max(o.quality, f1.seg == b) for b in others),
-                                            default=float("nan"))
-                methods[m]["candidates_rejected"] = o.candidates_rejected
-                methods[m]["pad_hand_distance_mm"] = o.pad_hand_distance_mm
-                methods[m]["clearance_depth"] = o.clearance_depth
-                methods[m]["no_grasp_reason"] = o.no_grasp_reason
+            rec = self._record_head(obs, outs["original"].quality_raw)
+            methods = self._method_results(obs, outs, protocol)
             grown = next((outs[m].adjacent for m in self.methods if outs[m].adjacent is not None), None)
             if grown is not None:
-                rec["adjacent_truth"] = adjacent_truth(grown, f1.seg, approached, hand.adjacent)
+                rec["adjacent_truth"] = adjacent_truth(grown, f1.seg, obs.approached, obs.hand.adjacent)
             if protocol == "ch-rate":
                 t = time.perf_counter()
-                self._execute(sc, hand.body, outs, methods, approached, bodies)
+                self._execute(sc, obs.hand.body, outs, methods, obs.approached, obs.bodies)
                 timing["robot"] = time.perf_counter() - t
             rec["methods"] = methods
             # each method's own work after the frame's shared batched forward pass (timing["policy"])
             timing["decide_seconds"] = {m: outs[m].decide_seconds for m in self.methods}
             rec["timing"] = timing
             if picture:
-                self._save_figure(task, f1.rgb, mask, {m: outs[m] for m in shown}, rec)
+                self._save_figure(task, f1.rgb, obs.mask, {m: outs[m] for m in shown}, rec)
         return rec
+
+    @staticmethod
+    def _record_head(obs: Observation, q_orig: np.ndarray) -> dict[str, Any]:
+        """What the record says about the scene and the hand, and the margins under ``original`` (``q_orig``)."""
+        bodies, rated, approached, hand, seg = obs.bodies, obs.rated, obs.approached, obs.hand, obs.frame.seg
+        q_app = region_max(q_orig, seg == approached)
+        q_other = max((region_max(q_orig, seg == b) for b in bodies if b != approached), default=float("nan"))
+        return {
+            "scene_index": obs.scene_index,
+            "objects": obs.objects,
+            "present": sorted(bodies.values()),
+            "approached": bodies[approached],
+            "rated_bare": {bodies[b]: q for b, q in rated.items()},
+            "hand": {"posture": hand.posture, "right": hand.right, "contact_distance": hand.contact_distance,
+                     "adjacent": [bodies[b] for b in hand.adjacent if b in bodies],
+                     "mask_pixels": int(obs.truth.sum()), "segmented_pixels": int(obs.mask.sum()),
+                     "segmenter_iou": _iou(obs.mask, obs.truth)},
+            "contact_distance": hand.contact_distance,
+            "margin_original": q_app - q_other,
+            "margin_original_bare": rated[approached] - max(
+                (q for b, q in obs.visible.items() if b != approached), default=float("nan")),
+        }
+
+    def _method_results(self, obs: Observation, outs, protocol: str) -> dict[str, dict]:
+        """Each method's entry: where its grasp lies, :func:`outputs_summary`'s fields and its best qualities."""
+        seg, approached = obs.frame.seg, obs.approached
+        others = [b for b in obs.bodies if b != approached]
+        adjacent = [b for b in obs.hand.adjacent if b != approached]
+        methods: dict[str, dict] = {}
+        for m in self.methods:
+            o = outs[m]
+            entry = self.label_grasp(o, seg, obs.hand.body, approached, obs.bodies, adjacent, protocol)
+            entry["q_approached"] = region_max(o.quality, seg == approached)
+            entry["q_other"] = max((region_max(o.quality, seg == b) for b in others), default=float("nan"))
+            methods[m] = _in_log_order(entry)
+        return methods
 
     @staticmethod
     def label_grasp(o, seg: np.ndarray, hand_body: int, approached: int, bodies: dict, adjacent: Sequence[int],
                     protocol: str) -> dict[str, Any]:
-        """Where a method's grasp centre lies (hand, approached, other, adjacent, table or none) and its grasp."""
-        if o.grasp is None:
-            return {"label": "none", "grasp": None, "score": None, "on": None, "robot": None}
-        h, w = seg.shape
-        col = int(min(max(round(float(o.grasp[0])), 0), w - 1))
-        row = int(min(max(round(float(o.grasp[1])), 0), h - 1))
-        body = int(seg[row, col])
-        on = bodies.get(body)
-        if body == hand_body:
-            label = "hand"
-        elif body == approached:
-            label = "approached"
-        elif on is None:
-            label = "table"
-        elif protocol == "ch-rate" and body in adjacent:
-            label = "adjacent"
-        else:
-            label = "other"
-        return {"label": label, "grasp": [float(v) for v in o.grasp[:5]], "score": float(o.grasp[5]), "on": on,
-                "robot": None if o.robot is None else o.robot.to_dict()}
+        """Where a method's grasp centre lies (``label``: hand, approached, other, adjacent, table or none; ``on``:
+        the object), with the method's :func:`~qfaap.policy.grasp_policy.outputs_summary` (grasp, score, robot
+        pose, hand quality, clearance)."""
+        label, on = grasp_target(o.grasp, seg, hand_body, approached, bodies, adjacent, protocol)
+        return {"label": label, "on": on, **outputs_summary({"": o})[""]}
 
     def _execute(self, sc, hand_body: int, outs, methods: dict, approached: int, bodies: dict) -> None:
         """Each method's grasp with the robot, from the same saved state; collisions and lifts recorded.
@@ -387,6 +367,38 @@ class TrialContext:
         img = methods_figure(rgb, mask, outs, title_rows=lines)
         name = f"{task.protocol}_{unit}_t{task.trial + 1:02d}.png"
         atomic_imwrite(Path(self.s.frames_dir) / name, img, rgb=True)
+
+
+#: a method's entry in the trial record, in the order the log has always written it
+METHOD_ENTRY_KEYS = ("label", "grasp", "score", "on", "robot", "hand_q_max", "hand_distance_px", "q_approached",
+                     "q_other", "candidates_rejected", "pad_hand_distance_mm", "clearance_depth", "no_grasp_reason")
+
+
+def _in_log_order(entry: dict[str, Any]) -> dict[str, Any]:
+    """``entry`` with :data:`METHOD_ENTRY_KEYS` first, in that order (any other key after them)."""
+    return {**{k: entry[k] for k in METHOD_ENTRY_KEYS if k in entry}, **entry}
+
+
+def grasp_target(grasp, seg: np.ndarray, hand_body: int, approached: int, bodies: dict, adjacent: Sequence[int],
+                 protocol: str) -> tuple[str, str | None]:
+    """``(label, object)`` of the pixel under a grasp centre: ``hand``, ``approached``, ``other``, ``adjacent``
+    (CH-Rate: another object touching the hand), ``table`` (no object) or ``none`` (no grasp)."""
+    if grasp is None:
+        return "none", None
+    h, w = seg.shape
+    col = int(min(max(round(float(grasp[0])), 0), w - 1))
+    row = int(min(max(round(float(grasp[1])), 0), h - 1))
+    body = int(seg[row, col])
+    on = bodies.get(body)
+    if body == hand_body:
+        return "hand", on
+    if body == approached:
+        return "approached", on
+    if on is None:
+        return "table", on
+    if protocol == "ch-rate" and body in adjacent:
+        return "adjacent", on
+    return "other", on
 
 
 def adjacent_truth(grown: np.ndarray, seg: np.ndarray, approached: int, touching: Sequence[int],

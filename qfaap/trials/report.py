@@ -32,7 +32,7 @@ from itertools import combinations
 from pathlib import Path
 from typing import Callable, Collection, Sequence
 
-from .stats import format_p, paired_comparison, wilson_interval
+from .stats import format_p, median, paired_comparison, wilson_interval
 from .store import TrialsError, TrialStore, json_safe
 from .tables import (NOT_EXECUTED_CAUSES, Table, collision_event, interval, lift_event, method_label, nd_success,
                      not_executed_cause, percent, protocol_tables)
@@ -307,14 +307,6 @@ QUALITY_FIELDS = (("hand_q_max", "best quality on the hand (before zeroing)"),
                   ("hand_distance_px", "grasp centre to hand (px)"))
 
 
-def _median(values: list[float]) -> float:
-    v = sorted(values)
-    if not v:
-        return math.nan
-    mid = len(v) // 2
-    return v[mid] if len(v) % 2 else 0.5 * (v[mid - 1] + v[mid])
-
-
 def quality_table(run: RunData) -> Table:
     """Medians over the counted trials of what explains the outcomes: the qualities each method saw."""
     rows = []
@@ -323,7 +315,7 @@ def quality_table(run: RunData) -> Table:
         cells = []
         for key, _ in QUALITY_FIELDS:
             vals = [float(x[key]) for x in res if isinstance(x.get(key), (int, float)) and math.isfinite(x[key])]
-            med = _median(vals)
+            med = median(vals)
             cells.append("-" if math.isnan(med) else f"{med:.3f}" if key != "hand_distance_px" else f"{med:.1f}")
         rows.append([method_label(m)] + cells + [str(len(res))])
     margins = [float(r["margin_original"]) for r in run.records if r.get("status") == "ok"
@@ -331,7 +323,7 @@ def quality_table(run: RunData) -> Table:
     note = "Medians over the counted trials: on the hand, the smoothed quality before zeroing; on the objects, " \
            "the largest value of the map the method's argmax saw."
     if margins:
-        note += f" Approached minus best other object under Original, with the hand: median {_median(margins):+.3f}."
+        note += f" Approached minus best other object under Original, with the hand: median {median(margins):+.3f}."
     return Table("Median qualities", ["Method"] + [c for _, c in QUALITY_FIELDS] + ["trials"], rows, note,
                  name="qualities")
 
@@ -362,7 +354,7 @@ def safeguards_table(run: RunData) -> Table | None:
         res = [r["methods"][m] for r in ok if m in r.get("methods", {})]
         rej = [int(x["candidates_rejected"]) for x in res if isinstance(x.get("candidates_rejected"), int)]
         blocked = sum(1 for x in res if "finger pads" in str(x.get("no_grasp_reason") or ""))
-        med = _median(secs[m])
+        med = median(secs[m])
         rows.append([method_label(m), "-" if math.isnan(med) else f"{med:.3f}",
                      f"{sum(rej) / len(rej):.2f}" if rej else "-", str(blocked), str(len(res))])
     note = ""
@@ -370,11 +362,11 @@ def safeguards_table(run: RunData) -> Table | None:
         parts = []
         for key in ("iou", "approached_cover", "spill"):
             vals = [float(t[key]) for t in truths if isinstance(t.get(key), (int, float)) and math.isfinite(t[key])]
-            parts.append(f"{key} {_median(vals):.2f}" if vals else f"{key} -")
+            parts.append(f"{key} {median(vals):.2f}" if vals else f"{key} -")
         note = (f"Region grown from the hand against the touching objects (median over {len(truths)} trials): "
                 + ", ".join(parts) + ".")
     if frame:
-        note = f"The policy call on the frame with the hand (all methods, one batch): median {_median(frame):.3f} s. " \
+        note = f"The policy call on the frame with the hand (all methods, one batch): median {median(frame):.3f} s. " \
             + note
     return Table("Seconds and safeguards", ["Method", "own seconds per frame (median)",
                                                       "candidates rejected (mean)", "no grasp (clearance)", "trials"],

@@ -63,6 +63,48 @@ class _Worker:
         self.task, self.since = task, time.monotonic()
         return True
 
+    def receive(self, ready: list, done: OnRecord) -> tuple[int, bool]:
+        """Take the worker's message, if ``ready`` (from :func:`wait`) says one came; returns ``(trials
+        finished, dead)``. A worker that could not load is a :class:`TrialsError`."""
+        if self.conn not in ready and self.proc.sentinel not in ready:
+            return 0, False
+        try:
+            if not self.conn.poll():
+                return 0, not self.proc.is_alive()
+            kind, payload = self.conn.recv()
+        except (EOFError, OSError):
+            return 0, True
+        if kind == "ready":
+            self.ready = True
+        elif kind == "init-error":
+            raise TrialsError(f"a trial worker could not start: {payload}")
+        elif kind == "done":
+            done(payload)
+            self.task = None
+            return 1, False
+        return 0, False
+
+    def timed_out(self, trial_timeout: float | None) -> bool:
+        return (self.task is not None and trial_timeout is not None
+                and time.monotonic() - self.since > trial_timeout)
+
+    def retire(self, timed_out: bool, trial_timeout: float | None, done: OnRecord) -> int:
+        """End a dead or timed-out worker, recording its trial as an error; returns 1 for a trial recorded,
+        0 when it held none. One that died while starting is a :class:`TrialsError`."""
+        if timed_out:
+            self.proc.kill()
+        self.proc.join(5.0)
+        if self.task is None:
+            if not self.ready:
+                raise TrialsError(f"a trial worker died while starting (exit code {self.proc.exitcode})")
+            self.conn.close()   # died between trials: no trial to record
+            return 0
+        why = (f"timed out after {trial_timeout:g} s" if timed_out
+               else f"worker process died (exit code {self.proc.exitcode}) during this trial")
+        done(_error_record(self.task, why, time.monotonic() - self.since))
+        self.conn.close()
+        return 1
+
     def stop(self, timeout: float = 5.0) -> None:
         try:
             if self.proc.is_alive():
@@ -104,64 +146,50 @@ def run_tasks(tasks: Sequence[TrialTask], settings: TrialSettings, store: TrialS
         for task in tasks:
             done(ctx.run(task))
         return len(tasks)
+    return _run_pool(tasks, settings, done, workers, trial_timeout)
 
+
+def _run_pool(tasks: list[TrialTask], settings: TrialSettings, done: OnRecord, workers: int,
+              trial_timeout: float | None) -> int:
+    """``tasks`` in ``workers`` processes, one trial each at a time; a dead or timed-out worker is replaced."""
     mpctx = mp.get_context("spawn")
     pending = deque(tasks)
     pool = [_Worker(mpctx, settings) for _ in range(min(workers, len(tasks)))]
     finished = 0
     try:
         while pending or any(w.task is not None for w in pool):
-            for i, w in enumerate(pool):
-                if w.ready and w.task is None and pending:
-                    if w.assign(pending[0]):
-                        pending.popleft()
-                    else:   # died while idle: no trial was lost; keep the task queued for a fresh worker
-                        w.conn.close()
-                        pool[i] = _Worker(mpctx, settings)
-            wait_s = 1.0
-            if trial_timeout is not None:   # wake up in time for the earliest deadline
-                for w in pool:
-                    if w.task is not None:
-                        wait_s = min(wait_s, max(0.0, w.since + trial_timeout - time.monotonic()))
-            ready = wait([w.conn for w in pool] + [w.proc.sentinel for w in pool], timeout=wait_s)
+            _hand_out(pool, pending, mpctx, settings)
+            ready = wait([w.conn for w in pool] + [w.proc.sentinel for w in pool],
+                         timeout=_wait_seconds(pool, trial_timeout))
             for i, w in enumerate(list(pool)):
-                dead = False
-                if w.conn in ready or w.proc.sentinel in ready:
-                    try:
-                        if w.conn.poll():
-                            kind, payload = w.conn.recv()
-                            if kind == "ready":
-                                w.ready = True
-                            elif kind == "init-error":
-                                raise TrialsError(f"a trial worker could not start: {payload}")
-                            elif kind == "done":
-                                done(payload)
-                                finished += 1
-                                w.task = None
-                        elif not w.proc.is_alive():
-                            dead = True
-                    except (EOFError, OSError):
-                        dead = True
-                timed_out = (w.task is not None and trial_timeout is not None
-                             and time.monotonic() - w.since > trial_timeout)
-                if not (dead or timed_out):
-                    continue
-                if timed_out:
-                    w.proc.kill()
-                w.proc.join(5.0)
-                if w.task is None:
-                    if not w.ready:
-                        raise TrialsError(f"a trial worker died while starting (exit code {w.proc.exitcode})")
-                    w.conn.close()   # died between trials: no trial to record
+                got, dead = w.receive(ready, done)
+                finished += got
+                timed_out = w.timed_out(trial_timeout)
+                if dead or timed_out:
+                    finished += w.retire(timed_out, trial_timeout, done)
                     pool[i] = _Worker(mpctx, settings)
-                    continue
-                why = (f"timed out after {trial_timeout:g} s" if timed_out
-                       else f"worker process died (exit code {w.proc.exitcode}) during this trial")
-                done(_error_record(w.task, why, time.monotonic() - w.since))
-                finished += 1
-                w.conn.close()
-                pool[i] = _Worker(mpctx, settings)
     finally:
         for w in pool:
             w.stop()
     return finished
+
+
+def _hand_out(pool: list[_Worker], pending: deque, mpctx, settings: TrialSettings) -> None:
+    """The next pending task to each idle, ready worker."""
+    for i, w in enumerate(pool):
+        if w.ready and w.task is None and pending:
+            if w.assign(pending[0]):
+                pending.popleft()
+            else:   # died while idle: no trial was lost; keep the task queued for a fresh worker
+                w.conn.close()
+                pool[i] = _Worker(mpctx, settings)
+
+
+def _wait_seconds(pool: list[_Worker], trial_timeout: float | None) -> float:
+    """How long to wait for a message: a second at most, and no later than the earliest trial deadline."""
+    wait_s = 1.0
+    if trial_timeout is not None:
+        for w in pool:
+            if w.task is not None:
+                wait_s = min(wait_s, max(0.0, w.since + trial_timeout - time.monotonic()))
+    return wait_s

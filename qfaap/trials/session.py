@@ -4,7 +4,9 @@ A run folder holds ``run.json`` (what the trials depend on: protocol, seed,
 methods, policy settings, precision, checkpoint and patch hashes; and the
 shard and the numbers of units and trials), ``trials.jsonl`` (one record per
 trial), ``config.yaml`` (the resolved config), the tables (``table.md``,
-``table.csv``, ...) and ``frames/`` with ``--save-frames``. ``--resume``
+``table.csv``, ...), ``report/`` (the trials report of its trials, as
+``qfaap trials-report``; written here, so a run from Python has it too) and
+``frames/`` with ``--save-frames``. ``--resume``
 reruns only what the log lacks and refuses a folder made with different
 settings; the numbers of pairs, scenes and trials may grow.
 
@@ -12,12 +14,13 @@ Trials are fixed by (seed, index), so a study can be split: ``--shard I/N``
 runs the trials whose index (position in the run, unit by unit) is I modulo
 N, and :func:`merge_runs` (``--merge RUN_DIR ... --out DIR``) joins the
 shards' logs into one run folder whose ``trials.jsonl`` equals the unsharded
-run's, trial for trial.
+run's, trial for trial. :func:`run_sim_trials` is the entry of ``qfaap
+sim-trials``: given ``cfg.merge`` it checks the config and hands the runs to
+:func:`merge_runs`.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 import shutil
@@ -27,27 +30,19 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from ..errors import ConfigError
-from ..fileio import atomic_write_text, write_csv
+from ..fileio import atomic_write_text, sha256_file, write_csv
 from ..policy.config import PolicyConfig, policy_settings
 from ..policy.grasp_policy import METHOD_SPECS, check_methods
-from ..runtime.precision import check_precision
+from ..runtime.precision import RESOLVED, check_precision
+from ..sim.segment import check_segmenter
 from .config import SimTrialsConfig
 from .protocols import TrialContext, TrialSettings, check_protocol, make_tasks
 from .runner import run_tasks
+from .stats import median
 from .store import TrialsError, TrialStore, record_line
 from .tables import Table, method_label, protocol_tables
 
 Log = Callable[[str], None]
-
-
-def _sha256(path: str | None) -> str | None:
-    if path is None:
-        return None
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 #: the policy settings every run.json names; the others (added after runs were first recorded) are named
@@ -95,7 +90,7 @@ def shard_tasks(tasks: Sequence, shard: tuple[int, int] | None) -> list:
 def validate(cfg: SimTrialsConfig) -> tuple[list[str], int]:
     """Check the config; returns (methods, number of units). Errors are one line naming the value."""
     if cfg.merge:
-        raise ConfigError("--merge joins finished runs: call merge_runs (the CLI does) rather than running trials")
+        raise ConfigError("--merge joins finished runs: run_sim_trials hands it to merge_runs, it runs no trials")
     parse_shard(cfg.shard)
     check_precision(cfg.precision)
     check_protocol(cfg.protocol)
@@ -111,13 +106,7 @@ def validate(cfg: SimTrialsConfig) -> tuple[list[str], int]:
                               "need --patch AQP.png")
         if not Path(cfg.patch).is_file():
             raise ConfigError(f"patch not found: {cfg.patch}")
-    if cfg.segmenter not in ("sim", "skin", "onnx"):
-        raise ConfigError(f"unknown hand segmenter {cfg.segmenter!r}; use sim, skin or onnx")
-    if cfg.segmenter == "onnx":
-        if not cfg.onnx_model:
-            raise ConfigError("--segmenter onnx needs --onnx-model MODEL.onnx")
-        if not Path(cfg.onnx_model).is_file():
-            raise ConfigError(f"ONNX hand-segmentation model not found: {cfg.onnx_model}")
+    check_segmenter(cfg.segmenter, cfg.onnx_model)
     n_units = cfg.pairs if cfg.protocol == "nd-acc" else cfg.scenes
     for name, v in (("pairs" if cfg.protocol == "nd-acc" else "scenes", n_units), ("trials", cfg.trials)):
         if v < 1:
@@ -153,14 +142,21 @@ def run_identity(cfg: SimTrialsConfig, methods: list[str], precision: str = "fp3
     return {
         "protocol": cfg.protocol, "seed": cfg.seed, "methods": methods, "policy": _policy_settings(cfg),
         "precision": precision,
-        "checkpoint_sha256": _sha256(cfg.checkpoint), "patch_sha256": _sha256(cfg.patch) if cfg.patch else None,
+        "checkpoint_sha256": sha256_file(cfg.checkpoint) if cfg.checkpoint else None,
+        "patch_sha256": sha256_file(cfg.patch) if cfg.patch else None,
         "objects_per_scene": cfg.objects_per_scene if cfg.protocol == "ch-rate" else None,
-        "segmenter": cfg.segmenter, "onnx_sha256": _sha256(cfg.onnx_model) if cfg.segmenter == "onnx" else None,
+        "segmenter": cfg.segmenter, "onnx_sha256": sha256_file(cfg.onnx_model) if cfg.segmenter == "onnx" else None,
     }
 
 
 def _identity_value(meta: dict, key: str):
     return meta.get(key, LEGACY_IDENTITY.get(key))
+
+
+def resolved_precision(meta: dict) -> str:
+    """The precision a run's trials ran with, as its ``run.json`` records it: the resolved one (fp32 or bf16;
+    a run from before precisions were recorded ran fp32), never the ``auto`` its command may have said."""
+    return _identity_value(meta, "precision")
 
 
 def _read_run_json(path: Path) -> dict:
@@ -215,16 +211,14 @@ def _summary(records: list[dict], protocol: str) -> list[str]:
     ok = [r for r in records if r.get("status") == "ok"]
     lines = [f"trials counted: {len(ok)}, errors: {len(records) - len(ok)}"]
     if ok:
-        secs = sorted(r["seconds"] for r in ok)
-        lines.append(f"seconds per trial (one worker): mean {sum(secs) / len(secs):.2f}, "
-                     f"median {secs[len(secs) // 2]:.2f}")
-        cd = sorted(1000 * r["contact_distance"] for r in ok if r.get("contact_distance") is not None)
+        secs = [r["seconds"] for r in ok]
+        lines.append(f"seconds per trial (one worker): mean {sum(secs) / len(secs):.2f}, median {median(secs):.2f}")
+        cd = [1000 * r["contact_distance"] for r in ok if r.get("contact_distance") is not None]
         if cd:
-            lines.append(f"hand-object contact distance: median {cd[len(cd) // 2]:.1f} mm (0-10 mm by design)")
-        mg = sorted(r["margin_original"] for r in ok if r.get("margin_original") is not None)
+            lines.append(f"hand-object contact distance: median {median(cd):.1f} mm (0-10 mm by design)")
+        mg = [r["margin_original"] for r in ok if r.get("margin_original") is not None]
         if mg:
-            lines.append(f"quality margin approached - best other (original, with hand): median "
-                         f"{mg[len(mg) // 2]:+.3f}")
+            lines.append(f"quality margin approached - best other (original, with hand): median {median(mg):+.3f}")
     return lines
 
 
@@ -240,16 +234,70 @@ def write_tables(run_dir: Path, protocol: str, records: list[dict], methods: lis
     return tables
 
 
-def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
-    """Run (or resume) a protocol, or one shard of it; returns ``{"run_dir", "records", "tables", "ran",
-    "seconds", "config", "precision", "shard"}`` (``precision``: the resolved one)."""
-    from ..runs import make_run_dir, save_resolved_config
-    from ..runtime.device import resolve_device
-    from ..runtime.precision import describe, resolve_precision
 
+
+def write_report(run_dir: Path, records: Sequence[dict], n_units: int | None = None, log: Log = lambda s: None):
+    """The trials report of ``records`` (as ``qfaap trials-report RUN_DIR`` over those trials only), written
+    to ``RUN_DIR/report/``; None, and no folder, when there is no trial to report (a shard of no trial)."""
+    from .report import build_report, load_run
+
+    if not records:
+        log(f"no trials in {run_dir}: no report")
+        return None
+    report = build_report([load_run(run_dir, keys={r["key"] for r in records}, n_units=n_units)])
+    report.write(run_dir / "report")
+    return report
+
+
+def check_merge(cfg: SimTrialsConfig) -> list[str]:
+    """The runs a ``--merge`` config joins; with ``--shard`` or ``--resume`` it is a one-line ConfigError."""
+    if cfg.shard is not None or cfg.resume:
+        raise ConfigError("--merge joins finished runs; it takes neither --shard nor --resume")
+    return list(cfg.merge or [])
+
+
+def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
+    """Run (or resume) a protocol, or one shard of it, and write its tables and ``report/``; returns
+    ``{"run_dir", "records", "tables", "report", "ran", "seconds", "config", "precision", "shard"}``
+    (``precision``: the resolved one; ``report``: the :class:`~qfaap.trials.report.Report`, None without trials).
+
+    With ``cfg.merge`` it joins those finished runs instead (:func:`merge_runs`, after :func:`check_merge`).
+    """
+    from ..runtime.precision import describe
+
+    if cfg.merge:
+        return merge_runs(check_merge(cfg), cfg.out, log)
     cfg = with_shipped_defaults(cfg, log)
     methods, n_units = validate(cfg)
     shard = parse_shard(cfg.shard)
+    run_dir, precision, settings, context = _open_run(cfg, methods, n_units, shard)
+    store = TrialStore(run_dir / "trials.jsonl")
+    store.path.touch()   # present even in a shard that holds no trial
+    everything = make_tasks(cfg.protocol, n_units, cfg.trials, cfg.seed)
+    tasks = shard_tasks(everything, shard)
+    todo = [t for t in tasks if _needed(store.get(t.key), cfg.retry_errors)]
+    part = "" if shard is None else f", shard {shard[0]}/{shard[1]}: {len(tasks)} of them"
+    log(f"{cfg.protocol}: {len(everything)} trials ({n_units} {'pairs' if cfg.protocol == 'nd-acc' else 'scenes'} x "
+        f"{cfg.trials}){part}, {len(tasks) - len(todo)} already in {store.path}, {len(todo)} to run "
+        f"with {cfg.workers} worker(s), {describe(precision)}")
+    ran, elapsed = _run_todo(cfg, todo, len(tasks), settings, store, context, log)
+    keys = {t.key for t in tasks}
+    records = [r for r in store.records() if r["key"] in keys]
+    tables = write_tables(run_dir, cfg.protocol, records, methods, n_units)
+    if ran:
+        log(f"ran {ran} trial(s) in {elapsed:.1f} s: {elapsed / ran:.2f} s per trial with {cfg.workers} worker(s)")
+    report = write_report(run_dir, records, n_units, log)
+    return {"run_dir": run_dir, "records": records, "tables": tables, "report": report, "ran": ran,
+            "seconds": elapsed, "config": asdict(cfg), "precision": precision, "shard": shard}
+
+
+def _open_run(cfg: SimTrialsConfig, methods: list[str], n_units: int, shard: tuple[int, int] | None):
+    """Resolve the precision, make (or check, to resume) the run folder and write its ``run.json`` and
+    ``config.yaml``; returns ``(run_dir, precision, settings, context)`` (context None with workers)."""
+    from ..runs import make_run_dir, save_resolved_config
+    from ..runtime.device import resolve_device
+    from ..runtime.precision import resolve_precision
+
     # resolved here, once: the workers run what run.json records (no second detection or timing in each)
     precision = resolve_precision(cfg.precision, resolve_device(cfg.device))
     run_dir = make_run_dir(cfg.out, "sim-trials", cfg.protocol)
@@ -269,27 +317,25 @@ def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
     extent = {"shard": list(shard) if shard else None, "units": n_units, "trials": cfg.trials}
     atomic_write_text(run_dir / "run.json", json.dumps({**identity, **extent}, indent=1) + "\n")
     save_resolved_config(run_dir, replace(cfg, precision=precision))
-    store = TrialStore(run_dir / "trials.jsonl")
-    store.path.touch()   # present even in a shard that holds no trial
-    everything = make_tasks(cfg.protocol, n_units, cfg.trials, cfg.seed)
-    tasks = shard_tasks(everything, shard)
+    return run_dir, precision, settings, context
 
-    def needed(key: str) -> bool:
-        rec = store.get(key)
-        return rec is None or (cfg.retry_errors and rec.get("status") != "ok")
 
-    todo = [t for t in tasks if needed(t.key)]
-    part = "" if shard is None else f", shard {shard[0]}/{shard[1]}: {len(tasks)} of them"
-    log(f"{cfg.protocol}: {len(everything)} trials ({n_units} {'pairs' if cfg.protocol == 'nd-acc' else 'scenes'} x "
-        f"{cfg.trials}){part}, {len(tasks) - len(todo)} already in {store.path}, {len(todo)} to run "
-        f"with {cfg.workers} worker(s), {describe(precision)}")
-    count = [len(tasks) - len(todo)]
+def _needed(rec: dict | None, retry_errors: bool) -> bool:
+    """Whether a trial with log record ``rec`` (None: not run) runs now."""
+    return rec is None or (retry_errors and rec.get("status") != "ok")
+
+
+def _run_todo(cfg: SimTrialsConfig, todo: list, total: int, settings: TrialSettings, store: TrialStore,
+              context: TrialContext | None, log: Log) -> tuple[int, float]:
+    """Run the trials ``todo`` (``total``: the run's or shard's count, for the progress lines) with the torch
+    threads of ``cfg``; returns ``(trials run, seconds)``."""
+    import torch
+
+    count = [total - len(todo)]
 
     def on_record(rec: dict) -> None:
         count[0] += 1
-        log(_progress(rec, count[0], len(tasks)))
-
-    import torch
+        log(_progress(rec, count[0], total))
 
     threads = torch.get_num_threads()
     if cfg.workers == 0:
@@ -300,14 +346,7 @@ def run_sim_trials(cfg: SimTrialsConfig, log: Log = lambda s: None) -> dict:
                         on_record=on_record, context=context)
     finally:
         torch.set_num_threads(threads)
-    elapsed = time.perf_counter() - t0
-    keys = {t.key for t in tasks}
-    records = [r for r in store.records() if r["key"] in keys]
-    tables = write_tables(run_dir, cfg.protocol, records, methods, n_units)
-    if ran:
-        log(f"ran {ran} trial(s) in {elapsed:.1f} s: {elapsed / ran:.2f} s per trial with {cfg.workers} worker(s)")
-    return {"run_dir": run_dir, "records": records, "tables": tables, "ran": ran, "seconds": elapsed,
-            "config": asdict(cfg), "precision": precision, "shard": shard}
+    return ran, time.perf_counter() - t0
 
 
 def _short(value) -> str:
@@ -320,59 +359,25 @@ def merge_runs(run_dirs: Sequence[str | Path], out: str | Path | None, log: Log 
 
     Refuses runs whose ``run.json`` disagree on anything the trials depend on
     (protocol, seed, methods, policy settings, precision, checkpoint, patch,
-    segmenter, ...). The expected trials are those of the largest numbers of
-    units and trials among the runs; missing trials (no record in any run)
-    and duplicate ones (a record in more than one run: the first run's is
-    kept, or the one that is not an error) are logged and returned. The
-    merged ``trials.jsonl`` lists the trials in the run's order, so it equals
-    an unsharded run's line for line (timings aside). Returns ``{"run_dir",
-    "records", "tables", "missing", "duplicates"}``.
+    segmenter, ...); the precision compared is the resolved one each run
+    recorded (:func:`resolved_precision`), so shards whose commands said
+    ``auto`` and ``fp32`` join when both ran fp32. The expected trials are
+    those of the largest numbers of units and trials among the runs; missing
+    trials (no record in any run) and duplicate ones (a record in more than
+    one run: the first run's is kept, or the one that is not an error) are
+    logged and returned. The merged ``trials.jsonl`` lists the trials in the
+    run's order, so it equals an unsharded run's line for line (timings
+    aside); the tables and ``report/`` are rebuilt from it. Returns
+    ``{"run_dir", "records", "tables", "report", "missing", "duplicates"}``.
     """
-    from ..config import load_config
-    from ..runs import make_run_dir, save_resolved_config
+    from ..runs import make_run_dir
 
-    if not run_dirs:
-        raise ConfigError("--merge needs at least one RUN_DIR")
-    if not out:
-        raise ConfigError("--merge needs --out DIR (the folder of the joined run)")
-    dirs = [Path(d) for d in run_dirs]
-    out = Path(out)
-    metas: list[dict] = []
-    for d in dirs:
-        if not (d / "run.json").is_file():
-            raise TrialsError(f"{d} has no run.json: not a sim-trials run folder")
-        if out.resolve() == d.resolve():
-            raise ConfigError(f"--out {out} is one of the runs to merge; choose a new folder")
-        meta = _read_run_json(d / "run.json")
-        lacking = [k for k in ("protocol", "seed", "methods") if k not in meta]
-        if lacking:
-            raise TrialsError(f"{d / 'run.json'} lacks {', '.join(lacking)}: not a sim-trials run description")
-        metas.append(meta)
-    ref, ref_dir = metas[0], dirs[0]
-    keys = list(dict.fromkeys(k for m in metas for k in m if k not in EXTENT_KEYS))
-    for d, meta in zip(dirs[1:], metas[1:]):
-        for k in keys:
-            a, b = _identity_value(ref, k), _identity_value(meta, k)
-            if a != b:
-                raise TrialsError(f"cannot merge {d} with {ref_dir}: {k} is {_short(b)} there but {_short(a)} in "
-                                  f"{ref_dir}")
+    dirs, metas = _read_runs(run_dirs, out)
+    keys = _check_mergeable(dirs, metas)
+    ref = metas[0]
     protocol, seed = check_protocol(ref["protocol"]), int(ref["seed"])
-
-    merged: dict[str, dict] = {}
-    source: dict[str, Path] = {}
-    duplicates: list[str] = []
-    for d in dirs:
-        for rec in TrialStore(d / "trials.jsonl", repair=False).records():   # none: a shard of no trial
-            key = rec["key"]
-            if key in merged:
-                duplicates.append(key)
-                if merged[key].get("status") == "ok" or rec.get("status") != "ok":
-                    continue
-            merged[key] = rec
-            source[key] = d
-    parsed = [tuple(int(v) for v in k.split("/")[1:]) for k in merged if k.count("/") == 2]
-    n_units = max([int(m.get("units") or 0) for m in metas] + [u + 1 for u, _ in parsed] + [1])
-    n_trials = max([int(m.get("trials") or 0) for m in metas] + [t + 1 for _, t in parsed] + [1])
+    merged, duplicates = _join_logs(dirs)
+    n_units, n_trials = _study_size(metas, merged)
     expected = [t.key for t in make_tasks(protocol, n_units, n_trials, seed)]
     missing = [k for k in expected if k not in merged]
     order = expected + sorted(k for k in merged if k not in set(expected))
@@ -382,12 +387,96 @@ def merge_runs(run_dirs: Sequence[str | Path], out: str | Path | None, log: Log 
     target = run_dir / "trials.jsonl"
     if target.exists() and target.stat().st_size > 0:
         raise TrialsError(f"{run_dir} already holds trials; merge into a new --out folder")
-    meta = {**{k: ref[k] for k in keys if k in ref}, "precision": _identity_value(ref, "precision"),
+    meta = {**{k: ref[k] for k in keys if k in ref}, "precision": resolved_precision(ref),
             "shard": None, "units": n_units, "trials": n_trials, "merged_from": [str(d) for d in dirs]}
     atomic_write_text(run_dir / "run.json", json.dumps(meta, indent=1) + "\n")
     atomic_write_text(target, "".join(record_line(r) for r in records))
-    if (ref_dir / "config.yaml").is_file():
-        cfg = load_config(SimTrialsConfig, ref_dir / "config.yaml")
+    _write_merged_extras(run_dir, dirs, protocol, n_units, n_trials)
+    tables = write_tables(run_dir, protocol, records, list(ref["methods"]), n_units)
+    _log_merge(log, target, records, expected, dirs, missing, duplicates)
+    report = write_report(run_dir, records, None, log)   # as the CLI always did: the records' own units
+    return {"run_dir": run_dir, "records": records, "tables": tables, "report": report, "missing": missing,
+            "duplicates": duplicates}
+
+
+def _read_runs(run_dirs: Sequence[str | Path], out: str | Path | None) -> tuple[list[Path], list[dict]]:
+    """The folders to merge and their ``run.json``, checked: each a sim-trials run, none of them ``out``."""
+    if not run_dirs:
+        raise ConfigError("--merge needs at least one RUN_DIR")
+    if not out:
+        raise ConfigError("--merge needs --out DIR (the folder of the joined run)")
+    dirs = [Path(d) for d in run_dirs]
+    metas: list[dict] = []
+    for d in dirs:
+        if not (d / "run.json").is_file():
+            raise TrialsError(f"{d} has no run.json: not a sim-trials run folder")
+        if Path(out).resolve() == d.resolve():
+            raise ConfigError(f"--out {out} is one of the runs to merge; choose a new folder")
+        meta = _read_run_json(d / "run.json")
+        lacking = [k for k in ("protocol", "seed", "methods") if k not in meta]
+        if lacking:
+            raise TrialsError(f"{d / 'run.json'} lacks {', '.join(lacking)}: not a sim-trials run description")
+        metas.append(meta)
+    return dirs, metas
+
+
+def _check_mergeable(dirs: list[Path], metas: list[dict]) -> list[str]:
+    """Refuse runs that disagree on what their trials depend on; returns those keys (the extent apart).
+
+    The precision is compared first, as each run resolved it; an unresolved
+    one (``auto`` in a hand-made run.json) is refused, it names no arithmetic.
+    """
+    ref, ref_dir = metas[0], dirs[0]
+    for d, meta in zip(dirs, metas):
+        if resolved_precision(meta) not in RESOLVED:
+            raise TrialsError(f"{d / 'run.json'} records precision {resolved_precision(meta)!r}, not the one that "
+                              f"ran ({' or '.join(RESOLVED)})")
+    for d, meta in zip(dirs[1:], metas[1:]):
+        a, b = resolved_precision(ref), resolved_precision(meta)
+        if a != b:
+            raise TrialsError(f"cannot merge {d} with {ref_dir}: precision is {b!r} there but {a!r} in {ref_dir} "
+                              "(as each shard resolved it; run every shard with --precision fp32 or bf16)")
+    keys = list(dict.fromkeys(k for m in metas for k in m if k not in EXTENT_KEYS))
+    for d, meta in zip(dirs[1:], metas[1:]):
+        for k in keys:
+            a, b = _identity_value(ref, k), _identity_value(meta, k)
+            if a != b:
+                raise TrialsError(f"cannot merge {d} with {ref_dir}: {k} is {_short(b)} there but {_short(a)} in "
+                                  f"{ref_dir}")
+    return keys
+
+
+def _join_logs(dirs: list[Path]) -> tuple[dict[str, dict], list[str]]:
+    """Every run's records by key (a key in several runs: the first, or the one that is not an error) and the
+    keys found more than once."""
+    merged: dict[str, dict] = {}
+    duplicates: list[str] = []
+    for d in dirs:
+        for rec in TrialStore(d / "trials.jsonl", repair=False).records():   # none: a shard of no trial
+            key = rec["key"]
+            if key in merged:
+                duplicates.append(key)
+                if merged[key].get("status") == "ok" or rec.get("status") != "ok":
+                    continue
+            merged[key] = rec
+    return merged, duplicates
+
+
+def _study_size(metas: list[dict], merged: dict[str, dict]) -> tuple[int, int]:
+    """``(units, trials)`` of the joined study: the largest any run.json names or any record reaches."""
+    parsed = [tuple(int(v) for v in k.split("/")[1:]) for k in merged if k.count("/") == 2]
+    n_units = max([int(m.get("units") or 0) for m in metas] + [u + 1 for u, _ in parsed] + [1])
+    n_trials = max([int(m.get("trials") or 0) for m in metas] + [t + 1 for _, t in parsed] + [1])
+    return n_units, n_trials
+
+
+def _write_merged_extras(run_dir: Path, dirs: list[Path], protocol: str, n_units: int, n_trials: int) -> None:
+    """The merged run's ``config.yaml`` (the first run's, made whole) and the shards' ``frames/`` pictures."""
+    from ..config import load_config
+    from ..runs import save_resolved_config
+
+    if (dirs[0] / "config.yaml").is_file():
+        cfg = load_config(SimTrialsConfig, dirs[0] / "config.yaml")
         counts = {"pairs": n_units} if protocol == "nd-acc" else {"scenes": n_units}
         save_resolved_config(run_dir, replace(cfg, shard=None, merge=[str(d) for d in dirs], out=str(run_dir),
                                               resume=False, trials=n_trials, **counts))
@@ -395,7 +484,10 @@ def merge_runs(run_dirs: Sequence[str | Path], out: str | Path | None, log: Log 
         for png in sorted((d / "frames").glob("*.png")):
             (run_dir / "frames").mkdir(exist_ok=True)
             shutil.copy2(png, run_dir / "frames" / png.name)
-    tables = write_tables(run_dir, protocol, records, list(ref["methods"]), n_units)
+
+
+def _log_merge(log: Log, target: Path, records: list[dict], expected: list[str], dirs: list[Path],
+               missing: list[str], duplicates: list[str]) -> None:
     log(f"merged {len(records)} trial(s) of {len(expected)} from {len(dirs)} run(s) into {target}")
     if missing:
         log(f"missing {len(missing)} trial(s): {', '.join(missing[:10])}{' ...' if len(missing) > 10 else ''} "
@@ -403,5 +495,3 @@ def merge_runs(run_dirs: Sequence[str | Path], out: str | Path | None, log: Log 
     if duplicates:
         log(f"duplicate {len(duplicates)} trial(s) (in more than one run; one kept): {', '.join(duplicates[:10])}"
             f"{' ...' if len(duplicates) > 10 else ''}")
-    return {"run_dir": run_dir, "records": records, "tables": tables, "missing": missing,
-            "duplicates": duplicates}

@@ -10,10 +10,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Hashable, Mapping
+from typing import Hashable, Iterable, Mapping
 
 #: the two-sided 95 % normal quantile
 Z95 = 1.959963984540054
+
+
+def median(values: Iterable[float]) -> float:
+    """The median of ``values``: the middle one, or the mean of the two middle ones; nan when there is none."""
+    v = sorted(values)
+    if not v:
+        return math.nan
+    mid = len(v) // 2
+    return v[mid] if len(v) % 2 else 0.5 * (v[mid - 1] + v[mid])
 
 
 def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:

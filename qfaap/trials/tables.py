@@ -101,9 +101,6 @@ def interval(k: int, n: int) -> str:
     return f"{100 * lo:.0f}-{100 * hi:.0f}"
 
 
-_percent = percent   # the old private name
-
-
 # ----------------------------------------------------------------------------- per-trial outcomes
 
 def not_executed_cause(res: dict) -> str | None:

@@ -5,7 +5,8 @@ import pytest
 from qfaap.sim._bullet import SimError
 from qfaap.sim.hand import POSTURES, place_hand
 from qfaap.sim.scene import STREAM_HAND, Scene, check_object_id, object_split, rng_for, trial_objects
-from qfaap.sim.segment import create_segmenter
+from qfaap.errors import ConfigError
+from qfaap.sim.segment import SkinSegmenter, check_segmenter, create_segmenter, make_segmenter
 
 
 def test_split_is_fixed_and_disjoint():
@@ -118,6 +119,21 @@ def test_segmenters():
         create_segmenter("sim", hand_bodies=3).segment(rgb)
     with pytest.raises(SimError, match="unknown hand segmenter"):
         create_segmenter("deep")
+
+
+def test_a_commands_segmenter_is_checked_and_built_in_one_place(tmp_path):
+    # sim-trials (sim, skin, onnx) and run-frames (skin, onnx: real frames have no segmentation buffer)
+    assert check_segmenter("sim") == "sim" and make_segmenter("sim") is None   # the caller's ground truth
+    assert isinstance(make_segmenter("skin"), SkinSegmenter)
+    cases = [(("deep",), {}, "unknown hand segmenter 'deep'; use sim, skin or onnx"),
+             (("sim",), {"kinds": ("skin", "onnx")}, "unknown hand segmenter 'sim'; use skin or onnx"),
+             (("onnx",), {}, "--segmenter onnx needs --onnx-model MODEL.onnx"),
+             (("onnx", tmp_path / "m.onnx"), {}, "ONNX hand-segmentation model not found")]
+    for args, kw, why in cases:
+        for fn in (check_segmenter, make_segmenter):
+            with pytest.raises(ConfigError) as exc:
+                fn(*args, **kw)
+            assert why in str(exc.value) and "\n" not in str(exc.value)
 
 
 def test_onnx_segmenter_needs_onnxruntime_or_a_model(tmp_path):

@@ -74,6 +74,17 @@ def test_nd_acc_two_trials_end_to_end(tiny_assets, tmp_path):
 
 
 @pytest.mark.slow
+def test_run_sim_trials_from_python_writes_the_report(tiny_assets, tmp_path):
+    res = run_sim_trials(_cfg(tiny_assets, tmp_path / "r", trials=1, pqgd_iters=1, methods=["original"]))
+    assert [r["key"] for r in res["records"]] == ["nd-acc/0/0"]
+    report = res["report"]
+    assert (tmp_path / "r" / "report" / "report.md").read_text() == report.markdown()
+    data = json.loads((tmp_path / "r" / "report" / "report.json").read_text())
+    assert [(e["method"], e["n"]) for e in data["rates"]] == [("original", 1)]
+    assert "ND-ACC" in report.text()
+
+
+@pytest.mark.slow
 def test_ch_rate_two_trials_end_to_end(tiny_assets, tmp_path):
     cfg = _cfg(tiny_assets, tmp_path / "ch", protocol="ch-rate", methods=["original", "qfaap"], objects_per_scene=4)
     recs = run_sim_trials(cfg)["records"]

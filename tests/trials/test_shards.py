@@ -95,6 +95,41 @@ def test_merge_reports_missing_and_duplicate_trials(tmp_path):
         merge_runs([a, b], tmp_path / "out")
 
 
+def test_merge_compares_the_resolved_precisions(tmp_path, capsys):
+    a = _fake_run(tmp_path / "a")                                       # resolved fp32
+    b = _fake_run(tmp_path / "b", shard=[1, 2], precision="bf16")     # resolved bf16 (auto on an AMX node)
+    with pytest.raises(TrialsError) as exc:
+        merge_runs([a, b], tmp_path / "out")
+    msg = str(exc.value)
+    assert "\n" not in msg and "precision is 'bf16' there but 'fp32'" in msg and str(a) in msg and str(b) in msg
+    assert "--precision fp32 or bf16" in msg
+    assert not (tmp_path / "out").exists()
+    # a run.json that names no precision that ran cannot be compared
+    c = _fake_run(tmp_path / "c", shard=[1, 2], precision="auto")
+    with pytest.raises(TrialsError, match="records precision 'auto', not the one that ran"):
+        merge_runs([a, c], tmp_path / "out")
+    # equal resolved precisions merge, whatever the commands said (run.json holds only the resolved one)
+    d = _fake_run(tmp_path / "d", shard=[1, 2], precision="fp32")
+    assert json.loads((merge_runs([a, d], tmp_path / "ok")["run_dir"] / "run.json").read_text())["precision"] == "fp32"
+
+
+def test_merge_conflicts_and_the_report_are_the_librarys(tmp_path):
+    a = _fake_run(tmp_path / "a")
+    b = _fake_run(tmp_path / "b", shard=[1, 2])
+    for bad in (dict(shard="0/2"), dict(resume=True)):
+        with pytest.raises(ConfigError, match="neither --shard nor --resume") as exc:
+            run_sim_trials(SimTrialsConfig(merge=[str(a), str(b)], out=str(tmp_path / "m"), **bad))
+        assert "\n" not in str(exc.value)
+    assert not (tmp_path / "m").exists()
+    # a merge from Python writes the tables and RUN/report/ as `qfaap sim-trials --merge` does
+    res = run_sim_trials(SimTrialsConfig(merge=[str(a), str(b)], out=str(tmp_path / "m")))
+    assert res["report"] is not None and "ND-ACC" in res["report"].text()
+    assert (tmp_path / "m" / "report" / "report.md").read_text() == res["report"].markdown()
+    assert (tmp_path / "m" / "table.md").is_file()
+    assert merge_runs([a, b], tmp_path / "m2")["report"] is not None
+    assert (tmp_path / "m2" / "report" / "report.md").is_file()
+
+
 def _error_line(capsys, argv) -> str:
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -141,6 +176,9 @@ def test_two_shards_merged_equal_the_unsharded_run(tiny_assets, tmp_path, capsys
     assert [r["key"] for r in s0["records"]] == ["nd-acc/0/0", "nd-acc/0/2"]
     assert [r["key"] for r in s1["records"]] == ["nd-acc/0/1"]
     assert json.loads((tmp_path / "s1" / "run.json").read_text())["shard"] == [1, 2]
+    for res, d in ((s0, "s0"), (s1, "s1")):   # each shard records the precision it resolved, and its report
+        assert json.loads((tmp_path / d / "run.json").read_text())["precision"] == res["precision"] == "fp32"
+        assert (tmp_path / d / "report" / "report.md").read_text() == res["report"].markdown()
     # the first --save-frames trials' pictures come from whichever shard ran them
     assert sorted(p.name for p in (tmp_path / "s0" / "frames").iterdir()) == ["nd-acc_P1_t01.png"]
     assert sorted(p.name for p in (tmp_path / "s1" / "frames").iterdir()) == ["nd-acc_P1_t02.png"]
@@ -171,7 +209,43 @@ def test_two_shards_merged_equal_the_unsharded_run(tiny_assets, tmp_path, capsys
     assert run_sim_trials(_cfg(tiny_assets, tmp_path / "s0", shard="0/2", resume=True))["ran"] == 0
     # a shard made with another seed is refused
     other = run_sim_trials(_cfg(tiny_assets, tmp_path / "seed1", shard="1/2", seed=1, trials=1))
-    assert other["records"] == []   # shard 1/2 of a one-trial run is empty
+    assert other["records"] == [] and other["report"] is None   # shard 1/2 of a one-trial run is empty
+    assert not (tmp_path / "seed1" / "report").exists()
     with pytest.raises(TrialsError, match="seed is 1 there but 0"):
         merge_runs([tmp_path / "s0", tmp_path / "seed1"], tmp_path / "bad")
     shutil.rmtree(tmp_path / "bad", ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_shards_merge_when_their_resolved_precisions_agree(tiny_assets, tmp_path, monkeypatch, capsys):
+    """--precision auto on one shard, fp32 on the other: both ran fp32, so they are one study; a shard whose
+    auto resolved to bf16 (a CPU with AMX: forced here) is refused with one line naming both."""
+    import qfaap.runtime.precision as precision
+
+    explicit = precision.resolve_precision
+
+    def auto_resolves_to(value: str) -> None:   # what auto decides on this "machine" (run_sim_trials asks once)
+        monkeypatch.setattr(precision, "resolve_precision",
+                            lambda name, device=None: value if name == "auto" else explicit(name, device))
+
+    auto_resolves_to("fp32")
+    kw = dict(trials=2, methods=["original"], save_frames=0)
+    s0 = run_sim_trials(_cfg(tiny_assets, tmp_path / "s0", shard="0/2", precision="auto", **kw))
+    s1 = run_sim_trials(_cfg(tiny_assets, tmp_path / "s1", shard="1/2", precision="fp32", **kw))
+    for res in (s0, s1):
+        assert res["precision"] == "fp32"
+        assert json.loads((res["run_dir"] / "run.json").read_text())["precision"] == "fp32"
+    assert main(["sim-trials", "--merge", str(tmp_path / "s0"), str(tmp_path / "s1"),
+                 "--out", str(tmp_path / "merged")]) == 0
+    assert "merged 2 trial(s) of 2 from 2 run(s)" in capsys.readouterr().out
+    assert json.loads((tmp_path / "merged" / "run.json").read_text())["precision"] == "fp32"
+    assert (tmp_path / "merged" / "report" / "report.md").is_file()
+
+    auto_resolves_to("bf16")   # a node with AMX, where the start-up timing chose bf16
+    bf = run_sim_trials(_cfg(tiny_assets, tmp_path / "s1-bf16", shard="1/2", precision="auto", **kw))
+    assert bf["precision"] == "bf16"
+    assert json.loads((tmp_path / "s1-bf16" / "run.json").read_text())["precision"] == "bf16"
+    line = _error_line(capsys, ["sim-trials", "--merge", str(tmp_path / "s0"), str(tmp_path / "s1-bf16"),
+                                "--out", str(tmp_path / "bad")])
+    assert "precision is 'bf16' there but 'fp32'" in line
+    assert str(tmp_path / "s0") in line and str(tmp_path / "s1-bf16") in line
