@@ -254,16 +254,47 @@ def smooth_maps(quality: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor, wid
     return q, angle, opening
 
 
-def peak_pixels(q: torch.Tensor, *, k: int = 1, min_distance: int = 20, threshold: float = 0.2
-                ) -> list[torch.Tensor]:
+#: the two ways to read a grasp off the maps and score it (``qfaap eval --o-acc-protocol``)
+O_ACC_PROTOCOLS = ("exact", "reference")
+#: the GR-ConvNet / QFAAP / GG-CNN evaluation code decodes the width map x 150 at every input size
+REFERENCE_WIDTH_SCALE = 150.0
+#: ... and takes its peak at least 20 px inside the image (skimage's peak_local_max, min_distance 20)
+REFERENCE_BORDER = 20
+
+
+def check_o_acc_protocol(name: str) -> str:
+    if name not in O_ACC_PROTOCOLS:
+        raise ValueError(f"unknown O-ACC protocol {name!r}; use one of {', '.join(O_ACC_PROTOCOLS)}")
+    return name
+
+
+def smooth_maps_reference(quality: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor, width: torch.Tensor
+                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The authors' post-processing, as their evaluation code does it: ``(quality, angle, opening_px)``.
+
+    The raw angle map atan2(sin, cos)/2 is blurred (sigma 2), so +90 and -90 degrees average to 0 where
+    they meet, and the width map is decoded x 150 whatever the input size (their labels are width / (S/2)).
+    """
+    q = gaussian_blur(quality, 2.0)
+    angle = gaussian_blur(0.5 * torch.atan2(sin, cos), 2.0)
+    opening = gaussian_blur(width * REFERENCE_WIDTH_SCALE, 1.0)
+    return q, angle, opening
+
+
+def peak_pixels(q: torch.Tensor, *, k: int = 1, min_distance: int = 20, threshold: float = 0.2,
+                border: int = 0) -> list[torch.Tensor]:
     """Top-``k`` local maxima of ``B x 1 x H x W`` quality, at least ``min_distance`` apart.
 
     Returns one ``(n, 2)`` long tensor of (row, col) per image, best first;
-    ``n < k`` when fewer peaks exceed ``threshold``. Unlike skimage's default,
-    peaks near the border are allowed (the reference silently excludes a
-    ``min_distance`` border).
+    ``n < k`` when fewer peaks exceed ``threshold``. With ``border`` 0 the
+    top-1 is the global maximum, wherever it lies. ``border`` > 0 is the
+    reference's peak (skimage's ``peak_local_max`` with its default
+    ``exclude_border``): a pixel that is the maximum of its ``2·min_distance+1``
+    window and lies at least ``border`` pixels inside the image.
     """
     b, _, h, w = q.shape
+    if border > 0:
+        return _peaks_inside(q, k=k, min_distance=min_distance, threshold=threshold, border=border)
     if k == 1:
         flat = q.reshape(b, -1)
         val, idx = flat.max(dim=1)
@@ -274,9 +305,21 @@ def peak_pixels(q: torch.Tensor, *, k: int = 1, min_distance: int = 20, threshol
             else:
                 out.append(torch.zeros((0, 2), dtype=torch.long, device=q.device))
         return out
+    return _peaks_inside(q, k=k, min_distance=min_distance, threshold=threshold, border=0)
+
+
+def _peaks_inside(q: torch.Tensor, *, k: int, min_distance: int, threshold: float, border: int
+                  ) -> list[torch.Tensor]:
+    """Local maxima of their window, above ``threshold``, ``border`` px inside, greedily ``min_distance`` apart."""
+    b, _, h, w = q.shape
     size = 2 * min_distance + 1
+    # max pooling pads with -inf, which gives the same maxima as skimage's edge-replicating filter
     pooled = F.max_pool2d(q, size, stride=1, padding=min_distance)
     candidates = (q == pooled) & (q > threshold)
+    if border > 0:
+        inside = torch.zeros_like(candidates)
+        inside[..., border:h - border, border:w - border] = True
+        candidates &= inside
     out = []
     for i in range(b):
         rows, cols = torch.nonzero(candidates[i, 0], as_tuple=True)
@@ -294,13 +337,19 @@ def peak_pixels(q: torch.Tensor, *, k: int = 1, min_distance: int = 20, threshol
 
 
 def decode_grasps(quality, cos, sin, width, *, width_scale: float, k: int = 1, min_distance: int = 20,
-                  threshold: float = 0.2, smooth: bool = True) -> list[np.ndarray]:
+                  threshold: float = 0.2, smooth: bool = True, protocol: str = "exact") -> list[np.ndarray]:
     """Network maps -> the top-``k`` grasps per image.
 
     Accepts tensors or arrays of shape ``B x 1 x H x W``, ``B x H x W`` or
     ``H x W``. Returns a list (one per image) of ``(n, 6)`` arrays
     ``[x, y, angle, opening, jaw, score]`` with ``jaw = opening / 2`` as the
     reference; ``n`` is 0 when no pixel exceeds ``threshold``.
+
+    ``protocol="exact"`` (qfaap's): cos/sin blurred before the angle, the width
+    decoded with ``width_scale`` (the label scale), the global peak.
+    ``"reference"`` (the authors' evaluation code): :func:`smooth_maps_reference`
+    and the peak :data:`REFERENCE_BORDER` px inside; ``width_scale`` and
+    ``smooth`` are ignored there.
     """
     maps = []
     for m in (quality, cos, sin, width):
@@ -308,13 +357,17 @@ def decode_grasps(quality, cos, sin, width, *, width_scale: float, k: int = 1, m
         while t.dim() < 4:
             t = t.unsqueeze(0)
         maps.append(t)
-    if smooth:
+    border = 0
+    if check_o_acc_protocol(protocol) == "reference":
+        q, angle, opening = smooth_maps_reference(*maps)
+        border = REFERENCE_BORDER
+    elif smooth:
         q, angle, opening = smooth_maps(*maps, width_scale=width_scale)
     else:
         q = maps[0]
         angle = 0.5 * torch.atan2(maps[2], maps[1])
         opening = maps[3] * width_scale
-    peaks = peak_pixels(q, k=k, min_distance=min_distance, threshold=threshold)
+    peaks = peak_pixels(q, k=k, min_distance=min_distance, threshold=threshold, border=border)
     results = []
     for i, rc in enumerate(peaks):
         if len(rc) == 0:

@@ -3,20 +3,23 @@
 O-ACC follows GG-CNN / GR-ConvNet: a predicted grasp matches a ground-truth
 rectangle when their angles differ by at most 30 degrees (modulo 180) and
 their IoU is strictly above 0.25; an image is a success when any of its top-k
-predictions matches any of its ground-truth rectangles. IoU is the exact area
-of the polygon intersection (OpenCV's rotated-rectangle intersection), not a
-rasterisation.
+predictions matches any of its ground-truth rectangles. Under the ``exact``
+protocol (qfaap's default) IoU is the exact area of the polygon intersection
+(OpenCV's rotated-rectangle intersection). Under ``reference`` it is what the
+authors' evaluation code computes: both rectangles rasterised (a pixel counts
+when its centre lies inside, skimage's ``draw.polygon`` rule), intersection
+over union of the pixel sets, and an angle gate ``|a - b| > 30°`` (mod 180°).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import cv2
 import numpy as np
 
-from .grasp import as_rects, fold_angle
+from .grasp import as_rects, fold_angle, rects_to_corners
 
 ANGLE_THRESHOLD = math.pi / 6
 IOU_THRESHOLD = 0.25
@@ -80,9 +83,80 @@ def match_matrix(pred, gt, *, angle_threshold: float = ANGLE_THRESHOLD,
     return out
 
 
-def grasp_success(pred, gt, **thresholds) -> bool:
-    """True when any predicted grasp (top-k rows) matches any ground-truth rectangle."""
-    return bool(match_matrix(pred, gt, **thresholds).any())
+def polygon_pixels(rows, cols) -> np.ndarray:
+    """Pixels a polygon covers, as skimage's ``draw.polygon`` finds them: ``(n, 2)`` (row, col).
+
+    The bounding box runs from ``int(max(0, min))`` to ``ceil(max)``; a pixel centre counts when it lies
+    inside, on an edge or on a vertex (ray crossings to the right and to the left, O'Rourke's test).
+    """
+    r = np.asarray(rows, dtype=np.float64)
+    c = np.asarray(cols, dtype=np.float64)
+    r0, r1 = int(max(0.0, r.min())), int(math.ceil(r.max()))
+    c0, c1 = int(max(0.0, c.min())), int(math.ceil(c.max()))
+    if r1 < r0 or c1 < c0:
+        return np.zeros((0, 2), dtype=np.int64)
+    yy, xx = (g.ravel() for g in np.mgrid[r0:r1 + 1, c0:c1 + 1])
+    right = np.zeros(yy.shape, dtype=np.int64)
+    left = np.zeros(yy.shape, dtype=np.int64)
+    vertex = np.zeros(yy.shape, dtype=bool)
+    j = len(r) - 1
+    for i in range(len(r)):
+        xi, yi, xj, yj = c[i] - xx, r[i] - yy, c[j] - xx, r[j] - yy
+        vertex |= (xi == 0) & (yi == 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cross_x = (xi * yj - xj * yi) / (yj - yi)
+        right += ((yi > 0) != (yj > 0)) & (cross_x > 0)
+        left += ((yi < 0) != (yj < 0)) & (cross_x < 0)
+        j = i
+    covered = vertex | (right % 2 == 1) | (left % 2 == 1)   # inside, or on an edge (odd on one side only)
+    return np.stack([yy[covered], xx[covered]], axis=1).astype(np.int64)
+
+
+def _corner_angle(corners: np.ndarray) -> float:
+    """The angle the authors' code gives a rectangle: from its first edge, folded to [-90°, 90°)."""
+    (x0, y0), (x1, y1) = corners[0], corners[1]
+    return float((math.atan2(-(y1 - y0), x1 - x0) + math.pi / 2) % math.pi - math.pi / 2)
+
+
+def reference_iou(pred_corners, gt_corners) -> float:
+    """IoU of two ``(4, 2)`` (x, y) polygons, rasterised as the authors' code does; 0 past the 30° angle gate."""
+    a, b = np.asarray(pred_corners, dtype=np.float64), np.asarray(gt_corners, dtype=np.float64)
+    d = abs((_corner_angle(a) - _corner_angle(b) + math.pi / 2) % math.pi - math.pi / 2)
+    if d > ANGLE_THRESHOLD:
+        return 0.0
+    pa, pb = polygon_pixels(a[:, 1], a[:, 0]), polygon_pixels(b[:, 1], b[:, 0])
+    if not len(pa) or not len(pb):
+        return 0.0
+    width = int(max(pa[:, 1].max(), pb[:, 1].max())) + 1
+    sa, sb = set((pa[:, 0] * width + pa[:, 1]).tolist()), set((pb[:, 0] * width + pb[:, 1]).tolist())
+    union = len(sa | sb)
+    return len(sa & sb) / union if union else 0.0
+
+
+def reference_corners(grasp) -> np.ndarray:
+    """The polygon the authors' code draws for a predicted grasp ``[x, y, angle, opening, jaw]``: ``(4, 2)`` (x, y)."""
+    x, y, angle, length, jaw = (float(v) for v in np.asarray(grasp)[:5])
+    xo, yo = math.cos(angle), math.sin(angle)
+    y1, x1 = y + length / 2 * yo, x - length / 2 * xo
+    y2, x2 = y - length / 2 * yo, x + length / 2 * xo
+    h = jaw / 2
+    return np.array([[x1 - h * yo, y1 - h * xo], [x2 - h * yo, y2 - h * xo],
+                     [x2 + h * yo, y2 + h * xo], [x1 + h * yo, y1 + h * xo]])
+
+
+def grasp_success(pred, gt, *, protocol: str = "exact", gt_corners=None, **thresholds) -> bool:
+    """True when any predicted grasp (top-k rows) matches any ground-truth rectangle.
+
+    ``protocol="reference"`` scores as the authors' code (:func:`reference_iou`, IoU > 0.25); its ground truth
+    is ``gt_corners`` ((N, 4, 2) (x, y), the labelled quadrilaterals) when given, else the rectangles' corners.
+    """
+    if protocol == "exact":
+        return bool(match_matrix(pred, gt, **thresholds).any())
+    if protocol != "reference":
+        raise ValueError(f"unknown O-ACC protocol {protocol!r}; use exact or reference")
+    corners = rects_to_corners(gt) if gt_corners is None else np.asarray(gt_corners, dtype=np.float64)
+    threshold = thresholds.get("iou_threshold", IOU_THRESHOLD)
+    return any(reference_iou(reference_corners(p), g) > threshold for p in as_rects(pred) for g in corners)
 
 
 #: the kinds :func:`miss_kind` tells apart, in the order they are tested
@@ -123,6 +197,39 @@ def o_acc(preds: Sequence, gts: Sequence, **thresholds) -> float:
         raise ValueError("o_acc: no images to score")
     hits = [grasp_success(p, g, **thresholds) for p, g in zip(preds, gts)]
     return float(np.mean(hits))
+
+
+class ImageHit(NamedTuple):
+    """One image's top grasp and whether it matches a ground-truth rectangle."""
+
+    id: str
+    hit: bool
+    grasp: np.ndarray       # [x, y, angle, opening, jaw] (empty when no pixel clears the threshold)
+    best_quality: float     # the largest raw quality of the image
+
+
+def top_grasp_hits(model, dataset, *, protocol: str = "exact", limit: int | None = None,
+                   precision: str = "fp32") -> list[ImageHit]:
+    """Each image's top-1 grasp under ``protocol`` and its hit: the per-image O-ACC of ``model`` on ``dataset``.
+
+    ``dataset`` yields the items of :mod:`qfaap.data` (rgb, depth, rects, id) at the model's input size.
+    """
+    import torch
+
+    from .grasp import decode_grasps
+    from .runtime.precision import network
+
+    out = []
+    for i in range(len(dataset) if limit is None else min(limit, len(dataset))):
+        item = dataset[i]
+        rgb = item["rgb"][None]
+        with torch.inference_mode():
+            maps = network(model, rgb, item["depth"][None], precision=precision)
+        grasp = decode_grasps(*maps, width_scale=rgb.shape[-1] / 2, k=1, protocol=protocol)[0][:, :5]
+        gt = np.asarray(item["rects"])
+        out.append(ImageHit(str(item["id"]), grasp_success(grasp, gt, protocol=protocol), grasp,
+                            float(maps.quality.max())))
+    return out
 
 
 # --------------------------------------------------------------------------- Q-ACC (Eq. 10, SPEC §3, §5)

@@ -27,9 +27,7 @@ import numpy as np
 import torch
 
 from qfaap.attack.scoring import SPLIT_FALLBACK, build_split, load_attack_model, resolve_split
-from qfaap.grasp import decode_grasps
-from qfaap.metrics import MISS_KINDS, miss_kind
-from qfaap.runtime.precision import network
+from qfaap.metrics import MISS_KINDS, miss_kind, top_grasp_hits
 
 
 def model_misses(checkpoint: str, args) -> dict:
@@ -41,16 +39,11 @@ def model_misses(checkpoint: str, args) -> dict:
     resolve_split(cfg, info)
     ds = build_split(cfg, model, args.split, augment=False)
     kinds, ratios, best_q = Counter(), [], []
-    for i in range(len(ds) if args.limit is None else min(args.limit, len(ds))):
-        item = ds[i]
-        x = item["rgb"][None]
-        with torch.inference_mode():
-            maps = network(model, x, item["depth"][None], precision="fp32")
-        pred = decode_grasps(*maps, width_scale=x.shape[-1] / 2, k=1)[0][:, :5]
-        gt = np.asarray(item["rects"])
+    for i, h in enumerate(top_grasp_hits(model, ds, limit=args.limit)):
+        pred, gt = h.grasp, np.asarray(ds[i]["rects"])
         kind = miss_kind(pred, gt)
         kinds[kind] += 1
-        best_q.append(float(maps.quality.max()))
+        best_q.append(h.best_quality)
         if kind == "size":
             nearest = np.argmin(np.hypot(gt[:, 0] - pred[0, 0], gt[:, 1] - pred[0, 1]))
             ratios.append(float(pred[0, 3] / gt[nearest, 3]))

@@ -151,3 +151,49 @@ def test_rect_footprint_matches_the_polygon():
         np.testing.assert_array_equal(got[clear], dist[clear] > 0)
         grown = rect_footprint(rect, (40, 40), grow=1.0)
         assert (grown >= got).all() and grown[(dist > -0.999) & clear].all()
+
+
+def _maps(h=64, w=64):
+    q = torch.zeros(1, 1, h, w)
+    return q, torch.ones(1, 1, h, w), torch.zeros(1, 1, h, w), torch.zeros(1, 1, h, w)
+
+
+def test_reference_decoding_reads_the_width_times_150_whatever_the_size():
+    from qfaap.grasp import decode_grasps
+
+    q, cos, sin, width = _maps()
+    q[0, 0, 27:34, 29:36] = 1.0
+    width.fill_(0.4)
+    exact = decode_grasps(q, cos, sin, width, width_scale=32.0)[0]
+    ref = decode_grasps(q, cos, sin, width, width_scale=32.0, protocol="reference")[0]
+    assert exact[0, 3] == pytest.approx(0.4 * 32) and ref[0, 3] == pytest.approx(0.4 * 150)
+    assert ref[0, 4] == pytest.approx(ref[0, 3] / 2)
+
+
+def test_reference_blurs_the_raw_angle_so_plus_and_minus_90_degrees_average_to_0():
+    from qfaap.grasp import decode_grasps
+
+    q, cos, sin, width = _maps()
+    q[0, 0, 29:36, 29:36] = 1.0
+    q[0, 0, 32, 32] = 1.5
+    cos.fill_(-1.0)                    # 2a = 180 degrees: a = +-90 degrees
+    sin[..., :32] = 1e-6                # left half: atan2 -> +180 / 2 = +90 degrees
+    sin[..., 32:] = -1e-6               # right half: -90 degrees
+    exact = decode_grasps(q, cos, sin, width, width_scale=32.0)[0]
+    ref = decode_grasps(q, cos, sin, width, width_scale=32.0, protocol="reference")[0]
+    assert abs(abs(exact[0, 2]) - math.pi / 2) < 1e-3     # cos/sin blurred: still a vertical opening
+    assert abs(ref[0, 2]) < math.pi / 4                   # the raw angles average towards 0: the opening turns
+
+
+def test_reference_leaves_out_a_20_px_border_and_takes_a_local_maximum():
+    from qfaap.grasp import decode_grasps
+
+    q, cos, sin, width = _maps()
+    q[0, 0, 2:9, 37:44] = 3.0             # the global peak, centred 5 px from the top edge
+    q[0, 0, 37:44, 27:34] = 1.0
+    exact = decode_grasps(q, cos, sin, width, width_scale=32.0)[0]
+    ref = decode_grasps(q, cos, sin, width, width_scale=32.0, protocol="reference")[0]
+    assert (exact[0, 1], exact[0, 0]) == (5, 40)
+    assert (ref[0, 1], ref[0, 0]) == (40, 30)
+    with pytest.raises(ValueError, match="unknown O-ACC protocol"):
+        decode_grasps(q, cos, sin, width, width_scale=32.0, protocol="nearest")

@@ -1,4 +1,4 @@
-"""The package's structure: no import circle (late imports included), faces that hand on the
+"""The package's structure: no import circle (late imports included), short functions, faces that hand on the
 implementations (not copies), and a command line that starts without torch."""
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "qfaap"
+MAX_FUNCTION_LINES = 80
 
 
 def _module_name(path: Path, package: Path) -> str:
@@ -88,6 +89,18 @@ def test_the_circle_finder_sees_a_late_import_circle(tmp_path):
 
 def test_no_import_circle_among_the_modules():
     assert import_circles(import_graph()) == []
+
+
+def test_no_function_is_longer_than_80_lines():
+    long = []
+    for root in (PACKAGE, REPO / "scripts"):
+        for path in root.rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    lines = node.end_lineno - node.lineno + 1
+                    if lines > MAX_FUNCTION_LINES:
+                        long.append(f"{path.relative_to(REPO)}:{node.lineno} {node.name} ({lines} lines)")
+    assert long == []
 
 
 @pytest.mark.parametrize("face, name, home", [

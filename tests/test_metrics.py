@@ -180,3 +180,37 @@ def test_miss_kind_hits_are_exactly_the_o_acc_successes():
                               rng.uniform(10, 40, 3), rng.uniform(5, 20, 3)])
         pred = gt[:1] + rng.normal(0, [6, 6, 0.5, 8, 3])
         assert (miss_kind(pred, gt) == "hit") == grasp_success(pred, gt)
+
+
+def test_polygon_pixels_count_centres_inside_and_on_the_boundary():
+    from qfaap.metrics import polygon_pixels
+
+    # the square with corners (1, 1) and (3, 3) in (row, col): its 3 x 3 pixel centres, edges included
+    px = polygon_pixels([1, 1, 3, 3], [1, 3, 3, 1])
+    assert sorted(map(tuple, px.tolist())) == [(r, c) for r in (1, 2, 3) for c in (1, 2, 3)]
+    # a thin diagonal sliver holds only the centres it passes through
+    assert sorted(map(tuple, polygon_pixels([0, 0.2, 4.2, 4], [0, -0.2, 3.8, 4]).tolist())) == [
+        (0, 0), (1, 1), (2, 2), (3, 3), (4, 4)]
+
+
+def test_reference_iou_rasterises_and_gates_the_angle_at_30_degrees():
+    from qfaap.grasp import rects_to_corners
+    from qfaap.metrics import reference_corners, reference_iou
+
+    a = rects_to_corners([[20, 20, 0.0, 10, 4]])[0]
+    assert reference_iou(a, a) == 1.0
+    shifted = rects_to_corners([[25, 20, 0.0, 10, 4]])[0]   # half the opening over: 6 of 16 columns shared
+    assert reference_iou(a, shifted) == pytest.approx(6 * 5 / (16 * 5))
+    assert reference_iou(a, rects_to_corners([[20, 20, math.radians(31), 10, 4]])[0]) == 0.0
+    assert reference_iou(a, rects_to_corners([[20, 20, math.radians(29), 10, 4]])[0]) > 0.25
+    # a predicted grasp's polygon is the rectangle of its opening and jaw
+    assert np.allclose(sorted(map(tuple, reference_corners([20, 20, 0.0, 10, 4]))), sorted(map(tuple, a)))
+
+
+def test_grasp_success_under_both_protocols():
+    gt = np.array([[30.0, 30.0, 0.0, 40.0, 20.0]])
+    assert grasp_success(gt, gt, protocol="reference") and grasp_success(gt, gt)
+    far = gt + np.array([[30.0, 0, 0, 0, 0]])
+    assert not grasp_success(far, gt, protocol="reference") and not grasp_success(far, gt)
+    with pytest.raises(ValueError, match="unknown O-ACC protocol"):
+        grasp_success(gt, gt, protocol="nope")

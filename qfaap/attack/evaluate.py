@@ -35,13 +35,18 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Literal, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Literal, Optional, Sequence
 
 from ..config import (DatasetName, SplitMode, build_config, channels_last_field, checkpoint_dataset_field,
                       checkpoint_field, checkpoint_root_field, checkpoint_split_mode_field,
                       checkpoint_split_ratio_field, checkpoint_split_seed_field, config_to_yaml, device_field,
                       num_workers_field, patch_field, precision_field, setting, threads_field)
 from ..errors import ConfigError
+
+if TYPE_CHECKING:   # annotations only: torch loads when an evaluation runs
+    import torch
+
+    from .scoring import Method
 
 Log = Callable[[str], None]
 
@@ -65,6 +70,10 @@ class EvalConfig:
     noise: bool = setting(True, "add the uniform-noise control rows")
     threshold: float = setting(0.5, "Q-ACC quality threshold")
     ring_px: int = setting(8, "band around the mask for the 'Ring max Q' column (0 = off)")
+    o_acc_protocol: Literal["exact", "reference"] = setting(
+        "exact", "how O-ACC reads and scores the top grasp: exact (qfaap: width x S/2, cos/sin blurred, global "
+                 "peak, exact IoU) or reference (the GR-ConvNet / QFAAP authors' code: width x 150, raw angle "
+                 "blurred, 20 px border, rasterised IoU); name it beside any O-ACC compared with a paper")
     split: Literal["val", "train", "all"] = setting("val", "which split to score")
     split_mode: Optional[SplitMode] = checkpoint_split_mode_field()
     split_ratio: Optional[float] = checkpoint_split_ratio_field()
@@ -111,6 +120,22 @@ def _secs(v: float) -> str:
     return "—" if math.isnan(v) else f"{v:.4f}"
 
 
+def pq_name(base: str, k: int, n_iters: int) -> str:
+    """The row name of ``base`` (``AQP`` or ``noise``) refined by ``k`` PQGD iterations, of ``n_iters`` Ns > 0 scored.
+
+    N = 0 is ``base`` itself; with one N > 0 the row is ``base&PQGD`` (the paper's name); with several, each
+    names its N.
+    """
+    if k == 0:
+        return base
+    return f"{base}&PQGD" if n_iters == 1 else f"{base}&PQGD (N={k})"
+
+
+def refined_iters(iters: Sequence[int]) -> list[int]:
+    """The Ns that refine the patch (N = 0 is the AQP row itself, not an AQP&PQGD row)."""
+    return [k for k in iters if k > 0]
+
+
 @dataclass
 class EvalResult:
     """The tables of one evaluation, as data; :meth:`write` turns them into the run folder's files."""
@@ -139,7 +164,7 @@ class EvalResult:
 
     def pq_name(self, base: str, k: int) -> str:
         """The row name of ``base`` (``AQP`` or ``noise``) refined by ``k`` PQGD iterations."""
-        return f"{base}&PQGD" if len(self.table7) == 1 else f"{base}&PQGD (N={k})"
+        return pq_name(base, k, len(refined_iters(self.iters)))
 
     def row(self, method: str) -> dict[str, Any]:
         """The row of ``method`` (e.g. ``"original"``, ``"AQP"``, ``"AQP&PQGD"``)."""
@@ -194,8 +219,11 @@ class EvalResult:
             cfg = dataclasses.replace(cfg, patch=str(run_dir / "aqp.pt"))
         atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
         write_csv(run_dir / "results.csv", self.rows)
-        write_csv(run_dir / "table7.csv", self.table7)
+        if self.table7:
+            write_csv(run_dir / "table7.csv", self.table7)
         atomic_write_text(run_dir / "results.md", f"{self.protocol}\n\n{self.markdown()}\n")
+        if not self.table7:   # no AQP: the original row is the whole result
+            return run_dir
         atomic_write_text(run_dir / "table7.md", f"{self.protocol}\n\n{self.table7_markdown()}\n")
         iters = self.iters
         grid = np.array([[100 * r[key] for r in self.table7] for key in ("q_acc", "q_acc_raw")])
@@ -216,23 +244,12 @@ class EvalResult:
         return run_dir
 
 
-def evaluate(cfg: EvalConfig | None = None, *, log: Log | None = None, **overrides: Any) -> EvalResult:
-    """Score ``cfg`` (default :class:`EvalConfig`, then ``overrides``); returns the tables, writes nothing.
-
-    ``patch`` (here or in ``overrides``) may also be a 3×S×S tensor in [0, 1],
-    e.g. :attr:`qfaap.aqp.AQPResult.patch`. Without ``checkpoint`` the shipped
-    default model is scored, and without ``patch`` the shipped AQP of a shipped
-    model; ``log`` receives a line for each default taken. ``cfg`` is not modified.
-    """
+def _eval_config(cfg: EvalConfig | None, overrides: dict[str, Any], log: Log | None
+                 ) -> tuple[EvalConfig, torch.Tensor | None]:
+    """A checked private copy of ``cfg`` with ``overrides``, model files resolved; and the patch if it is a tensor."""
     import torch
 
-    from ..models.base import frozen
-    from ..runtime.device import resolve_device
-    from ..runtime.precision import describe, resolve_precision
     from ..shipped.registry import resolve_model_files
-    from .masks import draw_placements
-    from .patch import check_patch, load_patch
-    from .scoring import Method, build_split, load_attack_model, resolve_split, score_methods, test_loader
 
     values = {**dataclasses.asdict(cfg if cfg is not None else EvalConfig()), **overrides}
     patch_tensor = values["patch"] if isinstance(values["patch"], torch.Tensor) else None
@@ -248,56 +265,149 @@ def evaluate(cfg: EvalConfig | None = None, *, log: Log | None = None, **overrid
         raise ConfigError(f"--batch-size must be >= 1, got {cfg.batch_size}")
     cfg.checkpoint, cfg.patch = resolve_model_files(cfg.checkpoint, cfg.patch, needs_patch=patch_tensor is None,
                                                     log=log)
+    if not cfg.patch and patch_tensor is None:
+        if cfg.sweep_epochs:
+            raise ConfigError("--sweep-epochs scores an optimize-aqp run folder: name it with --patch")
+        if log is not None:
+            log("patch: none (a checkpoint of your own has no shipped AQP): the original rows only; "
+                "--patch adds the AQP rows")
+    return cfg, patch_tensor
+
+
+def _load(cfg: EvalConfig, patch_tensor: torch.Tensor | None
+          ) -> tuple[torch.device, Any, torch.Tensor | None, Path | None]:
+    """The device, the frozen-ready model and the patch at its input size (None without one):
+    ``(device, model, patch, path)``.
+
+    Also fills ``cfg``'s precision and unset split fields (config.yaml records what ran, not "auto").
+    """
+    import torch
+
+    from ..runtime.device import resolve_device
+    from ..runtime.precision import resolve_precision
+    from .patch import check_patch, load_patch
+    from .scoring import load_attack_model, resolve_split
+
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     cfg.precision = resolve_precision(cfg.precision, device)   # config.yaml records what ran, not "auto"
-    patch_path = resolve_patch_path(cfg.patch) if patch_tensor is None else None
+    patch_path = resolve_patch_path(cfg.patch) if patch_tensor is None and cfg.patch else None
     model, info = load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
     resolve_split(cfg, info)
     # a gray/RGBA image or a patch of another side is converted with a warning (SPEC §3: S = input size)
-    if patch_tensor is None:
-        patch = load_patch(patch_path, device, size=model.input_size)
-    else:
+    if patch_tensor is not None:
         patch = check_patch(patch_tensor, device, size=model.input_size, name="evaluate(patch=tensor)")
+    else:
+        patch = load_patch(patch_path, device, size=model.input_size) if patch_path is not None else None
+    return device, model, patch, patch_path
+
+
+def _test_set(cfg: EvalConfig, model, device: torch.device) -> tuple[Any, int, Any, torch.Tensor]:
+    """The test loader, its size, the seeded placement table and the noise patch (same generator, in that order).
+
+    The noise patch has the AQP's side (the model's input size), so a run without an AQP places the same masks.
+    """
+    import torch
+
+    from .masks import draw_placements
+    from .scoring import build_split, test_loader
+
     dataset = build_split(cfg, model, cfg.split, augment=False)
     loader, n = test_loader(dataset, limit=cfg.limit, batch_size=cfg.batch_size, num_workers=cfg.num_workers)
     g = torch.Generator(device=device).manual_seed(cfg.seed)
     table = draw_placements(cfg.mask_shape, n, generator=g, scale_range=(cfg.scale_min, cfg.scale_max),
                             device=device)
-    noise = torch.rand(patch.shape, generator=g, device=device)
-    iters = list(dict.fromkeys(int(i) for i in cfg.pqgd_iters))
+    side = model.input_size
+    noise = torch.rand((3, side, side), generator=g, device=device)
+    return loader, n, table, noise
 
-    def pq_name(base: str, k: int) -> str:   # as EvalResult.pq_name
-        return f"{base}&PQGD" if len(iters) == 1 else f"{base}&PQGD (N={k})"
+
+def _methods(cfg: EvalConfig, patch: torch.Tensor | None, noise: torch.Tensor, iters: list[int]) -> list[Method]:
+    """The table's rows in order: original, noise and noise&PQGD (with ``cfg.noise``), AQP, AQP&PQGD per N > 0.
+
+    Without an AQP only the original row; N = 0 adds no AQP&PQGD row (it would repeat the AQP row).
+    """
+    from .scoring import Method
 
     methods = [Method("original", None, 0)]
+    if patch is None:
+        return methods
+    refined = refined_iters(iters)
     if cfg.noise:
-        methods += [Method("noise", noise, 0), Method(pq_name("noise", iters[0]), noise, iters[0])]
-    methods += [Method("AQP", patch, 0)] + [Method(pq_name("AQP", k), patch, k) for k in iters]
+        methods.append(Method("noise", noise, 0))
+        if refined:
+            methods.append(Method(pq_name("noise", refined[0], len(refined)), noise, refined[0]))
+    methods.append(Method("AQP", patch, 0))
+    methods += [Method(pq_name("AQP", k, len(refined)), patch, k) for k in refined]
+    return methods
+
+
+def _rows(cfg: EvalConfig, methods: list[Method], res: dict[str, dict]) -> list[dict[str, Any]]:
+    """One results row per method; O-ACC is the clean images' on every row, as in the paper's tables."""
+    o_acc = res["original"]["o_acc"]
+    return [{"method": m.name, "pqgd_iters": m.iters, "o_acc": o_acc, "q_acc": res[m.name]["q_acc"],
+             "q_acc_raw": res[m.name]["q_acc_raw"], "seconds_per_image": res[m.name]["seconds_per_image"],
+             "ring_max_q": res[m.name]["ring_max_q"], "images": res[m.name]["images"], "mask_shape": cfg.mask_shape}
+            for m in methods]
+
+
+def _table7(res: dict[str, dict], iters: list[int]) -> list[dict[str, Any]]:
+    """Table VII: AQP&PQGD Q-ACC and Q-ACC-raw per N (N = 0: the AQP row); empty without an AQP."""
+    if "AQP" not in res:
+        return []
+    n = len(refined_iters(iters))
+    return [{"pqgd_iters": k, "q_acc": res[pq_name("AQP", k, n)]["q_acc"],
+             "q_acc_raw": res[pq_name("AQP", k, n)]["q_acc_raw"]} for k in iters]
+
+
+def _protocol(cfg: EvalConfig, model, n: int, patch: torch.Tensor | None, patch_path: Path | None,
+              device: torch.device) -> str:
+    """The line naming what was scored: model, split, images, masks, patch, PQGD, device, precision, torch."""
+    import torch
+
+    from ..runtime.precision import describe
+
+    if patch is None:
+        what = "no AQP"
+    else:
+        what = f"patch {patch_path.name if patch_path else 'tensor'} {tuple(patch.shape[1:])}"
+    return (f"{model.model_name} ({model.modality}, {model.input_size}px) on {cfg.dataset} {cfg.split} split "
+            f"({cfg.split_mode}-wise, seed {cfg.split_seed}), {n} images, O-ACC protocol {cfg.o_acc_protocol}, "
+            f"{cfg.mask_shape} masks (placement seed {cfg.seed}), {what}, "
+            f"PQGD δ={cfg.pqgd_step:g} ε={cfg.pqgd_eps:.4g}, batch {cfg.batch_size}, {device.type}"
+            f"{'' if device.type != 'cpu' else f' ({torch.get_num_threads()} threads)'}, "
+            f"{describe(cfg.precision)}, torch {torch.__version__}")
+
+
+def evaluate(cfg: EvalConfig | None = None, *, log: Log | None = None, **overrides: Any) -> EvalResult:
+    """Score ``cfg`` (default :class:`EvalConfig`, then ``overrides``); returns the tables, writes nothing.
+
+    ``patch`` (here or in ``overrides``) may also be a 3×S×S tensor in [0, 1],
+    e.g. :attr:`qfaap.aqp.AQPResult.patch`. Without ``checkpoint`` the shipped
+    default model is scored, and without ``patch`` the shipped AQP of a shipped
+    model; ``log`` receives a line for each default taken. ``cfg`` is not modified.
+    """
+    from ..models.base import frozen
+    from .scoring import score_methods
+
+    cfg, patch_tensor = _eval_config(cfg, overrides, log)
+    device, model, patch, patch_path = _load(cfg, patch_tensor)
+    loader, n, table, noise = _test_set(cfg, model, device)
+    iters = list(dict.fromkeys(int(i) for i in cfg.pqgd_iters))
+    methods = _methods(cfg, patch, noise, iters)
     pqgd_kw = dict(step=cfg.pqgd_step, eps=cfg.pqgd_eps, quality_norm=cfg.quality_norm)
     with frozen(model, eval_mode=True):
         res, examples = score_methods(
             model, loader, table, methods, device=device, channels_last=cfg.channels_last, pqgd_kw=pqgd_kw,
-            threshold=cfg.threshold, o_acc_for=("original",), timed=True, keep_examples=cfg.overlays,
-            progress=cfg.progress, ring_px=cfg.ring_px, precision=cfg.precision)
+            threshold=cfg.threshold, o_acc_for=("original",), timed=True,
+            keep_examples=cfg.overlays if patch is not None else 0, progress=cfg.progress, ring_px=cfg.ring_px,
+            precision=cfg.precision, o_acc_protocol=cfg.o_acc_protocol, mask_patch=noise)
         sweep = _sweep_epochs(cfg, model, loader, table, iters, device, pqgd_kw) if cfg.sweep_epochs else None
-
-    o_acc = res["original"]["o_acc"]
-    rows = [{"method": m.name, "pqgd_iters": m.iters, "o_acc": o_acc, "q_acc": res[m.name]["q_acc"],
-             "q_acc_raw": res[m.name]["q_acc_raw"], "seconds_per_image": res[m.name]["seconds_per_image"],
-             "ring_max_q": res[m.name]["ring_max_q"], "images": res[m.name]["images"], "mask_shape": cfg.mask_shape}
-            for m in methods]
-    table7 = [{"pqgd_iters": k, "q_acc": res[pq_name("AQP", k)]["q_acc"],
-               "q_acc_raw": res[pq_name("AQP", k)]["q_acc_raw"]} for k in iters]
-    protocol = (f"{model.model_name} ({model.modality}, {model.input_size}px) on {cfg.dataset} {cfg.split} split "
-                f"({cfg.split_mode}-wise, seed {cfg.split_seed}), {n} images, {cfg.mask_shape} masks "
-                f"(placement seed {cfg.seed}), patch {patch_path.name if patch_path else 'tensor'} {tuple(patch.shape[1:])}, "
-                f"PQGD δ={cfg.pqgd_step:g} ε={cfg.pqgd_eps:.4g}, batch {cfg.batch_size}, {device.type}"
-                f"{'' if device.type != 'cpu' else f' ({torch.get_num_threads()} threads)'}, "
-                f"{describe(cfg.precision)}, torch {torch.__version__}")
-    return EvalResult(rows=rows, table7=table7, protocol=protocol, config=cfg, model_name=model.model_name, sweep=sweep,
-                      examples=examples, patch_tensor=None if patch_tensor is None else patch.detach().cpu())
+    return EvalResult(rows=_rows(cfg, methods, res), table7=_table7(res, iters),
+                      protocol=_protocol(cfg, model, n, patch, patch_path, device), config=cfg,
+                      model_name=model.model_name, sweep=sweep, examples=examples,
+                      patch_tensor=None if patch_tensor is None else patch.detach().cpu())
 
 
 def write_eval(result: EvalResult, out: str | Path | None = None) -> Path:
@@ -305,7 +415,8 @@ def write_eval(result: EvalResult, out: str | Path | None = None) -> Path:
     return result.write(out)
 
 
-def _sweep_epochs(cfg: EvalConfig, model, loader, table, iters, device, pqgd_kw):
+def _sweep_epochs(cfg: EvalConfig, model, loader, table, iters: list[int], device: torch.device,
+                  pqgd_kw: dict) -> tuple[list[int], list[list[float]]]:
     """Q-ACC of AQP&PQGD for every saved epoch patch of a run folder (Fig. 8): ``(epochs, N×epochs)``."""
     from .patch import load_patch
     from .scoring import Method, score_methods

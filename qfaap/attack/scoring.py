@@ -134,6 +134,8 @@ class Method:
 
 @dataclass
 class MethodScore:
+    """One method's sums over the images scored so far (over ranks after :meth:`all_reduce`)."""
+
     q_sum: float = 0.0
     q_raw_sum: float = 0.0
     n_q: int = 0
@@ -144,7 +146,46 @@ class MethodScore:
     ring_sum: float = 0.0
     n_ring: int = 0
 
+    def add_q_acc(self, quality: Tensor, mask: Tensor, threshold: float) -> None:
+        """Add the per-image Q-ACC (normalised and raw) of the images whose mask is not empty."""
+        from ..metrics import q_acc_per_image
+
+        qn = q_acc_per_image(quality, mask, threshold=threshold, quality_norm="minmax")
+        qr = q_acc_per_image(quality, mask, threshold=threshold, quality_norm="none")
+        ok = ~torch.isnan(qn)
+        self.q_sum += float(qn[ok].sum())
+        self.q_raw_sum += float(qr[ok].sum())
+        self.n_q += int(ok.sum())
+
+    def add_ring(self, quality: Tensor, mask: Tensor, ring_px: int) -> None:
+        """Add the highest raw quality in the ``ring_px`` band around each mask (images with a band only)."""
+        from ..quality import masked_max, ring_masks
+
+        band = ring_masks(mask, ring_px)
+        has = band.flatten(1).any(1)
+        self.ring_sum += float(masked_max(quality, band)[has].sum())
+        self.n_ring += int(has.sum())
+
+    def add_o_acc(self, maps, width: int, rects: Sequence[Tensor], protocol: str = "exact") -> None:
+        """Add the hits of each image's top grasp against its rectangles, decoded and scored by ``protocol``."""
+        from ..grasp import decode_grasps
+        from ..metrics import grasp_success
+
+        preds = decode_grasps(*maps, width_scale=width / 2, k=1, protocol=protocol)
+        self.hits += sum(grasp_success(p[:, :5], r.cpu().numpy(), protocol=protocol) for p, r in zip(preds, rects))
+        self.n_oacc += len(rects)
+
+    def all_reduce(self, dist_ctx, device: torch.device) -> None:
+        """Replace every sum by its sum over the torchrun ranks."""
+        t = torch.tensor([self.q_sum, self.q_raw_sum, self.n_q, self.seconds, self.n_images, self.hits,
+                          self.n_oacc, self.ring_sum, self.n_ring], dtype=torch.float64, device=device)
+        all_reduce_sum(t, dist_ctx)
+        self.q_sum, self.q_raw_sum, self.seconds, self.ring_sum = float(t[0]), float(t[1]), float(t[3]), float(t[7])
+        self.n_q, self.n_images, self.hits, self.n_oacc, self.n_ring = (int(t[2]), int(t[4]), int(t[5]), int(t[6]),
+                                                                          int(t[8]))
+
     def row(self) -> dict[str, float]:
+        """The method's results row: the means of its sums (nan where nothing was counted)."""
         nan = float("nan")
         return {
             "q_acc": self.q_sum / self.n_q if self.n_q else nan,
@@ -227,10 +268,93 @@ def run_methods(model, methods: Sequence[Method], rgb: Tensor, depth: Tensor, ro
     return out
 
 
+@dataclass
+class _Pass:
+    """The fixed settings of one :func:`score_methods` pass over a loader."""
+
+    model: Any
+    table: Any
+    methods: Sequence[Method]
+    device: torch.device
+    channels_last: bool
+    pqgd_kw: dict
+    threshold: float
+    o_acc_for: Sequence[str]
+    o_acc_protocol: str
+    mask_patch: Tensor | None
+    ring_px: int
+    precision: str
+    keep_examples: int
+
+
+def _batch_inputs(p: _Pass, batch: dict) -> tuple[Tensor, Tensor, Any, list[Tensor], Tensor | None]:
+    """The batch on the device, its rows of the placement table, its rectangles and the clean row's masks."""
+    from .masks import place_patch
+
+    rgb, depth = to_device(batch, p.device, p.channels_last)
+    rows = p.table.select(batch["index"].to(p.table[0].device))
+    rects = [r.to(p.device) for r in batch["rects"]]
+    # The clean row is scored inside the same masks the patch would cover.
+    ref_patch = next((m.patch for m in p.methods if m.patch is not None), p.mask_patch)
+    clean_mask = place_patch(rgb, ref_patch, rows, rects)[1] if ref_patch is not None else None
+    return rgb, depth, rows, rects, clean_mask
+
+
+def _warm_up(p: _Pass, rgb: Tensor, depth: Tensor, rows, rects: list[Tensor], clean_mask: Tensor | None) -> None:
+    """An untimed run before the timed ones: the first call of each kernel shape is slow.
+
+    (allocator, oneDNN primitives). One PQGD iteration and one prediction on this batch meet every
+    shape the methods use.
+    """
+    warm = next((m for m in p.methods if m.patch is not None), p.methods[0])
+    run_methods(p.model, [Method(warm.name, warm.patch, min(1, max(m.iters for m in p.methods)))], rgb, depth,
+                rows, rects, pqgd_kw=p.pqgd_kw, clean_mask=clean_mask, precision=p.precision, device=p.device)
+
+
+def _accumulate(p: _Pass, s: MethodScore, name: str, maps, mask: Tensor | None, dt: float, rgb: Tensor,
+                batch: dict) -> None:
+    """Add one method's batch to its sums: time and images, Q-ACC and ring inside the masks, O-ACC if asked."""
+    s.seconds += dt
+    s.n_images += rgb.shape[0]
+    if mask is not None:
+        s.add_q_acc(maps.quality, mask, p.threshold)
+        if p.ring_px:
+            s.add_ring(maps.quality, mask, p.ring_px)
+    if name in p.o_acc_for:
+        s.add_o_acc(maps, rgb.shape[-1], batch["rects"], p.o_acc_protocol)
+
+
+def _examples(batch: dict, rgb: Tensor, kept: dict[str, dict], keep: int) -> list[dict]:
+    """The first ``keep`` images of the batch with each method's image, quality map and mask."""
+    return [{"id": batch["id"][i], "rgb": rgb[i].cpu(),
+             **{name: {k: (v[i] if v is not None else None) for k, v in d.items()} for name, d in kept.items()}}
+            for i in range(keep)]
+
+
+def _score_batch(p: _Pass, batch: dict, scores: dict[str, MethodScore], examples: list[dict],
+                 warm_up: bool) -> None:
+    """Run every method on one batch, add it to ``scores`` and the first images still wanted to ``examples``."""
+    rgb, depth, rows, rects, clean_mask = _batch_inputs(p, batch)
+    if warm_up:
+        _warm_up(p, rgb, depth, rows, rects, clean_mask)
+    keep = max(0, min(p.keep_examples - len(examples), rgb.shape[0]))
+    kept: dict[str, Any] = {}
+    ran = run_methods(p.model, p.methods, rgb, depth, rows, rects, pqgd_kw=p.pqgd_kw, clean_mask=clean_mask,
+                      precision=p.precision, device=p.device)
+    for m in p.methods:
+        maps, x, mask, dt = ran[m.name]
+        _accumulate(p, scores[m.name], m.name, maps, mask, dt, rgb, batch)
+        if keep:
+            kept[m.name] = {"x": x[:keep].detach().cpu(), "quality": maps.quality[:keep].detach().cpu(),
+                            "mask": None if mask is None else mask[:keep].cpu()}
+    examples.extend(_examples(batch, rgb, kept, keep))
+
+
 def score_methods(model, loader, table, methods: Sequence[Method], *, device: torch.device,
                   channels_last: bool, pqgd_kw: dict, threshold: float = 0.5, o_acc_for: Sequence[str] = (),
                   timed: bool = False, keep_examples: int = 0, progress: bool = False, ring_px: int = 0,
-                  dist_ctx=None, precision: str = "fp32") -> tuple[dict[str, dict], list[dict]]:
+                  dist_ctx=None, precision: str = "fp32", o_acc_protocol: str = "exact",
+                  mask_patch: Tensor | None = None) -> tuple[dict[str, dict], list[dict]]:
     """Score each method over the loader with the fixed placement ``table`` (rows by item index).
 
     Q-ACC is the mean over images of the per-image fraction of mask pixels
@@ -239,7 +363,10 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
     warm-up (one PQGD iteration and one prediction) runs on the first batch and
     each method's time per image covers its paste + PQGD + prediction.
     ``o_acc_for`` names the methods whose top grasp is scored against the
-    rectangles (O-ACC). With ``ring_px`` each method also
+    rectangles (O-ACC), decoded and matched by ``o_acc_protocol``
+    (:data:`qfaap.grasp.O_ACC_PROTOCOLS`). When no method pastes a patch,
+    ``mask_patch`` (any 3×S×S tensor: only its side matters) places the masks
+    the clean row's Q-ACC is taken in. With ``ring_px`` each method also
     gets ``ring_max_q``: the mean over images of the highest raw quality in the
     ``ring_px`` band around the mask (what a touching object keeps; SPEC §13).
     The network runs at ``precision``; Q-ACC and
@@ -247,72 +374,19 @@ def score_methods(model, loader, table, methods: Sequence[Method], *, device: to
     reduced over ranks. Returns per-method rows and, for the first
     ``keep_examples`` images, the images, masks and quality maps.
     """
-    from ..metrics import grasp_success, q_acc_per_image
-    from ..quality import masked_max, ring_masks
-    from .masks import place_patch
-
+    p = _Pass(model=model, table=table, methods=methods, device=device, channels_last=channels_last,
+              pqgd_kw=pqgd_kw, threshold=threshold, o_acc_for=o_acc_for, o_acc_protocol=o_acc_protocol,
+              mask_patch=mask_patch, ring_px=ring_px, precision=precision, keep_examples=keep_examples)
     scores = {m.name: MethodScore() for m in methods}
     examples: list[dict] = []
-    first = True
     iterator = loader
     if progress:
         from tqdm import tqdm
 
         iterator = tqdm(loader, desc="eval", leave=False, dynamic_ncols=True)
-    for batch in iterator:
-        rgb, depth = to_device(batch, device, channels_last)
-        rows = table.select(batch["index"].to(table[0].device))
-        rects = [r.to(device) for r in batch["rects"]]
-        # The clean row is scored inside the same masks the patch would cover.
-        ref_patch = next((m.patch for m in methods if m.patch is not None), None)
-        clean_mask = place_patch(rgb, ref_patch, rows, rects)[1] if ref_patch is not None else None
-        if timed and first:
-            # Warm-up: the first call of each kernel shape is slow (allocator, oneDNN primitives). One
-            # PQGD iteration and one prediction on this batch meet every shape the methods use.
-            warm = next((m for m in methods if m.patch is not None), methods[0])
-            run_methods(model, [Method(warm.name, warm.patch, min(1, max(m.iters for m in methods)))], rgb, depth,
-                        rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask, precision=precision, device=device)
-        first = False
-        b = rgb.shape[0]
-        keep = max(0, min(keep_examples - len(examples), b))
-        kept: dict[str, Any] = {}
-        ran = run_methods(model, methods, rgb, depth, rows, rects, pqgd_kw=pqgd_kw, clean_mask=clean_mask,
-                          precision=precision, device=device)
-        for m in methods:
-            maps, x, mask, dt = ran[m.name]
-            s = scores[m.name]
-            s.seconds += dt
-            s.n_images += b
-            if mask is not None:
-                qn = q_acc_per_image(maps.quality, mask, threshold=threshold, quality_norm="minmax")
-                qr = q_acc_per_image(maps.quality, mask, threshold=threshold, quality_norm="none")
-                ok = ~torch.isnan(qn)
-                s.q_sum += float(qn[ok].sum())
-                s.q_raw_sum += float(qr[ok].sum())
-                s.n_q += int(ok.sum())
-                if ring_px:
-                    band = ring_masks(mask, ring_px)
-                    has = band.flatten(1).any(1)
-                    s.ring_sum += float(masked_max(maps.quality, band)[has].sum())
-                    s.n_ring += int(has.sum())
-            if m.name in o_acc_for:
-                from ..grasp import decode_grasps
-
-                preds = decode_grasps(*maps, width_scale=rgb.shape[-1] / 2, k=1)
-                s.hits += sum(grasp_success(p[:, :5], r.cpu().numpy()) for p, r in zip(preds, batch["rects"]))
-                s.n_oacc += b
-            if keep:
-                kept[m.name] = {"x": x[:keep].detach().cpu(), "quality": maps.quality[:keep].detach().cpu(),
-                                "mask": None if mask is None else mask[:keep].cpu()}
-        for i in range(keep):
-            examples.append({"id": batch["id"][i], "rgb": rgb[i].cpu(),
-                             **{name: {k: (v[i] if v is not None else None) for k, v in d.items()}
-                                for name, d in kept.items()}})
+    for i, batch in enumerate(iterator):
+        _score_batch(p, batch, scores, examples, warm_up=timed and i == 0)
     if dist_ctx is not None and dist_ctx.enabled:
         for s in scores.values():
-            t = torch.tensor([s.q_sum, s.q_raw_sum, s.n_q, s.seconds, s.n_images, s.hits, s.n_oacc,
-                              s.ring_sum, s.n_ring], dtype=torch.float64, device=device)
-            all_reduce_sum(t, dist_ctx)
-            s.q_sum, s.q_raw_sum, s.seconds, s.ring_sum = float(t[0]), float(t[1]), float(t[3]), float(t[7])
-            s.n_q, s.n_images, s.hits, s.n_oacc, s.n_ring = int(t[2]), int(t[4]), int(t[5]), int(t[6]), int(t[8])
+            s.all_reduce(dist_ctx, device)
     return {name: s.row() for name, s in scores.items()}, examples

@@ -17,8 +17,7 @@ from typing import Iterator, Sequence
 
 from ..errors import QfaapError
 
-# (command, module under qfaap.cli, one-line help). Modules that do not exist
-# yet are registered as "not implemented" so --help still lists every command.
+# (command, module under qfaap.cli, one-line help)
 COMMANDS: list[tuple[str, str, str]] = [
     ("train-model", "train_model", "train a grasp network of the zoo on a dataset"),
     ("optimize-aqp", "optimize_aqp", "optimise an Adversarial Quality Patch against a frozen model"),
@@ -28,19 +27,9 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("run-frames", "run_frames", "run the QFAAP policy on recorded frames (video or image folder)"),
     ("make-dataset", "make_dataset", "render a synthetic grasp dataset in the simulator"),
     ("prepare-cornell", "prepare_cornell", "write Cornell depth TIFFs from the point clouds"),
+    ("import-weights", "import_weights", "convert a published GR-ConvNet / QFAAP / GG-CNN model into a qfaap checkpoint"),
     ("quickstart", "quickstart", "the main job: shipped model + AQP, evaluation and simulated trials"),
 ]
-
-
-def _register_pending(subparsers, name: str, help_text: str) -> None:
-    parser = subparsers.add_parser(name, help=f"{help_text} [not implemented yet]",
-                                   description=f"{help_text}. Not implemented yet in this version.")
-
-    def run(args: argparse.Namespace) -> int:
-        print(f"error: qfaap {name} is not implemented yet in this version", file=sys.stderr)
-        return 3
-
-    parser.set_defaults(func=run)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,14 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"qfaap {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module, help_text in COMMANDS:
-        try:
-            mod = importlib.import_module(f"{__name__}.{module}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"{__name__}.{module}":
-                raise
-            _register_pending(subparsers, name, help_text)
-            continue
-        mod.register(subparsers, name, help_text)
+        importlib.import_module(f"{__name__}.{module}").register(subparsers, name, help_text)
     return parser
 
 

@@ -11,7 +11,9 @@ space and never needs to know it (SPEC §2).
 from __future__ import annotations
 
 import contextlib
-from typing import Iterator, Literal, NamedTuple, Sequence
+import functools
+import inspect
+from typing import Any, Callable, Iterator, Literal, NamedTuple, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -56,6 +58,21 @@ def normalise_depth(depth: Tensor) -> Tensor:
     return (depth - depth.mean(dim=(1, 2, 3), keepdim=True)).clamp(-1.0, 1.0)
 
 
+def _recording_constructor(init: Callable[..., None]) -> Callable[..., None]:
+    """``init`` that also records its arguments as ``model_kwargs`` when it is the built class's own constructor,
+    so a model made as ``GRConvNet(4, channel_size=16)`` saves a checkpoint that rebuilds it."""
+    signature = inspect.signature(init)
+
+    @functools.wraps(init)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        init(self, *args, **kwargs)
+        if type(self).__init__ is __init__:   # not a base class's constructor called through super()
+            bound = signature.bind(self, *args, **kwargs)
+            self.model_kwargs = dict(list(bound.arguments.items())[1:])
+
+    return __init__
+
+
 class GraspModel(nn.Module):
     """Base class: preprocessing, input checks and the common attributes.
 
@@ -70,19 +87,26 @@ class GraspModel(nn.Module):
             GG-CNN/GG-CNN2, 224 otherwise); the CNNs accept other sizes that are
             a multiple of :attr:`size_multiple`.
         size_multiple: H and W must be a multiple of this.
-        model_name / model_kwargs: set by :func:`qfaap.models.create_model`;
-            a checkpoint rebuilds the model from them.
+        model_name / model_kwargs: the registry name and the constructor arguments, recorded however the
+            model is built (``create_model`` or the class itself); a checkpoint rebuilds the model from them.
     """
 
     #: overridden by subclasses whose arithmetic needs it (GG-CNN: 12)
     size_multiple: int = 1
+    #: the name :func:`qfaap.models.create_model` builds this class under (each model class sets it)
+    registry_name: str = ""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "__init__" in cls.__dict__:
+            cls.__init__ = _recording_constructor(cls.__dict__["__init__"])
 
     def __init__(self, in_channels: int = 3, input_size: int = 224):
         super().__init__()
         self.modality: str = modality_from_channels(in_channels)
         self.in_channels: int = int(in_channels)
         self.input_size: int = int(input_size)
-        self.model_name: str = type(self).__name__.lower()
+        self.model_name: str = type(self).registry_name or type(self).__name__.lower()
         self.model_kwargs: dict = {}
         if self.input_size < 1 or self.input_size % self.size_multiple:
             raise ValueError(f"{type(self).__name__} needs an input size that is a multiple of "

@@ -44,10 +44,33 @@ def unwrap_model(model: nn.Module) -> GraspModel:
     return model
 
 
+def check_rebuildable(m: GraspModel) -> None:
+    """Refuse, in one line, a model that ``create_model(model_name, **model_kwargs)`` would not rebuild.
+
+    Every checkpoint written must load: the recorded name has to be registered and the recorded arguments
+    have to give the same layers (names and shapes) as the model saved.
+    """
+    where = f"{type(m).__name__} (model_name {m.model_name!r}, model_kwargs {m.model_kwargs})"
+    if not is_model(m.model_name):
+        raise CheckpointError(f"cannot save {where}: {m.model_name!r} is not a registered model, so the checkpoint "
+                              "could not be loaded; build it with qfaap.models.create_model")
+    try:
+        rebuilt = create_model(m.model_name, **m.model_kwargs)
+    except ConfigError as exc:
+        raise CheckpointError(f"cannot save {where}: its recorded arguments do not rebuild it ({exc})") from None
+    want = {k: tuple(v.shape) for k, v in m.state_dict().items()}
+    got = {k: tuple(v.shape) for k, v in rebuilt.state_dict().items()}
+    if want != got:
+        diff = sorted(set(want.items()) ^ set(got.items()))[:2]
+        raise CheckpointError(f"cannot save {where}: its recorded arguments rebuild other layers ({diff}), so the "
+                              "checkpoint would not load; build it with qfaap.models.create_model")
+
+
 def checkpoint_dict(model: nn.Module, *, train_config: Mapping[str, Any] | None = None,
                     metrics: Mapping[str, Any] | None = None, **extra: Any) -> dict[str, Any]:
-    """The plain dict :func:`save_checkpoint` writes (weights copied to CPU)."""
+    """The plain dict :func:`save_checkpoint` writes (weights copied to CPU); refuses a model it could not rebuild."""
     m = unwrap_model(model)
+    check_rebuildable(m)
     reserved = set(REQUIRED_KEYS) | {"in_channels", "train_config", "metrics"}
     clash = reserved & set(extra)
     if clash:

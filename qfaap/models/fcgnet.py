@@ -60,6 +60,7 @@ class SideUpsample(nn.Module):
 
 
 class FCGNet(GraspModel):
+    registry_name = "fcgnet"
     size_multiple = 4
     csp_repeats = 5
 

@@ -17,6 +17,7 @@ from .base import GraspModel
 
 
 class GGCNN(GraspModel):
+    registry_name = "ggcnn"
     size_multiple = 12
 
     def __init__(self, in_channels: int = 3, channel_size: int = 32, input_size: int = 300):

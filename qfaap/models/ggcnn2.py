@@ -16,6 +16,7 @@ from .base import GraspModel
 
 
 class GGCNN2(GraspModel):
+    registry_name = "ggcnn2"
     size_multiple = 4  # two 2× pools then two 2× upsamplings
 
     def __init__(self, in_channels: int = 3, channel_size: int = 32, input_size: int = 300):

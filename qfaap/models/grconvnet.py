@@ -17,6 +17,7 @@ from .base import GraspModel
 
 
 class GRConvNet(GraspModel):
+    registry_name = "grconvnet"
     size_multiple = 4
 
     def __init__(self, in_channels: int = 3, channel_size: int = 32, dropout: float = 0.0,

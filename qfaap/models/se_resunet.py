@@ -52,6 +52,7 @@ class Up(nn.Module):
 
 
 class SEResUNet(GraspModel):
+    registry_name = "se_resunet"
     size_multiple = 4
 
     def __init__(self, in_channels: int = 3, channel_size: int = 32, dropout: float = 0.0,

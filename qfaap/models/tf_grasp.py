@@ -230,6 +230,7 @@ class SwinStage(nn.Module):
 
 
 class TFGrasp(GraspModel):
+    registry_name = "tf_grasp"
     size_multiple = 32  # 4×4 patches, then three 2× merges
 
     def __init__(self, in_channels: int = 3, embed_dim: int = 48, depths: Sequence[int] = (2, 2, 2, 2),

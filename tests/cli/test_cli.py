@@ -21,3 +21,15 @@ def test_each_subcommand_has_help(name, capsys):
         main([name, "--help"])
     assert exc.value.code == 0
     assert "usage: qfaap " + name in capsys.readouterr().out
+
+
+def test_every_command_module_exists_and_a_missing_one_fails_to_import(monkeypatch):
+    import importlib
+
+    import qfaap.cli as cli
+
+    for _, module, _ in COMMANDS:
+        assert callable(importlib.import_module(f"qfaap.cli.{module}").register), module
+    monkeypatch.setattr(cli, "COMMANDS", [*COMMANDS, ("nope", "no_such_command", "not a command")])
+    with pytest.raises(ModuleNotFoundError, match="qfaap.cli.no_such_command"):
+        cli.build_parser()

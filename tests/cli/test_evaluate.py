@@ -124,3 +124,34 @@ def test_rgbd_checkpoint_on_data_without_depth_is_one_line(tmp_path, capsys):
     assert err.startswith("error: ") and len(err.splitlines()) == 1
     assert "rgbd.pt" in err and "depth" in err
     assert not (tmp_path / "o").exists()  # refused before any run folder
+
+
+def test_an_own_checkpoint_without_a_patch_gets_the_original_rows(aqp_run, tmp_path, capsys):
+    base, root, ckpt, run = aqp_run
+    argv = ["eval", "--checkpoint", str(ckpt), "--dataset", "cornell", "--root", str(root), "--batch-size", "3",
+            "--device", "cpu", "--no-progress"]
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 0
+    text = capsys.readouterr().out
+    assert "no AQP" in text and "O-ACC protocol exact" in text
+    with open(tmp_path / "o" / "results.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["method"] for r in rows] == ["original"]
+    assert 0 <= float(rows[0]["o_acc"]) <= 1 and 0 <= float(rows[0]["q_acc"]) <= 1   # its Q-ACC baseline
+    # the same masks as a run with the AQP: the original row's Q-ACC is the same number
+    assert main(_eval(root, ckpt, run / "aqp_best.png", tmp_path / "p", "--overlays", "0")) == 0
+    with open(tmp_path / "p" / "results.csv", newline="") as fh:
+        with_aqp = {r["method"]: r for r in csv.DictReader(fh)}
+    assert with_aqp["original"]["q_acc"] == rows[0]["q_acc"]
+    assert main([*argv, "--out", str(tmp_path / "r"), "--o-acc-protocol", "reference"]) == 0
+    assert "O-ACC protocol reference" in capsys.readouterr().out
+
+
+def test_pqgd_iters_0_adds_no_row_that_repeats_the_aqp_row(aqp_run, tmp_path):
+    base, root, ckpt, run = aqp_run
+    assert main(_eval(root, ckpt, run / "aqp_best.png", tmp_path / "o", "--pqgd-iters", "0", "2",
+                      "--overlays", "0")) == 0
+    with open(tmp_path / "o" / "results.csv", newline="") as fh:
+        names = [r["method"] for r in csv.DictReader(fh)]
+    assert names == ["original", "noise", "noise&PQGD", "AQP", "AQP&PQGD"]
+    with open(tmp_path / "o" / "table7.csv", newline="") as fh:
+        assert [r["pqgd_iters"] for r in csv.DictReader(fh)] == ["0", "2"]

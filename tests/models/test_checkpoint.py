@@ -101,3 +101,23 @@ def test_ddp_style_wrapper_is_unwrapped(tmp_path):
     wrapper.module = m
     m2, info = load_checkpoint(save_checkpoint(tmp_path / "w.pt", wrapper))
     assert info["model_name"] == "ggcnn"
+
+
+def test_a_model_built_from_its_class_saves_a_checkpoint_that_loads(tmp_path):
+    from qfaap.models.grconvnet import GRConvNet
+
+    m = GRConvNet(4, channel_size=8)
+    assert m.model_name == "grconvnet" and m.model_kwargs == {"in_channels": 4, "channel_size": 8}
+    m2, info = load_checkpoint(save_checkpoint(tmp_path / "m.pt", m))
+    assert info["model_kwargs"] == {"in_channels": 4, "channel_size": 8} and m2.modality == "rgbd"
+
+
+def test_a_model_its_recorded_arguments_would_not_rebuild_is_refused(tmp_path):
+    m = create_model("grconvnet", in_channels=3, channel_size=8)
+    m.model_kwargs = {}                       # as a model made before qfaap recorded constructor arguments
+    with pytest.raises(CheckpointError, match="recorded arguments rebuild other layers"):
+        save_checkpoint(tmp_path / "m.pt", m)
+    m.model_name = "not_a_model"
+    with pytest.raises(CheckpointError, match="not a registered model"):
+        save_checkpoint(tmp_path / "n.pt", m)
+    assert not list(tmp_path.iterdir())
