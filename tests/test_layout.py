@@ -91,6 +91,46 @@ def test_no_import_circle_among_the_modules():
     assert import_circles(import_graph()) == []
 
 
+#: the floors of the house: a module imports only from lower floors or its own package (the foundations, floor
+#: 0, also from each other)
+LAYERS = [
+    ("qfaap.errors", "qfaap.fileio", "qfaap._faces", "qfaap.records", "qfaap.grasp", "qfaap.quality", "qfaap.config",
+     "qfaap.runs", "qfaap.plots", "qfaap.runtime", "qfaap.shipped.registry"),
+    ("qfaap.data", "qfaap.models", "qfaap.metrics"),
+    ("qfaap.training", "qfaap.attack", "qfaap.sim"),
+    ("qfaap.policy",),
+    ("qfaap.trials",),
+    ("qfaap.shipped",),
+    ("qfaap.quickstart", "qfaap.aqp", "qfaap.pqgd", "qfaap.evaluate"),
+    ("qfaap.cli",),
+    ("qfaap.__main__",),
+]
+
+
+def _floor(module: str) -> tuple[int, str]:
+    """(floor, room) of a module: the most specific entry of :data:`LAYERS` that names it or a package above it."""
+    best = None
+    for floor, names in enumerate(LAYERS):
+        for name in names:
+            if (module == name or module.startswith(name + ".")) and (best is None or len(name) > len(best[1])):
+                best = (floor, name)
+    assert best is not None, f"{module} stands on no floor of LAYERS"
+    return best
+
+
+def test_imports_run_down_the_floors():
+    upward = []
+    for mod, targets in import_graph().items():
+        if mod == "qfaap":
+            continue
+        floor, room = _floor(mod)
+        for t in targets - {"qfaap"}:    # the package itself: __version__
+            t_floor, t_room = _floor(t)
+            if t_room != room and (t_floor > floor or (t_floor == floor and floor > 0)):
+                upward.append(f"{mod} (floor {floor}) imports {t} (floor {t_floor})")
+    assert upward == []
+
+
 def test_no_function_is_longer_than_80_lines():
     long = []
     for root in (PACKAGE, REPO / "scripts"):

@@ -279,7 +279,7 @@ class FrameResult:
 
     def figure(self):
         """The frame with each method's quality map and chosen grasp (uint8 RGB)."""
-        from ..trials.figures import methods_figure
+        from .figures import methods_figure
 
         return methods_figure(self.rgb, self.mask, self.outputs, title_rows=[f"frame {self.stem}"])
 
@@ -424,10 +424,10 @@ def run_frames(cfg: RunFramesConfig, *, log: Log | None = None) -> RunFramesResu
     """
     import dataclasses
 
+    from ..records import RecordLog
     from ..runs import save_resolved_config
     from ..shipped.registry import resolve_model_files
     from ..sim.segment import make_segmenter
-    from ..trials.store import TrialStore
     from .grasp_policy import METHOD_SPECS, load_policy
 
     say = log or (lambda s: None)
@@ -465,7 +465,7 @@ def run_frames(cfg: RunFramesConfig, *, log: Log | None = None) -> RunFramesResu
     log_path = out / "grasps.jsonl"
     if log_path.exists():
         log_path.unlink()   # a fresh run replaces the previous run's log
-    store = TrialStore(log_path)
+    store = RecordLog(log_path)
     fps = cfg.fps or (in_fps / cfg.every if in_fps else 10.0)
     writer = _FrameWriter(out, f"{Path(cfg.input).stem}_qfaap.mp4" if is_video else None, fps)
     n, policy_s, finished = 0, 0.0, False

@@ -56,7 +56,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Literal, Mapping, NamedTuple, Sequence
+from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -72,49 +72,13 @@ from ..runtime.precision import network, resolve_precision
 from ..sim.camera import Camera, Intrinsics
 from .clearance import pad_extent, pad_hand_distance
 from .config import PolicyConfig, PolicyError
+from .methods import METHOD_SPECS, METHODS, MethodSpec, PatchKind, check_methods
 
 __all__ = [
     "METHODS", "MethodSpec", "METHOD_SPECS", "PolicyError", "PolicyConfig", "RobotGrasp", "PolicyOutput",
     "QfaapPolicy", "check_methods", "dilate_mask", "grasp_stroke", "grasp_to_robot", "load_policy", "median_depth",
     "outputs_summary", "region_max",
 ]
-
-PatchKind = Literal["none", "aqp", "noise"]
-
-
-class MethodSpec(NamedTuple):
-    """What a method does: which patch goes into the hand, whether PQGD refines it, whether Q is zeroed there,
-    and whether Q is also zeroed on what touches the hand (grown over the depth image)."""
-
-    patch: PatchKind
-    pqgd: bool
-    zero_hand: bool
-    zero_adjacent: bool = False
-
-
-METHOD_SPECS: dict[str, MethodSpec] = {
-    "original": MethodSpec("none", False, False),
-    "original-sz": MethodSpec("none", False, True),
-    "qfaap": MethodSpec("aqp", True, True),
-    "qfaap-nsz": MethodSpec("aqp", True, False),
-    "noise-sz": MethodSpec("noise", True, True),
-    "adjacent-sz": MethodSpec("none", False, True, True),
-    "qfaap-adjacent-sz": MethodSpec("aqp", True, True, True),
-}
-METHODS: tuple[str, ...] = tuple(METHOD_SPECS)
-
-
-def check_methods(methods: Sequence[str]) -> list[str]:
-    """The methods in order without duplicates; an unknown name is a :class:`PolicyError` listing the known ones."""
-    out: list[str] = []
-    for m in methods:
-        if m not in METHOD_SPECS:
-            raise PolicyError(f"unknown method {m!r}; methods: {', '.join(METHODS)}")
-        if m not in out:
-            out.append(m)
-    if not out:
-        raise PolicyError(f"no method given; methods: {', '.join(METHODS)}")
-    return out
 
 
 @dataclass

@@ -354,8 +354,8 @@ class TrialContext:
 
     def _save_figure(self, task: TrialTask, rgb, mask, outs, rec) -> None:
         from ..fileio import atomic_imwrite
-        from .figures import methods_figure
-        from .tables import method_label
+        from ..policy.figures import methods_figure
+        from ..policy.methods import method_label
 
         unit = ("P" if task.protocol == "nd-acc" else "S") + str(task.unit + 1)
         lines = [f"{task.protocol} {unit} trial {task.trial + 1}  seed {task.seed}  approached {rec['approached']}"

@@ -32,10 +32,11 @@ from itertools import combinations
 from pathlib import Path
 from typing import Callable, Collection, Sequence
 
+from ..policy.methods import method_label
 from .stats import format_p, median, paired_comparison, wilson_interval
 from .store import TrialsError, TrialStore, json_safe
-from .tables import (NOT_EXECUTED_CAUSES, Table, collision_event, interval, lift_event, method_label, nd_success,
-                     not_executed_cause, percent, protocol_tables)
+from .tables import (NOT_EXECUTED_CAUSES, Table, collision_event, interval, lift_event, nd_success, not_executed_cause,
+                     percent, protocol_tables)
 
 
 @dataclass(frozen=True)

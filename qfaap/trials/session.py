@@ -32,7 +32,7 @@ from typing import Callable, Sequence
 from ..errors import ConfigError
 from ..fileio import atomic_write_text, sha256_file, write_csv
 from ..policy.config import PolicyConfig, policy_settings
-from ..policy.grasp_policy import METHOD_SPECS, check_methods
+from ..policy.methods import METHOD_SPECS, check_methods, method_label
 from ..runtime.precision import RESOLVED, check_precision
 from ..sim.segment import check_segmenter
 from .config import SimTrialsConfig
@@ -40,7 +40,7 @@ from .protocols import TrialContext, TrialSettings, check_protocol, make_tasks
 from .runner import run_tasks
 from .stats import median
 from .store import TrialsError, TrialStore, record_line
-from .tables import Table, method_label, protocol_tables
+from .tables import Table, protocol_tables
 
 Log = Callable[[str], None]
 

@@ -18,19 +18,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Iterable, Sequence
 
+from ..policy.methods import method_label
 from .stats import wilson_interval
 
-METHOD_LABELS = {
-    "original": "Original",
-    "original-sz": "Original-SZ",
-    "qfaap": "QFAAP",
-    "qfaap-nsz": "QFAAP-NSZ",
-    "noise-sz": "Noise-SZ",
-    "adjacent-sz": "Adjacent-SZ",
-    "qfaap-adjacent-sz": "QFAAP-Adjacent-SZ",
-}
-#: how parts of a method name not in METHOD_LABELS are written (``adjacent-sz`` -> ``Adjacent-SZ``)
-_WORD_LABELS = {"qfaap": "QFAAP", "sz": "SZ", "nsz": "NSZ", "aqp": "AQP", "pqgd": "PQGD"}
 # ND-ACC failure kinds, in the order they are reported.
 ND_KINDS = ("other", "hand", "approached", "table", "none")
 #: grasp centres this close to the hand (but off it) are counted apart: zeroing only the mask leaves
@@ -45,13 +35,6 @@ EXECUTED_NOTE = ("Counts executed grasps only: a method with no grasp, no depth 
                  "and counted under 'not executed'. A grasp the arm could not complete after touching the hand "
                  "counts as a collision.")
 LIFT_NOTE = "Over the executed grasps, as CH-Rate: the grasps under 'not executed' are left out of the denominator."
-
-
-def method_label(method: str) -> str:
-    """The table name of a policy method; names this module does not know are capitalised word by word."""
-    if method in METHOD_LABELS:
-        return METHOD_LABELS[method]
-    return "-".join(_WORD_LABELS.get(w, w[:1].upper() + w[1:]) for w in method.split("-"))
 
 
 @dataclass

@@ -42,7 +42,7 @@ def test_corrupt_middle_line_is_an_error(tmp_path):
     with pytest.raises(TrialsError, match="line 2"):
         TrialStore(path)
     path.write_text('{"no_key": 1}\n')
-    with pytest.raises(TrialsError, match="no trial key"):
+    with pytest.raises(TrialsError, match="no key; not a qfaap trial log"):
         TrialStore(path)
 
 

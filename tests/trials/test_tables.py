@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from qfaap.trials.tables import (ch_rate_table, execution_table, lift_table, method_label, nd_acc_table,
+from qfaap.policy.methods import method_label
+from qfaap.trials.tables import (ch_rate_table, execution_table, lift_table, nd_acc_table,
                                  not_executed_cause, outcome_table, protocol_tables)
 
 ROBOT = {"position": [0.4, 0.0, 0.1], "yaw": 0.0, "stroke": 0.05}

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..grasp import rects_to_corners
 from ..plots import outline, overlay_grid, quality_image
-from .tables import method_label
+from .methods import method_label
 
 JAW_COLOR = (0, 90, 255)       # the gripper plates
 AXIS_COLOR = (255, 40, 40)     # the opening sides

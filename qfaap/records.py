@@ -1,0 +1,128 @@
+"""Append-only record logs: one JSON object per line, appended and synced one record at a time.
+
+The trials' ``trials.jsonl`` (:class:`qfaap.trials.store.TrialStore`) and
+``run-frames``' ``grasps.jsonl`` are such logs. A line reaches the disk
+(``flush`` + ``fsync``) before the next record is made, so a killed run loses
+at most the record in flight. A torn last line (the
+process died while writing it) is cut off when the file is opened again; any
+other unreadable line means the file is not ours and is an error. When a key
+occurs twice (an errored trial run again with ``--retry-errors``), the later
+line wins.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+from .errors import QfaapError
+
+
+class RecordsError(QfaapError, ValueError):
+    """A record log is unusable (not ours, or a record without its key)."""
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with numpy scalars/arrays turned into Python values and nan/inf into None (strict JSON)."""
+    import numpy as np
+
+    if isinstance(obj, Mapping):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    return obj
+
+
+def record_line(record: Mapping[str, Any]) -> str:
+    """One record as its log line (strict JSON, compact, newline-terminated)."""
+    rec = json_safe(dict(record))
+    if "key" not in rec:
+        raise RecordsError("a record needs a 'key'")
+    return json.dumps(rec, separators=(",", ":"), allow_nan=False) + "\n"
+
+
+class RecordLog:
+    """A JSONL log keyed by each record's ``key``: :meth:`append` one record, :meth:`records` to read back.
+
+    With ``repair=False`` (reading another run's log, as ``--merge`` does) a
+    torn last line is skipped but left in the file. Subclasses name what the
+    log is (``what``) and the error it raises (``error``).
+    """
+
+    what = "record log"
+    error: type[RecordsError] = RecordsError
+
+    def __init__(self, path: str | os.PathLike, *, repair: bool = True):
+        self.path = Path(path)
+        self.repair = repair
+        self._records: dict[str, dict] = {}
+        self._load()
+
+    def _load(self) -> None:
+        if not self.path.exists():
+            return
+        data = self.path.read_bytes()
+        good_end = 0
+        pos = 0
+        lineno = 0
+        while pos < len(data):
+            nl = data.find(b"\n", pos)
+            lineno += 1
+            if nl < 0:   # no newline: the writer died mid-line; drop it
+                break
+            line = data[pos:nl]
+            if line.strip():
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:
+                    if data[nl + 1:].strip():
+                        raise self.error(f"{self.path}: line {lineno} is not JSON; not a qfaap {self.what}") from None
+                    break   # the last line is torn (garbage up to a newline): drop it
+                if not isinstance(rec, dict) or "key" not in rec:
+                    raise self.error(f"{self.path}: line {lineno} has no key; not a qfaap {self.what}")
+                self._records[str(rec["key"])] = rec
+            pos = nl + 1
+            good_end = pos
+        if good_end < len(data) and self.repair:
+            with open(self.path, "r+b") as fh:
+                fh.truncate(good_end)
+                fh.flush()
+                os.fsync(fh.fileno())
+
+    def __contains__(self, key: str) -> bool:
+        return key in self._records
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    def get(self, key: str) -> dict | None:
+        return self._records.get(key)
+
+    def records(self) -> list[dict]:
+        return list(self._records.values())
+
+    def __iter__(self) -> Iterator[dict]:
+        return iter(self.records())
+
+    def append(self, record: Mapping[str, Any]) -> None:
+        """Write one record as one line and make it durable before returning."""
+        line = record_line(record)
+        rec = json.loads(line)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "ab") as fh:
+            fh.write(line.encode("utf-8"))
+            fh.flush()
+            os.fsync(fh.fileno())
+        self._records[rec["key"]] = rec
