@@ -39,4 +39,6 @@ def test_the_wheel_holds_every_file_under_qfaap_shipped_assets(tmp_path):
             member = path.relative_to(src).as_posix()
             assert member in names, f"{member} is not in the wheel"
             assert zf.read(member) == path.read_bytes(), member
+        gripper = "qfaap/policy/xarm_gripper.json"     # the policy's measured gripper travels with the code
+        assert zf.read(gripper) == (src / gripper).read_bytes()
     assert "qfaap/shipped/registry.py" in names and "qfaap/shipped/cards.py" in names
