@@ -20,6 +20,7 @@ from typing import Any, Literal, Mapping, TypeVar, get_args, get_origin
 import yaml
 
 from .errors import ConfigError
+from .runtime.compile import COMPILE_HELP
 from .runtime.precision import PRECISION_HELP
 
 T = TypeVar("T")
@@ -229,6 +230,11 @@ def device_field(help: str = DEVICE_HELP) -> Any:
 def precision_field() -> Any:
     """``precision``: ``auto``, ``fp32`` or ``bf16`` of the network passes (:mod:`qfaap.runtime.precision`)."""
     return setting("auto", PRECISION_HELP)
+
+
+def compile_field() -> Any:
+    """``compile``: opt-in ``torch.compile`` of the network's forward (:mod:`qfaap.runtime.compile`); off by default."""
+    return setting(False, COMPILE_HELP)
 
 
 def threads_field(default: int | None = None, help: str = "torch intra-op threads (default: torch's)") -> Any:

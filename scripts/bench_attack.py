@@ -32,6 +32,13 @@ Per model, in one run, median of ``--repeats`` after ``--warmup`` untimed calls.
    per frame on the GPU for GR-ConvNet, batch 1, at fp32 and at ``auto``
    (the goal is 0.010 s; the paper reports 0.031 s on an RTX 4090).
 
+4. ``--compile`` (``--no-compile`` skips it: compiling takes tens of seconds
+   per model): milliseconds of a PQGD step at ``--batch`` and the first
+   precision, with the network eager and through ``torch.compile``
+   (``qfaap.runtime.compile``; the sign step stays eager in both), timed
+   round-robin; the seconds the first compiled step spent compiling; and the
+   share of the masked pixels whose step has the same sign in both.
+
 Untrained weights (timing does not depend on them); each model at its own
 input size unless ``--size``; ``channels_last`` as the CLI uses on CPU.
 ``--quick`` shrinks everything (48 px, narrow models, one repeat) to check
@@ -61,6 +68,7 @@ from qfaap.models.base import frozen
 from qfaap.policy.config import PolicyConfig
 from qfaap.policy.grasp_policy import QfaapPolicy
 from qfaap.quality import masked_mean, normalize_quality
+from qfaap.runtime.compile import compile_network
 from qfaap.runtime.device import resolve_device
 from qfaap.runtime.precision import PRECISIONS, describe, network, resolve_precision
 from qfaap.training.loop import train_step
@@ -242,6 +250,32 @@ def gpu_frame_seconds(device: torch.device, precisions: Sequence[str], *, size: 
     return time_cases({p: frame(p) for p in precisions}, device, warmup, repeats)
 
 
+def bench_compile(name: str, device: torch.device, *, batch: int, precision: str, channels_last: bool, warmup: int,
+                  repeats: int, size: int | None = None, channel_size: int | None = None) -> dict[str, float]:
+    """A PQGD step with the network eager and compiled: median seconds of each, the compile seconds of the
+    first compiled step, and the fraction of masked pixels whose step has the same sign."""
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    model = _model(name, device, size, channel_size, fmt)
+    compiled = compile_network(model, True)   # the same module and weights: `model` itself stays eager
+    s = model.input_size
+    g = torch.Generator().manual_seed(0)
+    rgb = torch.rand(batch, 3, s, s, generator=g).to(device).contiguous(memory_format=fmt)
+    mask = torch.zeros(batch, 1, s, s, dtype=torch.bool, device=device)
+    mask[:, :, s // 4: 3 * s // 4, s // 4: 3 * s // 4] = True
+    cases = {"eager": lambda: pqgd(model, rgb, mask, iters=1, precision=precision),
+             "compiled": lambda: pqgd(compiled, rgb, mask, iters=1, precision=precision)}
+    _sync(device)
+    t0 = time.perf_counter()
+    x_compiled = cases["compiled"]()   # compiles the forward and its input-gradient backward
+    _sync(device)
+    first = time.perf_counter() - t0
+    x_eager = cases["eager"]()
+    inside = mask.expand_as(rgb)
+    same = ((x_eager - rgb).sign() == (x_compiled - rgb).sign())[inside].float().mean().item()
+    res = time_cases(cases, device, warmup, repeats)
+    return {"size": s, **res, "compile_s": max(first - res["compiled"], 0.0), "same_sign": same}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--models", nargs="+", default=["grconvnet", "ggcnn"], choices=list_models())
@@ -258,6 +292,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--nchw", action="store_true", help="keep NCHW (default: channels_last, as the CLI)")
     ap.add_argument("--no-floor", action="store_true", help="skip section 1 (the fp32 attack-loop floor)")
+    ap.add_argument("--no-compile", action="store_true",
+                    help="skip section 4 (--compile: eager against torch.compile; compiling takes tens of seconds)")
     ap.add_argument("--quick", action="store_true",
                     help="a tiny run that proves the script works: 48 px, channel size 8, no warm-up, one repeat")
     ap.add_argument("--device", default="auto")
@@ -315,7 +351,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"GPU {torch.cuda.get_device_name(gpu)}: GR-ConvNet AQP&PQGD N=1, batch 1: "
               + ", ".join(f"{describe(p)} {res[p]:.4f} s/frame" for p in gpu_precisions)
               + " (goal <= 0.010 s; the paper: 0.031 s on an RTX 4090)")
+
+    if not args.no_compile:
+        print_compile(args, device, ref)
     return 0
+
+
+def print_compile(args: argparse.Namespace, device: torch.device, precision: str) -> None:
+    """Section 4: a PQGD step eager against compiled, per model."""
+    print()
+    print(f"--compile: a PQGD step (batch {args.batch}, {describe(precision)}), network eager against "
+          f"torch.compile, median of {args.repeats}")
+    header = (f"{'model':<10} {'size':>4} {'eager ms':>9} {'compiled ms':>11} {'eager/compiled':>14} "
+              f"{'compile s':>9} {'same sign':>9}")
+    print(header)
+    print("-" * len(header))
+    for name in args.models:
+        r = bench_compile(name, device, batch=args.batch, precision=precision, channels_last=not args.nchw,
+                          warmup=args.warmup, repeats=args.repeats, size=args.size, channel_size=args.channel_size)
+        print(f"{name:<10} {r['size']:>4} {1000 * r['eager']:>9.1f} {1000 * r['compiled']:>11.1f} "
+              f"{r['eager'] / r['compiled']:>14.2f} {r['compile_s']:>9.1f} {100 * r['same_sign']:>8.1f}%", flush=True)
 
 
 if __name__ == "__main__":

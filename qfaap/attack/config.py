@@ -12,8 +12,8 @@ from typing import Literal, Optional
 
 from ..config import (DatasetName, SplitMode, channels_last_field, checkpoint_dataset_field, checkpoint_field,
                       checkpoint_root_field, checkpoint_split_mode_field, checkpoint_split_ratio_field,
-                      checkpoint_split_seed_field, device_field, load_config, num_workers_field, precision_field,
-                      setting, threads_field)
+                      checkpoint_split_seed_field, compile_field, device_field, load_config, num_workers_field,
+                      precision_field, setting, threads_field)
 from ..errors import ConfigError
 from ..runtime.precision import check_precision
 
@@ -67,6 +67,7 @@ class AQPConfig:
     device: str = device_field()
     channels_last: bool = channels_last_field()
     precision: str = precision_field()
+    compile: bool = compile_field()
     threads: Optional[int] = threads_field()
     resume: bool = setting(False, "continue the run in --out from its last epoch")
 

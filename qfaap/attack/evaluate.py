@@ -39,8 +39,8 @@ from typing import TYPE_CHECKING, Any, Callable, Literal, Optional, Sequence
 
 from ..config import (DatasetName, SplitMode, build_config, channels_last_field, checkpoint_dataset_field,
                       checkpoint_field, checkpoint_root_field, checkpoint_split_mode_field,
-                      checkpoint_split_ratio_field, checkpoint_split_seed_field, config_to_yaml, device_field,
-                      num_workers_field, patch_field, precision_field, setting, threads_field)
+                      checkpoint_split_ratio_field, checkpoint_split_seed_field, compile_field, config_to_yaml,
+                      device_field, num_workers_field, patch_field, precision_field, setting, threads_field)
 from ..errors import ConfigError
 
 if TYPE_CHECKING:   # annotations only: torch loads when an evaluation runs
@@ -87,6 +87,7 @@ class EvalConfig:
     device: str = device_field()
     channels_last: bool = channels_last_field()
     precision: str = precision_field()
+    compile: bool = compile_field()
     threads: Optional[int] = threads_field()
     progress: bool = setting(True, "progress bar (on a terminal)")
 
@@ -293,7 +294,7 @@ def _load(cfg: EvalConfig, patch_tensor: torch.Tensor | None
     device = resolve_device(cfg.device)
     cfg.precision = resolve_precision(cfg.precision, device)   # config.yaml records what ran, not "auto"
     patch_path = resolve_patch_path(cfg.patch) if patch_tensor is None and cfg.patch else None
-    model, info = load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
+    model, info = load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last, compile=cfg.compile)
     resolve_split(cfg, info)
     # a gray/RGBA image or a patch of another side is converted with a warning (SPEC §3: S = input size)
     if patch_tensor is not None:
@@ -377,7 +378,7 @@ def _protocol(cfg: EvalConfig, model, n: int, patch: torch.Tensor | None, patch_
             f"{cfg.mask_shape} masks (placement seed {cfg.seed}), {what}, "
             f"PQGD δ={cfg.pqgd_step:g} ε={cfg.pqgd_eps:.4g}, batch {cfg.batch_size}, {device.type}"
             f"{'' if device.type != 'cpu' else f' ({torch.get_num_threads()} threads)'}, "
-            f"{describe(cfg.precision)}, torch {torch.__version__}")
+            f"{describe(cfg.precision)}{', torch.compile' if cfg.compile else ''}, torch {torch.__version__}")
 
 
 def evaluate(cfg: EvalConfig | None = None, *, log: Log | None = None, **overrides: Any) -> EvalResult:

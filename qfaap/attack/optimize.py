@@ -353,7 +353,7 @@ def _setup(cfg: AQPConfig, save: bool, ctx, device: torch.device, say: Log) -> _
     cfg.checkpoint, _ = resolve_model_files(cfg.checkpoint, None, needs_patch=False, log=say)
     # config.yaml and the patch files record the precision that ran, not "auto"
     cfg.precision = resolve_precision(cfg.precision, device)
-    model, info = load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last)
+    model, info = load_attack_model(cfg.checkpoint, device, channels_last=cfg.channels_last, compile=cfg.compile)
     resolve_split(cfg, info)
     train_ds = build_split(cfg, model, "train", augment=cfg.augment)
     val_ds = build_split(cfg, model, "val", augment=False)
@@ -368,7 +368,8 @@ def _setup(cfg: AQPConfig, save: bool, ctx, device: torch.device, say: Log) -> _
     val, n_val = _validation_set(cfg, val_ds, device, ctx)
     where = f"run folder {run_dir}" if run_dir is not None else "no run folder"
     say(f"optimising a {side}px AQP against {model.model_name} ({model.modality}, {model.input_size}px) "
-        f"on {cfg.dataset}: epochs {st.start_epoch + 1}-{cfg.epochs}, {device}, {describe(cfg.precision)}; "
+        f"on {cfg.dataset}: epochs {st.start_epoch + 1}-{cfg.epochs}, {device}, {describe(cfg.precision)}"
+        f"{', torch.compile' if cfg.compile else ''}; "
         f"{where}")
     return _Run(model=model, train_ds=train_ds, val=val, n_val=n_val, run_dir=run_dir, log=log, st=st,
                 meta=_patch_meta(cfg, model))

@@ -23,9 +23,14 @@ from ..runtime.distributed import all_reduce_sum
 # ----------------------------------------------------------------------------- model and data
 
 
-def load_attack_model(checkpoint: str, device: torch.device, *, channels_last: bool = True):
-    """The checkpoint's model, frozen-ready in eval mode on ``device`` (NHWC on CPU when asked)."""
+def load_attack_model(checkpoint: str, device: torch.device, *, channels_last: bool = True, compile: bool = False):
+    """The checkpoint's model, frozen-ready in eval mode on ``device`` (NHWC on CPU when asked).
+
+    With ``compile`` its forward runs through ``torch.compile`` (:mod:`qfaap.runtime.compile`): the attack steps
+    around it (PQGD's sign step, the AQP's Adam step) stay eager.
+    """
     from ..models.checkpoint import load_checkpoint
+    from ..runtime.compile import compile_network
 
     if not checkpoint:
         raise ConfigError("--checkpoint MODEL.pt is required")
@@ -36,7 +41,7 @@ def load_attack_model(checkpoint: str, device: torch.device, *, channels_last: b
             "so use an rgb or rgbd model")
     if channels_last and device.type == "cpu":
         model = model.to(memory_format=torch.channels_last)
-    return model, info
+    return compile_network(model, compile), info
 
 
 SPLIT_FALLBACK = {"dataset": "cornell", "root": "", **DEFAULT_SPLIT}

@@ -20,7 +20,7 @@ import operator
 from dataclasses import dataclass, field
 from typing import Any, Literal, NamedTuple
 
-from ..config import precision_field
+from ..config import compile_field, precision_field
 from ..errors import QfaapError
 from ..runtime.precision import check_precision
 
@@ -74,6 +74,8 @@ class PolicyConfig:
     min_object_height_mm: float = field(default=0.0, metadata={
         "help": "only grasp where the surface stands at least this many mm above the table plane fitted to the "
                 "depth image (0: off; any method): a grasp on the bare table grasps nothing"})
+    # a switch, not a number: _RULES (the numeric fields) leaves it out; it stays before precision, the last field
+    compile: bool = compile_field()
     precision: str = precision_field()
 
     def __post_init__(self) -> None:

@@ -87,6 +87,7 @@ class RunFramesConfig:
     fps: float | None = field(default=None, metadata={"help": "output video frame rate (default the input's)"})
     device: str = device_field()
     precision: str = policy_field("precision")
+    compile: bool = policy_field("compile")
 
 
 def policy_config_of(cfg: RunFramesConfig):

@@ -253,6 +253,8 @@ class QfaapPolicy:
         self.model = model.to(self.device).eval()
         if self.device.type == "cpu":   # NHWC convolutions are faster on CPU (SPEC §11); the maps are the same
             self.model = self.model.to(memory_format=torch.channels_last)
+        from ..runtime.compile import compile_network   # only the network; PQGD's sign step stays eager
+        self.model = compile_network(self.model, self.cfg.compile)
         self.modality = getattr(model, "modality", "rgb")
         self.patch = None if patch is None else patch.detach().float().clamp(0, 1).to(self.device)
         side = self.patch.shape[-1] if self.patch is not None else int(getattr(model, "input_size", 224))

@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from ..config import (DEFAULT_SPLIT, DatasetName, SplitMode, channels_last_field, device_field, num_workers_field,
-                      precision_field, setting)
+from ..config import (DEFAULT_SPLIT, DatasetName, SplitMode, channels_last_field, compile_field, device_field,
+                      num_workers_field, precision_field, setting)
 from ..errors import ConfigError
 from ..runtime.precision import check_precision
 
@@ -45,6 +45,7 @@ class TrainConfig:
     device: str = device_field()
     channels_last: bool = channels_last_field("channels_last memory format for the CNNs")
     precision: str = precision_field()
+    compile: bool = compile_field()
     checkpoint_every: int = _f(100, "write last.pt every N optimiser steps (0: at epoch ends only)")
     eval_batch_size: int | None = _f(None, "batch size of the O-ACC pass (default: batch_size)")
     max_eval_samples: int | None = _f(None, "score at most N held-out images per epoch (default: all)")

@@ -8,6 +8,9 @@ after a seeded shuffle, O-ACC on the held-out 10 % after every epoch.
 The network runs at ``cfg.precision`` (``auto``: bf16 autocast where the
 hardware has it, see :mod:`qfaap.runtime.precision`); the losses, the optimiser and
 the weights stay fp32.
+With ``cfg.compile`` the training forward runs through ``torch.compile``
+(:mod:`qfaap.runtime.compile`); the optimiser step and the held-out pass stay
+eager, and the checkpoints hold the plain weights.
 
 A run folder holds ``config.yaml`` (the resolved config, with the precision
 that ran in place of ``auto``), ``metrics.csv`` (one
@@ -289,6 +292,7 @@ def setup_training(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str
     """Step 1 of :func:`train`: check ``cfg``, build the model, data and optimiser, restore ``last.pt`` when
     resuming, and prepare the run folder (``config.yaml``, ``metrics.csv`` cut back to ``last.pt``)."""
     from ..models import create_model
+    from ..runtime.compile import compile_network
     from ..runtime.precision import resolve_precision
 
     validate_config(cfg)
@@ -342,6 +346,9 @@ def setup_training(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str
     if ctx.enabled:
         run.net = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
+    # the training forward compiled (the DDP wrapper included, as torch recommends, so its buckets split the
+    # graph); the optimiser and the held-out pass (run.model) stay eager, and checkpoints save run.model's weights
+    run.net = compile_network(run.net, cfg.compile)
     return run
 
 
@@ -492,7 +499,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
     cfg, ctx = run.cfg, run.ctx
     run.say(f"training {cfg.model} ({cfg.modality}, {run.model.input_size}px) on {cfg.dataset}: {run.n_train} "
             f"train / {run.n_val} held-out images, {run.steps_per_epoch} steps × {cfg.epochs} epochs, "
-            f"batch {cfg.batch_size}×{ctx.world_size}, {run.device}, {describe(cfg.precision)}; "
+            f"batch {cfg.batch_size}×{ctx.world_size}, {run.device}, {describe(cfg.precision)}"
+            f"{', torch.compile (the first steps compile)' if cfg.compile else ''}; "
             f"run folder {run.run_dir}")
     while run.state.epoch < cfg.epochs:
         t0 = time.perf_counter()

@@ -7,7 +7,8 @@ from helpers import load_script
 
 
 def test_quick_run_prints_every_case_at_both_precisions(capsys):
-    assert load_script("bench_attack").main(["--quick", "--models", "ggcnn", "--threads", "1"]) == 0
+    # the compile comparison has its own test (tests/runtime/test_compile.py): it costs ~20 s of compilation
+    assert load_script("bench_attack").main(["--quick", "--models", "ggcnn", "--threads", "1", "--no-compile"]) == 0
     out = capsys.readouterr().out
     # conftest pins QFAAP_CPU_BF16=0, so auto resolves to fp32 whatever this CPU has
     assert "--precision auto picks fp32 here" in out
