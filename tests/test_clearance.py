@@ -98,7 +98,8 @@ def fixed_policy():
 
     def make(peak_list, **cfg):
         peaks[:] = peak_list
-        return QfaapPolicy(model, None, PolicyConfig(min_quality=0.2, **cfg))
+        # these tests are about the finger-pad test; the 3D box check has its own (tests/test_select.py)
+        return QfaapPolicy(model, None, PolicyConfig(min_quality=0.2, **{"clearance_check": "pads", **cfg}))
 
     return make
 

@@ -141,6 +141,10 @@ BAD = {
     "adjacent_jump_mm": [-2.0, NAN, INF],
     "adjacent_touch_mm": [-0.5, NAN, INF],
     "min_object_height_mm": [-1.0, NAN, INF],
+    "safeguard_clearance_mm": [-0.5, NAN, INF],
+    "safeguard_object_height_mm": [-1.0, NAN],
+    "scene_share": [-0.1, NAN, INF],
+    "search_limit": [0, 2.5, True],
 }
 #: values on (or just inside) each bound, and the other kinds of value a field takes: all valid
 GOOD = {
@@ -164,6 +168,10 @@ GOOD = {
     "adjacent_jump_mm": [0.0],
     "adjacent_touch_mm": [0.0],
     "min_object_height_mm": [0, 0.0],
+    "safeguard_clearance_mm": [0, 10.0],
+    "safeguard_object_height_mm": [0.0, 5],
+    "scene_share": [0.0, 1.0],
+    "search_limit": [1, 4096],
 }
 
 

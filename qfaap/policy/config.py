@@ -56,8 +56,11 @@ class PolicyConfig:
     max_stroke: float = field(default=0.084, metadata={"help": "m: the gripper's full stroke (xArm: 84 mm)"})
     noise_seed: int = field(default=0, metadata={"help": "seed of the noise-sz control patch"})
     clearance_mm: float = field(default=0.0, metadata={
-        "help": "gripper clearance: reject grasps whose finger pads come within this many mm of the hand "
-                "(0: off; any method)"})
+        "help": "gripper clearance on any method: reject candidates whose gripper comes within this many mm of "
+                "the hand (0: off; --clearance-check says how that is judged)"})
+    clearance_check: Literal["box", "pads"] = field(default="box", metadata={
+        "help": "how clearance_mm is judged: box (the 3D gripper, its fingers, palm and approach, against the "
+                "hand's points) or pads (the older test: the finger pads' image rectangles only)"})
     candidates: int = field(default=20, metadata={
         "help": "with a clearance: how many local maxima of the quality map are tried, best first"})
     candidate_spacing_px: int = field(default=10, metadata={
@@ -74,6 +77,15 @@ class PolicyConfig:
     min_object_height_mm: float = field(default=0.0, metadata={
         "help": "only grasp where the surface stands at least this many mm above the table plane fitted to the "
                 "depth image (0: off; any method): a grasp on the bare table grasps nothing"})
+    safeguard_clearance_mm: float = field(default=10.0, metadata={
+        "help": "recommended methods: the 3D gripper (fingers, palm, approach) must clear the hand by this many mm"})
+    safeguard_object_height_mm: float = field(default=5.0, metadata={
+        "help": "recommended methods: only surfaces this many mm above the fitted table plane are objects"})
+    scene_share: float = field(default=0.05, metadata={
+        "help": "3D check: a candidate whose fingers hold more than this share of the scene points under them "
+                "would hit an object or the table, and is rejected"})
+    search_limit: int = field(default=2048, metadata={
+        "help": "recommended methods: how many object pixels, best quality first, the whole-map search checks"})
     # a switch, not a number: _RULES (the numeric fields) leaves it out; it stays before precision, the last field
     compile: bool = compile_field()
     precision: str = precision_field()
@@ -83,6 +95,8 @@ class PolicyConfig:
             check_precision(self.precision)
         except QfaapError as exc:
             raise PolicyError(str(exc)) from None
+        if self.clearance_check not in ("box", "pads"):
+            raise PolicyError(f"clearance_check must be box or pads, got {self.clearance_check!r}")
         for name, rule in _RULES.items():
             _check(name, getattr(self, name), rule)
 
@@ -126,6 +140,10 @@ _RULES: dict[str, _Rule] = {
     "adjacent_jump_mm": _Rule("real", ">=", 0),
     "adjacent_touch_mm": _Rule("real", ">=", 0),
     "min_object_height_mm": _Rule("real", ">=", 0, note=" (0: off)"),
+    "safeguard_clearance_mm": _Rule("real", ">=", 0),
+    "safeguard_object_height_mm": _Rule("real", ">=", 0),
+    "scene_share": _Rule("real", ">=", 0),
+    "search_limit": _Rule("count", ">=", 1),
 }
 
 

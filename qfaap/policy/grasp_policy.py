@@ -4,30 +4,33 @@ Per frame and method::
 
     hand mask M_h  ->  x' = paste(AQP, M_h)  ->  x'' = PQGD(x', M_h, N)  ->  maps = model(x'')
     ->  smoothed Q, angle, width  ->  Q~ = Q with M_h (dilated by a margin) zeroed
-    ->  argmax (or, with a gripper clearance, the best of the top-K peaks whose finger pads clear the hand)
+    ->  argmax (with a clearance: the best top-K peak whose 3D gripper clears the hand; the recommended
+        methods: the best 3D-clear grasp on a free object, searched over the whole map)
     ->  Eq. 15 (pixel + depth -> camera)  ->  Eq. 16 (camera -> robot base)
     ->  Eq. 17 (width, angle -> gripper stroke, yaw)
 
 Methods (what each one does to the frame and to the map):
 
-==================  ===============  =====  ===============  ==========================
-method              patch in M_h     PQGD   Q zeroed in M_h  Q zeroed on what touches M_h
-==================  ===============  =====  ===============  ==========================
-original            -                -      -                -
-original-sz         -                -      yes              -
-qfaap               AQP              yes    yes              -
-qfaap-nsz           AQP              yes    -                -   (for pictures: how strong the hand's quality is)
-noise-sz            U(0,1) noise     yes    yes              -   (control: what the optimised patch adds, SPEC §13)
-adjacent-sz         -                -      yes              yes (needs depth)
-qfaap-adjacent-sz   AQP              yes    yes              yes (needs depth)
-==================  ===============  =====  ===============  ==========================
+==================  ===============  =====  ===============  ==========================  =========================
+method              patch in M_h     PQGD   Q zeroed in M_h  Q zeroed on what touches M_h  the grasp
+==================  ===============  =====  ===============  ==========================  =========================
+original            -                -      -                -                           argmax
+original-sz         -                -      yes              -                           argmax
+qfaap               AQP              yes    yes              -                           argmax
+qfaap-nsz           AQP              yes    -                -                           argmax (for pictures)
+noise-sz            U(0,1) noise     yes    yes              -                           argmax (the control)
+adjacent-sz         -                -      yes              yes (needs depth)           argmax
+qfaap-adjacent-sz   AQP              yes    yes              yes (needs depth)           argmax
+recommended         -                -      yes              yes (needs depth)           the best 3D-clear grasp
+                                                                                         on a free object, or none
+qfaap-recommended   AQP              yes    yes              yes (needs depth)           as recommended
+==================  ===============  =====  ===============  ==========================  =========================
 
 What touches the hand is grown from the mask over the depth image
 (:func:`qfaap.policy.tabletop.adjacent_region`: pixels above the fitted table plane,
 depth-continuous), once per frame. Methods that share a network input share
-it (``original``, ``original-sz`` and ``adjacent-sz``; ``qfaap``,
-``qfaap-nsz`` and ``qfaap-adjacent-sz``). One frame makes one batch: the
-inputs that PQGD refines (the AQP and the noise patch, and any patch kind
+it (``original``, ``original-sz``, ``adjacent-sz`` and ``recommended``; the ``qfaap`` ones). One frame
+makes one batch: the inputs that PQGD refines (the AQP and the noise patch, and any patch kind
 added later) are refined in one ``pqgd`` call, and every distinct input then
 runs through the network in one forward pass. Every sample of a batch is
 computed on its own (per-image normalisation, eval-mode layers, per-image PQGD
@@ -35,12 +38,18 @@ loss terms), so a method's result does not depend on which other methods are
 asked for. The network runs at ``PolicyConfig.precision``
 (:mod:`qfaap.runtime.precision`); the smoothing, zeroing and argmax are fp32.
 
-The gripper clearance (``clearance_mm`` > 0, any method) takes the top
-``candidates`` local maxima of the map the method's argmax sees, best first,
-draws each one's two xArm finger pads (:mod:`qfaap.policy.clearance`) at its depth
-and Eq. 17 stroke, and keeps the first whose pads stay more than
-``clearance_mm`` from the hand mask; when none does there is no grasp.
-``min_object_height_mm`` > 0 (any method) excludes every pixel that stands
+The recommended methods search the whole map (:mod:`qfaap.policy.select`): the pixels of free objects (at
+least ``safeguard_object_height_mm`` above the table plane, off the hand and what touches it, further than
+the clearance from the hand), best quality first, each grasp's gripper posed in 3D from the depth
+(:mod:`qfaap.policy.gripper`: fingers, palm and the approach from the pre-grasp pose) and rejected if it
+comes within ``safeguard_clearance_mm`` of a hand point or its fingers would hit the scene; the first that
+clears is the grasp, and with none there is no grasp: never the bare table.
+
+The gripper clearance (``clearance_mm`` > 0, any method) takes the top ``candidates`` local maxima of the
+map the method's argmax sees, best first, and keeps the first whose gripper clears the hand by
+``clearance_mm``: judged by the same 3D check (``clearance_check="box"``, the default) or, as before, by the
+two finger pads' image rectangles alone (``"pads"``, :mod:`qfaap.policy.clearance`); when none passes there
+is no grasp. ``min_object_height_mm`` > 0 (any method) excludes every pixel that stands
 less than that above the table plane fitted to the depth image
 (:mod:`qfaap.policy.tabletop`, fitted once per frame and shared with the
 ``adjacent-sz`` growth): the bare table is never chosen.
@@ -66,13 +75,14 @@ from torch import Tensor
 from ..attack.patch import paste_in_mask
 from ..attack.pqgd import pqgd
 from ..errors import QfaapError
-from ..grasp import decode_grasps, smooth_maps
+from ..grasp import decode_grasps, fold_angle, smooth_maps
 from ..quality import as_mask
 from ..runtime.precision import network, resolve_precision
 from ..sim.camera import Camera, Intrinsics
 from .clearance import pad_extent, pad_hand_distance
 from .config import PolicyConfig, PolicyError
 from .methods import METHOD_SPECS, METHODS, MethodSpec, PatchKind, check_methods
+from .select import Scene3D, first_clear, geometry, ranked_pixels, scene_points, search_map
 
 __all__ = [
     "METHODS", "MethodSpec", "METHOD_SPECS", "PolicyError", "PolicyConfig", "RobotGrasp", "PolicyOutput",
@@ -136,6 +146,9 @@ class PolicyOutput:
     pad_hand_distance_mm: float = float("nan")   # nan: no clearance check, no hand or no grasp
     clearance_depth: str | None = None           # None: no clearance check ran
     no_grasp_reason: str | None = None
+    candidates_checked: int = 0        # candidates the clearance / the recommended search looked at
+    rejected_hand: int = 0             # of them, rejected because the 3D gripper would come too near the hand
+    rejected_scene: int = 0            # ... because its fingers would hit an object or the table
     adjacent: np.ndarray | None = None
     decide_seconds: float = float("nan")   # this method's own work after the shared batched forward pass
 
@@ -236,6 +249,8 @@ class _Regions(NamedTuple):
     adjacent: np.ndarray | None   # H×W bool: what touches the hand, the hand excluded
     adjacent_seconds: float       # the time the growth took
     off_object: Tensor | None     # what stands less than min_object_height_mm above the table (every method)
+    free: np.ndarray | None = None         # H×W bool: free objects, where the recommended methods may grasp
+    scene: Scene3D | None = None           # the frame's points for the 3D gripper check
 
 
 class QfaapPolicy:
@@ -338,9 +353,7 @@ class QfaapPolicy:
             spec = METHOD_SPECS[method]
             xin, q, angle, opening = maps[(spec.patch, spec.pqgd)]
             t = time.perf_counter()
-            out = self._decide(method, spec, xin, q, angle, opening, frame.mask,
-                               regions.adjacent_zero if spec.zero_adjacent else regions.zero, frame.depth,
-                               intrinsics, T_base_cam, frame.width_scale, regions.off_object)
+            out = self._decide(method, spec, (xin, q, angle, opening), frame, regions, intrinsics, T_base_cam)
             # the method's own work after the frame's shared batch: its decision, and the growth it needs
             out.decide_seconds = time.perf_counter() - t + (regions.adjacent_seconds if spec.zero_adjacent else 0.0)
             if spec.zero_adjacent:
@@ -402,7 +415,32 @@ class QfaapPolicy:
             adjacent_zero = dilate_mask(mask | torch.from_numpy(adjacent).to(mask.device).view_as(mask),
                                         self.cfg.safety_margin_px)
             adjacent_seconds = time.perf_counter() - t
-        return _Regions(zero, adjacent_zero, adjacent, adjacent_seconds, off_object)
+        free = scene = None
+        if any(METHOD_SPECS[m].safeguard for m in methods):
+            free = self._free_objects(depth, mask, intrinsics, plane, adjacent)
+        if free is not None or (self.cfg.clearance_mm > 0 and self.cfg.clearance_check == "box" and depth is not None):
+            scene = scene_points(depth, None if mask is None else mask[0, 0].cpu().numpy(), intrinsics)
+        return _Regions(zero, adjacent_zero, adjacent, adjacent_seconds, off_object, free, scene)
+
+    def _free_objects(self, depth: np.ndarray, mask: Tensor | None, intrinsics: Intrinsics, plane,
+                      adjacent: np.ndarray | None) -> np.ndarray:
+        """H×W bool: where a recommended method may grasp: surfaces ``safeguard_object_height_mm`` above the
+        table plane, off the hand, off what touches it, and further than the safeguard clearance from the hand
+        (the clearance in pixels at the frame's median depth)."""
+        from .tabletop import height_above_plane
+
+        if plane is None:
+            plane = self._plane(depth, mask, intrinsics, "the recommended methods")
+        height = np.nan_to_num(height_above_plane(depth, intrinsics, plane), nan=-np.inf)
+        free = height >= self.cfg.safeguard_object_height_mm / 1000.0
+        if adjacent is not None:
+            free &= ~adjacent
+        if mask is not None and bool(mask.any()):
+            valid = depth[np.isfinite(depth) & (depth > 0)]
+            z = float(np.median(valid)) if valid.size else 1.0
+            r = int(math.ceil(self.cfg.safeguard_clearance_mm / 1000.0 * intrinsics.fx / z))
+            free &= ~dilate_mask(mask, r)[0, 0].cpu().numpy()
+        return free
 
     def _network_maps(self, methods: Sequence[str], frame: _Frame) -> dict[tuple[PatchKind, bool], tuple]:
         """``(input, Q, angle, opening)`` (smoothed, fp32) of each distinct ``(patch kind, PQGD)`` input of
@@ -423,7 +461,7 @@ class QfaapPolicy:
                            intrinsics: Intrinsics | None) -> None:
         """One-line errors for a frame that lacks what the asked methods or the clearance need."""
         for m in methods:
-            if METHOD_SPECS[m].zero_adjacent:
+            if METHOD_SPECS[m].zero_adjacent or METHOD_SPECS[m].safeguard:
                 if depth is None:
                     raise PolicyError(f"method {m!r} grows what touches the hand over the depth image: "
                                       "the frame needs a depth image")
@@ -489,50 +527,24 @@ class QfaapPolicy:
         inner, outer = pad_extent(width_m, grasp_stroke(width_m, self.cfg))
         return pad_hand_distance(g, inner, outer, z, intrinsics, hand), sources
 
-    def _decide(self, method: str, spec: MethodSpec, xin: Tensor, q: Tensor, angle: Tensor, opening: Tensor,
-                mask: Tensor | None, zero_region: Tensor | None, depth: np.ndarray | None,
-                intrinsics: Intrinsics | None, T_base_cam: np.ndarray | None, width_scale: float,
-                off_object: Tensor | None = None) -> PolicyOutput:
-        excluded = zero_region if spec.zero_hand else None
-        if off_object is not None:   # min_object_height_mm: the bare table is no grasp, for every method
-            excluded = off_object if excluded is None else excluded | off_object
-        if excluded is not None:
-            q_shown = torch.where(excluded, torch.zeros_like(q), q)
-            # Eq. 14 zeroes Q in the hand; the argmax must also never land there when every
-            # pixel outside is below zero (an untrained net), so the region is excluded outright.
-            q_pick = torch.where(excluded, torch.full_like(q, -math.inf), q)
+    def _decide(self, method: str, spec: MethodSpec, maps: tuple, frame: _Frame, regions: _Regions,
+                intrinsics: Intrinsics | None, T_base_cam: np.ndarray | None) -> PolicyOutput:
+        """One method's grasp on the frame from its maps: the argmax, or with a clearance the first top-K peak
+        whose gripper clears the hand, or for the recommended methods the best clear grasp on a free object."""
+        xin, q, angle, opening = maps
+        mask, depth = frame.mask, frame.depth
+        q_shown, q_pick = self._picking_maps(spec, q, regions)
+        pose = None if intrinsics is None else self._pose(depth, intrinsics, T_base_cam)
+        if spec.safeguard:
+            pick = self._search_free(q_pick, angle, opening, frame, regions, pose)
         else:
-            q_shown = q_pick = q
-        has_hand = mask is not None and bool(mask.any())
-        clearance = self.cfg.clearance_mm > 0
-        # decode_grasps holds the one peak-picking/readout; the maps are already smoothed, and
-        # cos/sin of 2·angle and opening/width_scale give back exactly the smoothed angle and width.
-        # With a clearance it returns the top-K local maxima, best first (the first is the argmax).
-        g = decode_grasps(q_pick, torch.cos(2 * angle), torch.sin(2 * angle), opening / width_scale,
-                          width_scale=width_scale, k=self.cfg.candidates if clearance else 1,
-                          min_distance=self.cfg.candidate_spacing_px, threshold=self.cfg.min_quality,
-                          smooth=False)[0]
-        grasp = g[0] if len(g) else None
-        reason = None if len(g) else f"no pixel's quality is above min_quality {self.cfg.min_quality:g}"
-        rejected, pad_mm, depth_source = 0, float("nan"), None
-        if clearance and len(g):
-            if has_hand:
-                dist, sources = self._pad_distances(g, depth, intrinsics, mask[0, 0].cpu().numpy())
-                passing = np.flatnonzero(dist > self.cfg.clearance_mm / 1000.0)
-                pick = int(passing[0]) if passing.size else None
-                rejected = len(g) if pick is None else pick
-                depth_source = sources[0 if pick is None else pick]
-                if pick is None:
-                    grasp = None
-                    reason = (f"all {len(g)} candidates' finger pads come within {self.cfg.clearance_mm:g} mm "
-                              "of the hand")
-                else:
-                    grasp, pad_mm = g[pick], 1000.0 * float(dist[pick])
+            pick = self._peak(q_pick, angle, opening, frame, regions, intrinsics, pose)
+        grasp = pick.grasp
         robot = None
         if grasp is not None and intrinsics is not None:
             robot = grasp_to_robot(grasp, depth, intrinsics, T_base_cam, self.cfg)
         hand_max = hand_dist = float("nan")
-        if has_hand:
+        if mask is not None and bool(mask.any()):
             hand_max = float(q.masked_fill(~mask, -math.inf).max())
             if grasp is not None:
                 rc = torch.nonzero(mask[0, 0]).to(torch.float32)
@@ -543,8 +555,109 @@ class QfaapPolicy:
             quality=q_shown[0, 0].cpu().numpy(), quality_raw=q[0, 0].cpu().numpy(),
             angle=angle[0, 0].cpu().numpy(), opening=opening[0, 0].cpu().numpy(),
             network_input=xin[0].permute(1, 2, 0).cpu().numpy(), hand_quality_max=hand_max,
-            hand_distance_px=hand_dist, candidates_rejected=rejected, pad_hand_distance_mm=pad_mm,
-            clearance_depth=depth_source, no_grasp_reason=reason)
+            hand_distance_px=hand_dist, candidates_rejected=pick.rejected, pad_hand_distance_mm=pick.pad_mm,
+            clearance_depth=pick.depth_source, no_grasp_reason=pick.reason, candidates_checked=pick.checked,
+            rejected_hand=pick.rejected_hand, rejected_scene=pick.rejected_scene)
+
+    def _picking_maps(self, spec: MethodSpec, q: Tensor, regions: _Regions) -> tuple[Tensor, Tensor]:
+        """``(q_shown, q_pick)``: the map the method shows (excluded regions zeroed) and the one its search reads
+        (excluded regions at -inf)."""
+        excluded = (regions.adjacent_zero if spec.zero_adjacent else regions.zero) if spec.zero_hand else None
+        if regions.off_object is not None:   # min_object_height_mm: the bare table is no grasp, for every method
+            excluded = regions.off_object if excluded is None else excluded | regions.off_object
+        if excluded is None:
+            return q, q
+        # Eq. 14 zeroes Q in the hand; the argmax must also never land there when every
+        # pixel outside is below zero (an untrained net), so the region is excluded outright.
+        return torch.where(excluded, torch.zeros_like(q), q), torch.where(excluded, torch.full_like(q, -math.inf), q)
+
+    def _pose(self, depth: np.ndarray | None, intrinsics: Intrinsics, T_base_cam: np.ndarray | None):
+        """The candidates' gripper pose (TCP, opening) from the frame's depth, as :func:`grasp_to_robot` poses it."""
+        def depth_at(row: int, col: int) -> float | None:
+            return None if depth is None else median_depth(depth, row, col, self.cfg.depth_window)
+
+        return lambda g: geometry(g, intrinsics, self.cfg.grasp_depth, lambda w: grasp_stroke(w, self.cfg), depth_at,
+                                  T_base_cam, self.cfg.min_tcp_height)
+
+    def _peak(self, q_pick: Tensor, angle: Tensor, opening: Tensor, frame: _Frame, regions: _Regions,
+              intrinsics: Intrinsics | None, pose) -> "_Pick":
+        """The argmax; with ``clearance_mm`` the first of the top-K peaks whose gripper clears the hand (the 3D
+        box check, or the finger pads with ``clearance_check="pads"``)."""
+        clearance = self.cfg.clearance_mm > 0
+        # decode_grasps holds the one peak-picking/readout; the maps are already smoothed, and
+        # cos/sin of 2·angle and opening/width_scale give back exactly the smoothed angle and width.
+        g = decode_grasps(q_pick, torch.cos(2 * angle), torch.sin(2 * angle), opening / frame.width_scale,
+                          width_scale=frame.width_scale, k=self.cfg.candidates if clearance else 1,
+                          min_distance=self.cfg.candidate_spacing_px, threshold=self.cfg.min_quality,
+                          smooth=False)[0]
+        if not len(g):
+            return _Pick(None, f"no pixel's quality is above min_quality {self.cfg.min_quality:g}")
+        has_hand = frame.mask is not None and bool(frame.mask.any())
+        if not clearance or not has_hand:
+            return _Pick(g[0])
+        if self.cfg.clearance_check == "pads":
+            return self._pads(g, frame, intrinsics)
+        if regions.scene is None:   # no depth image: the box check has no points to test against
+            return self._pads(g, frame, intrinsics)
+        tcp, opening_mm, ok = pose(g)
+        c = first_clear(g, tcp, opening_mm, ok, regions.scene, clearance_mm=self.cfg.clearance_mm,
+                        scene_share=self.cfg.scene_share)
+        if c.index is None:
+            return _Pick(None, f"none of {len(g)} candidates' grippers clears the hand by {self.cfg.clearance_mm:g} mm"
+                         f" and the scene ({c.rejected_hand} hit the hand, {c.rejected_scene} the scene)",
+                         rejected=len(g), checked=c.checked, rejected_hand=c.rejected_hand,
+                         rejected_scene=c.rejected_scene)
+        return _Pick(g[c.index], rejected=c.index, checked=c.checked, rejected_hand=c.rejected_hand,
+                     rejected_scene=c.rejected_scene)
+
+    def _pads(self, g: np.ndarray, frame: _Frame, intrinsics: Intrinsics) -> "_Pick":
+        """The finger-pad test (``clearance_check="pads"``): the first candidate whose pads clear the hand."""
+        dist, sources = self._pad_distances(g, frame.depth, intrinsics, frame.mask[0, 0].cpu().numpy())
+        passing = np.flatnonzero(dist > self.cfg.clearance_mm / 1000.0)
+        if not passing.size:
+            return _Pick(None, f"all {len(g)} candidates' finger pads come within {self.cfg.clearance_mm:g} mm of "
+                         "the hand", rejected=len(g), depth_source=sources[0], checked=len(g))
+        pick = int(passing[0])
+        return _Pick(g[pick], rejected=pick, pad_mm=1000.0 * float(dist[pick]), depth_source=sources[pick],
+                     checked=pick + 1)
+
+    def _search_free(self, q_pick: Tensor, angle: Tensor, opening: Tensor, frame: _Frame, regions: _Regions,
+                     pose) -> "_Pick":
+        """The recommended methods' search: object pixels of ``regions.free``, best quality first, each grasp
+        checked in 3D (gripper clear of the hand by ``safeguard_clearance_mm``, fingers clear of the scene)."""
+        qp = q_pick[0, 0].cpu().numpy()
+        pixels = ranked_pixels(qp, regions.free, self.cfg.min_quality, self.cfg.search_limit)
+        if not len(pixels):
+            return _Pick(None, "no free object: no pixel off the table, off the hand and what touches it has a "
+                               f"quality above {self.cfg.min_quality:g}")
+        ang, op = angle[0, 0].cpu().numpy(), opening[0, 0].cpu().numpy()
+
+        def grasp_at(px: np.ndarray) -> np.ndarray:
+            r, c = px[:, 0], px[:, 1]
+            return np.stack([c, r, fold_angle(ang[r, c]), op[r, c], op[r, c] / 2, qp[r, c]], axis=1).astype(np.float64)
+
+        grasp, c = search_map(pixels, grasp_at, pose, regions.scene,
+                              clearance_mm=self.cfg.safeguard_clearance_mm, scene_share=self.cfg.scene_share)
+        if grasp is None:
+            return _Pick(None, f"none of {c.checked} grasps on free objects clears the hand by "
+                               f"{self.cfg.safeguard_clearance_mm:g} mm and the scene ({c.rejected_hand} hit the hand, "
+                               f"{c.rejected_scene} the scene)", rejected=c.checked, checked=c.checked,
+                         rejected_hand=c.rejected_hand, rejected_scene=c.rejected_scene)
+        return _Pick(grasp, rejected=c.index, checked=c.checked, rejected_hand=c.rejected_hand,
+                     rejected_scene=c.rejected_scene)
+
+
+class _Pick(NamedTuple):
+    """A method's chosen grasp (None: none) and what its search saw."""
+
+    grasp: np.ndarray | None
+    reason: str | None = None
+    rejected: int = 0
+    pad_mm: float = float("nan")
+    depth_source: str | None = None
+    checked: int = 0
+    rejected_hand: int = 0
+    rejected_scene: int = 0
 
 
 def region_max(quality: np.ndarray, region: np.ndarray) -> float:
@@ -582,5 +695,8 @@ def outputs_summary(outputs: Mapping[str, PolicyOutput]) -> dict[str, dict]:
             "pad_hand_distance_mm": None if math.isnan(o.pad_hand_distance_mm) else o.pad_hand_distance_mm,
             "clearance_depth": o.clearance_depth,
             "no_grasp_reason": o.no_grasp_reason,
+            "candidates_checked": o.candidates_checked,
+            "rejected_hand": o.rejected_hand,
+            "rejected_scene": o.rejected_scene,
         }
     return out

@@ -45,6 +45,12 @@ class GripperSlabs:
     band_mm: float
     slabs: np.ndarray
 
+    def snap(self, opening_mm: np.ndarray) -> np.ndarray:
+        """The tabulated opening each commanded one is drawn at: the smallest that is at least it (clipped)."""
+        o = np.minimum(np.asarray(opening_mm, dtype=np.float64), self.openings_mm[-1])
+        idx = np.minimum(np.searchsorted(self.openings_mm, o - 1e-9), len(self.openings_mm) - 1)
+        return self.openings_mm[idx]
+
     def at(self, opening_mm: float) -> np.ndarray:
         """The slabs ``(B, 2, 4)`` at the smallest tabulated opening that is at least ``opening_mm`` (clipped):
         the fingers are never drawn closer than they are."""
@@ -150,6 +156,7 @@ def hand_hits(hand_points: np.ndarray, tcp: np.ndarray, angle: np.ndarray, openi
     if not len(hand_points) or not k:
         return out
     pts = grasp_frame(hand_points, tcp, angle)
+    opening_mm = load_gripper().snap(opening_mm)   # at most one envelope per tabulated opening
     for o in np.unique(opening_mm):
         sel = opening_mm == o
         boxes, bands, band, _ = hand_envelope(float(o), float(clearance_mm), float(approach_mm))
@@ -175,6 +182,7 @@ def scene_shares(scene_points: np.ndarray, tcp: np.ndarray, angle: np.ndarray, o
     if not len(scene_points) or not k:
         return out
     pts = grasp_frame(scene_points, tcp, angle)
+    opening_mm = load_gripper().snap(opening_mm)
     for o in np.unique(opening_mm):
         sel = opening_mm == o
         fingers, bands, band = _finger_slabs(float(o))

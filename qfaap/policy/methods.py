@@ -14,12 +14,14 @@ PatchKind = Literal["none", "aqp", "noise"]
 
 class MethodSpec(NamedTuple):
     """What a method does: which patch goes into the hand, whether PQGD refines it, whether Q is zeroed there,
-    and whether Q is also zeroed on what touches the hand (grown over the depth image)."""
+    whether Q is also zeroed on what touches the hand (grown over the depth image), and whether the grasp is
+    searched on free objects only, over the whole map, with the 3D gripper check (``safeguard``)."""
 
     patch: PatchKind
     pqgd: bool
     zero_hand: bool
     zero_adjacent: bool = False
+    safeguard: bool = False
 
 
 METHOD_SPECS: dict[str, MethodSpec] = {
@@ -30,6 +32,8 @@ METHOD_SPECS: dict[str, MethodSpec] = {
     "noise-sz": MethodSpec("noise", True, True),
     "adjacent-sz": MethodSpec("none", False, True, True),
     "qfaap-adjacent-sz": MethodSpec("aqp", True, True, True),
+    "recommended": MethodSpec("none", False, True, True, True),
+    "qfaap-recommended": MethodSpec("aqp", True, True, True, True),
 }
 METHODS: tuple[str, ...] = tuple(METHOD_SPECS)
 
@@ -55,7 +59,27 @@ METHOD_LABELS = {
     "noise-sz": "Noise-SZ",
     "adjacent-sz": "Adjacent-SZ",
     "qfaap-adjacent-sz": "QFAAP-Adjacent-SZ",
+    "recommended": "Recommended",
+    "qfaap-recommended": "QFAAP-Recommended",
 }
+
+
+def method_description(method: str) -> str:
+    """What a method does, in words (run records keep it beside the name, so ``recommended`` is spelled out)."""
+    spec = METHOD_SPECS[method]
+    parts = [{"none": "no patch", "aqp": "the AQP in the hand", "noise": "a U(0,1) noise patch in the hand"}[
+        spec.patch]]
+    if spec.pqgd:
+        parts.append("PQGD")
+    if spec.zero_hand:
+        parts.append("Q zeroed in the hand (+ safety margin)")
+    if spec.zero_adjacent:
+        parts.append("and on what touches it (grown over the depth image)")
+    if spec.safeguard:
+        parts.append("grasps searched over the whole map on free objects only (above the table plane, off the "
+                     "hand and what touches it), each checked in 3D: gripper fingers, palm and approach clear "
+                     "the hand by safeguard_clearance_mm, fingers clear of the scene")
+    return ", ".join(parts)
 
 #: how parts of a method name not in METHOD_LABELS are written (``adjacent-sz`` -> ``Adjacent-SZ``)
 _WORD_LABELS = {"qfaap": "QFAAP", "sz": "SZ", "nsz": "NSZ", "aqp": "AQP", "pqgd": "PQGD"}
