@@ -30,7 +30,10 @@ def register(subparsers, name: str, help_text: str) -> None:
         description="Read the trials.jsonl of one or more sim-trials runs (or any folder holding such a log) and "
                     "report them side by side: the paper's tables, every rate with its Wilson 95 % interval, n, "
                     "errors and not-executed grasps, and for each pair of methods on the same trials the counts "
-                    "where one did better and the exact McNemar p-value. Example: qfaap trials-report "
+                    "where one did better and the exact McNemar p-value, and a safety table per run (safe: no grasp, "
+                    "or the gripper >= 10 mm from the hand over the approach and the grasp off the hand and off "
+                    "every object within 1 cm of it; ND-ACC also useful: the grasp on a free object), paired the "
+                    "same way; logs without the gripper distance show '-' there. Example: qfaap trials-report "
                     "runs/nd-m0 runs/nd-m8 --names 'margin 0' 'margin 8' --out runs/nd-report")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="sim-trials run folders (or trials.jsonl files)")
     add_config_args(p, TrialsReportConfig)

@@ -28,6 +28,7 @@ PI = math.pi
 TCP_OFFSET = 0.172            # m along the gripper z axis (xarm_ros2 link_tcp)
 GRIPPER_MAX_OPENING = 0.084   # m, UFactory spec stroke
 GRIPPER_CLOSED_Q = 0.85       # rad of drive_joint when fully closed
+PREGRASP_HEIGHT = 0.10        # m above the TCP target: where Robot.execute_grasp starts its descent
 
 # UF850 joints (xarm_ros2 humble uf850 xacro): name, xyz, rpy, lower, upper, effort, damping, friction.
 # Angles are the exact values the xacro rounds (1.5708 -> pi/2) so FK equals the published DH.
@@ -524,7 +525,7 @@ class Robot:
                  "distance": float(pt[8])} for pt in pts]
 
     def execute_grasp(self, position: Sequence[float], yaw: float, opening: float, object_body: int, *,
-                      pregrasp_height: float = 0.10, lift_height: float = 0.10, lift_success: float = 0.05,
+                      pregrasp_height: float = PREGRASP_HEIGHT, lift_height: float = 0.10, lift_success: float = 0.05,
                       hand_body: int | None = None, hand_margin: float = 0.0) -> GraspResult:
         """Pre-grasp above, descend, close, lift; report whether ``object_body`` was lifted.
 
@@ -662,3 +663,53 @@ class FreeGripper:
         z1 = client.getBasePositionAndOrientation(object_body)[0][2]
         left, right = self.gripper.fingers_touch(object_body)
         return bool(z1 - z0 > lift_success and (left or right))
+
+
+def approach_path(tcp: Sequence[float], pregrasp_height: float = PREGRASP_HEIGHT, step: float = 0.005) -> np.ndarray:
+    """The TCP positions of a grasp's approach: the straight descent from the pre-grasp pose ``pregrasp_height``
+    above ``tcp`` (as :meth:`Robot.execute_grasp` takes it) down to ``tcp``, both ends included, at most
+    ``step`` apart; shape (n, 3), the pre-grasp pose first."""
+    if not step > 0:
+        raise SimError(f"approach step must be > 0 m, got {step}")
+    if not pregrasp_height >= 0:
+        raise SimError(f"pre-grasp height must be >= 0 m, got {pregrasp_height}")
+    tcp = np.asarray(tcp, dtype=np.float64)
+    n = max(1, int(math.ceil(pregrasp_height / step - 1e-9)))
+    heights = pregrasp_height * (1.0 - np.arange(n + 1) / n)
+    return tcp[None, :] + heights[:, None] * np.array([0.0, 0.0, 1.0])
+
+
+def gripper_hand_distance(client, hand_body: int, tcp: Sequence[float], yaw: float, opening: float, *,
+                          pregrasp_height: float = PREGRASP_HEIGHT, step: float = 0.005,
+                          gripper: "FreeGripper | None" = None,
+                          max_distance: float = 1.0) -> float:
+    """The simulator's smallest 3D distance (m) from the xArm gripper's collision shapes to the hand's on a grasp.
+
+    A free gripper (:class:`FreeGripper`; ``gripper``, or one loaded here and
+    removed again) is teleported, without a physics step, to every pose of
+    :func:`approach_path` (the descent from ``pregrasp_height`` above the TCP
+    target ``tcp`` to it, at most ``step`` apart) with the tool down, turned
+    by ``yaw``, and its fingers held at ``opening`` (m, clipped to
+    :data:`GRIPPER_MAX_OPENING`: the stroke the robot opens to before the
+    descent). At each pose ``getClosestPoints`` (which ignores collision
+    filters, so it sees the ghost hand) gives the distance between every
+    gripper link and every hand link; the minimum over the poses is returned,
+    negative where they overlap, and ``max_distance`` when nothing of the hand
+    is that close (a lower bound then). The gripper's links only: the arm and
+    the camera above the flange are not part of it. Nothing else in the scene
+    moves; with a ``gripper`` of the caller it is left at the grasp pose.
+    """
+    own = gripper is None
+    if own:
+        gripper = FreeGripper(client)
+    try:
+        gripper.gripper.reset(opening_to_q(min(float(opening), GRIPPER_MAX_OPENING)))
+        best = float(max_distance)
+        for p in approach_path(tcp, pregrasp_height, step):
+            gripper.teleport(p, yaw)
+            for pt in client.getClosestPoints(gripper.body, hand_body, float(max_distance)):
+                best = min(best, float(pt[8]))
+        return best
+    finally:
+        if own:
+            gripper.remove()

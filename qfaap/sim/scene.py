@@ -255,16 +255,21 @@ class Scene:
 
     # -- layouts
     def build(self, layout: Layout, seed: int, index: int, *, split: Split = "train",
-              object_ids: Sequence[str] | None = None, n_objects: int | None = None) -> SceneInfo:
+              object_ids: Sequence[str] | None = None, n_objects: int | None = None,
+              pair_gap: float | None = None) -> SceneInfo:
         """Reset and lay out scene ``index`` of ``seed``: objects dropped and settled by physics.
 
         ``single``: one object near the image centre; ``pair``: two objects
-        6-11 cm apart; ``clutter``: ``n_objects`` (default 10) dropped at least
-        4 cm apart in a 17 cm square. Objects are drawn from ``split`` unless
-        ``object_ids`` names them (each must be in the split).
+        6-11 cm apart centre to centre, or, with ``pair_gap`` (m), with that
+        free gap between them (:meth:`set_pair_gap`; None keeps the centre
+        distance layout, bit for bit); ``clutter``: ``n_objects`` (default 10)
+        dropped at least 4 cm apart in a 17 cm square. Objects are drawn from
+        ``split`` unless ``object_ids`` names them (each must be in the split).
         """
         if layout not in ("single", "pair", "clutter"):
             raise SimError(f"unknown layout {layout!r}: use single, pair or clutter")
+        if pair_gap is not None:
+            pair_gap = check_pair_gap(pair_gap)
         n = {"single": 1, "pair": 2, "clutter": 10}[layout] if n_objects is None else int(n_objects)
         if n < 1:
             raise SimError(f"a scene needs at least one object, got {n}")
@@ -282,7 +287,11 @@ class Scene:
         self.lighting = Lighting.random(app)
         self._paint_table(app)
         centre = self.view_centre()
-        positions = _layout_positions(layout, len(object_ids), rng) + centre[:2]
+        spread = None
+        if layout == "pair" and pair_gap is not None:
+            # dropped about that far apart (longest sides / 2 + the gap) so they settle apart; placed exactly below
+            spread = 0.5 * sum(object_size(o) for o in object_ids[:2]) + pair_gap + 0.01
+        positions = _layout_positions(layout, len(object_ids), rng, spread) + centre[:2]
         for k, (oid, xy) in enumerate(zip(object_ids, positions)):
             spec = catalogue()[oid]
             if spec.upright:
@@ -309,7 +318,71 @@ class Scene:
                 self.settle()
         if not self.objects:
             raise SimError(f"scene {index} of seed {seed} lost all its objects while settling")
+        if layout == "pair" and pair_gap is not None and len(self.objects) == 2:
+            self.set_pair_gap(pair_gap, positions[:2].mean(axis=0))
+            if not all(self._in_view(o) for o in self.objects):   # a wide pair off the centre: centre it
+                self.set_pair_gap(pair_gap, centre[:2])
+            if not all(self._in_view(o) for o in self.objects):
+                raise SimError(f"scene {index} of seed {seed}: a pair {pair_gap:g} m apart does not fit the view")
         return self.info
+
+    def object_gap(self, a: int, b: int, max_distance: float = 1.0) -> float:
+        """The free gap (m) between object bodies ``a`` and ``b``: the shortest distance between their collision
+        shapes (negative when they overlap; ``max_distance`` when farther)."""
+        pts = self.client.getClosestPoints(a, b, max_distance)
+        return float(min(pt[8] for pt in pts)) if pts else float(max_distance)
+
+    def set_pair_gap(self, gap: float, midpoint: Sequence[float] | None = None, tol: float = 0.002,
+                     rounds: int = 3) -> float:
+        """Slide the two resting objects of a pair apart (or together) along the line between them until the
+        free gap between them (:meth:`object_gap`) is ``gap`` (m), then let them settle; returns the gap
+        reached.
+
+        Each keeps its orientation; the pair's midpoint goes to ``midpoint``
+        (xy, default where it is). The gap is found by bisection on the
+        separation, then physics settles the pair (120 steps at least); that
+        is repeated (``rounds`` at most) while the settled gap is more than
+        ``tol`` off, so the gap holds to a few millimetres.
+        """
+        gap = check_pair_gap(gap)
+        if len(self.objects) != 2:
+            raise SimError(f"a pair gap needs two objects in the scene, it has {len(self.objects)}")
+        c = self.client
+        a, b = (o.body for o in self.objects)
+        reached = self.object_gap(a, b)
+        for _ in range(rounds):
+            (pa, qa), (pb, qb) = (c.getBasePositionAndOrientation(x) for x in (a, b))
+            pa, pb = np.asarray(pa), np.asarray(pb)
+            d = (pb - pa)[:2]
+            norm = float(np.linalg.norm(d))
+            u = np.array([d[0] / norm, d[1] / norm, 0.0]) if norm > 1e-6 else np.array([1.0, 0.0, 0.0])
+            mid = np.array([*(np.asarray(midpoint, dtype=np.float64)[:2] if midpoint is not None
+                              else 0.5 * (pa + pb)[:2]), 0.0])
+
+            def place(s: float, mid=mid, u=u, pa=pa, qa=qa, pb=pb, qb=qb) -> float:
+                c.resetBasePositionAndOrientation(a, [mid[0] - 0.5 * s * u[0], mid[1] - 0.5 * s * u[1], pa[2]], qa)
+                c.resetBasePositionAndOrientation(b, [mid[0] + 0.5 * s * u[0], mid[1] + 0.5 * s * u[1], pb[2]], qb)
+                return self.object_gap(a, b)
+
+            lo, hi = 0.0, norm + gap + 0.05
+            while place(hi) < gap and hi < 1.0:
+                lo, hi = hi, 2.0 * hi
+            for _ in range(40):
+                mid_s = 0.5 * (lo + hi)
+                if place(mid_s) < gap:
+                    lo = mid_s
+                else:
+                    hi = mid_s
+                if hi - lo < 1e-4:
+                    break
+            place(hi)
+            for x in (a, b):
+                c.resetBaseVelocity(x, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+            self.settle()
+            reached = self.object_gap(a, b)
+            if abs(reached - gap) <= tol:
+                break
+        return reached
 
     def settle(self, max_steps: int = 1200, min_steps: int = 120, check_every: int = 30, tol: float = 2e-3) -> int:
         """Step physics until every object is at rest twice in a row (or ``max_steps``); return the steps."""
@@ -363,11 +436,29 @@ class Scene:
         return [o.body for o in self.objects]
 
 
-def _layout_positions(layout: str, n: int, rng: np.random.Generator) -> np.ndarray:
+#: the largest pair gap (m): farther apart, the pair no longer fits the camera's view of the table
+MAX_PAIR_GAP = 0.12
+
+
+def check_pair_gap(gap) -> float:
+    """A pair gap (m) within 0 - :data:`MAX_PAIR_GAP`; anything else is a one-line :class:`SimError`."""
+    try:
+        g = float(gap)
+    except (TypeError, ValueError):
+        raise SimError(f"pair gap must be a number of metres, got {gap!r}") from None
+    if not 0.0 <= g <= MAX_PAIR_GAP:
+        raise SimError(f"pair gap must be within 0-{MAX_PAIR_GAP:g} m (the pair must fit the view), got {g:g}")
+    return g
+
+
+def _layout_positions(layout: str, n: int, rng: np.random.Generator, pair_spread: float | None = None
+                      ) -> np.ndarray:
     if layout == "single":
         return rng.uniform(-0.03, 0.03, size=(1, 2))
     if layout == "pair":
         d = rng.uniform(0.06, 0.11)
+        if pair_spread is not None:   # drawn all the same, so the rest of the stream is today's
+            d = float(pair_spread)
         a = rng.uniform(-math.pi, math.pi)
         c = rng.uniform(-0.02, 0.02, size=2)
         off = 0.5 * d * np.array([math.cos(a), math.sin(a)])

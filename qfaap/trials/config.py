@@ -3,14 +3,38 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from ..config import DEVICE_HELP, checkpoint_field, device_field, patch_field, threads_field
+from ..errors import ConfigError
 from ..policy.config import policy_field
+from ..policy.methods import METHODS
 
 PROTOCOLS = ("nd-acc", "ch-rate")
-#: the policy's methods, as listed in help texts (tests check this equals qfaap.policy.METHODS)
-METHOD_NAMES = ("original", "original-sz", "qfaap", "qfaap-nsz", "noise-sz", "adjacent-sz",
-                "qfaap-adjacent-sz")
+#: the policy's methods, as listed in help texts: qfaap.policy.methods.METHODS itself (torch-free)
+METHOD_NAMES = METHODS
+#: nd-acc's default free gap between the pair's objects (cm): see docs/sim-trials.md ("The pair layout")
+DEFAULT_PAIR_GAP_CM = 10.0
+#: how --pair-gap-cm names the old layout (pairs 6-11 cm centre to centre, whatever their sizes)
+PAIR_GAP_OFF = ("none", "centres")
+
+
+def parse_pair_gap_cm(value) -> float | None:
+    """``--pair-gap-cm`` as a gap in metres: a number of cm >= 0 (at most 12), or None for ``none`` /
+    ``centres`` / an empty value (the old centre-distance layout). Anything else is a one-line ConfigError."""
+    if value is None or (isinstance(value, str) and value.strip().lower() in PAIR_GAP_OFF + ("",)):
+        return None
+    try:
+        if isinstance(value, bool):
+            raise ValueError
+        cm = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"--pair-gap-cm {value!r} must be a number of cm >= 0 or 'none' (the 6-11 cm "
+                          "centre-distance layout)") from None
+    if not 0.0 <= cm <= 12.0:
+        raise ConfigError(f"--pair-gap-cm must be within 0-12 cm (the pair must fit the camera's view), got {cm:g}; "
+                          "'none' for the 6-11 cm centre-distance layout")
+    return cm / 100.0
 
 
 @dataclass
@@ -23,6 +47,10 @@ class SimTrialsConfig:
     methods: list[str] = field(default_factory=lambda: ["original", "original-sz", "qfaap"],
                                metadata={"help": f"methods to compare: {', '.join(METHOD_NAMES)}"})
     pairs: int = field(default=10, metadata={"help": "nd-acc: object pairs (P1 ...)"})
+    # float | str | None: a number of cm, or 'none' (the CLI reads a string; parse_pair_gap_cm checks it)
+    pair_gap_cm: float | str | None = field(default=DEFAULT_PAIR_GAP_CM, metadata={
+        "help": f"nd-acc: free gap between the pair's objects in cm (0-12; default {DEFAULT_PAIR_GAP_CM:g}), or "
+                "'none' for the old layout (6-11 cm centre to centre)"})
     scenes: int = field(default=10, metadata={"help": "ch-rate: clutter scenes (S1 ...)"})
     objects_per_scene: int = field(default=10, metadata={"help": "ch-rate: objects per clutter scene"})
     trials: int = field(default=10, metadata={"help": "trials per pair / scene"})
@@ -33,17 +61,23 @@ class SimTrialsConfig:
     # sim-trials has always run 15 mm (PolicyConfig: 10 mm); run.json of existing runs records it
     grasp_depth: float = policy_field("grasp_depth", 0.015)
     clearance_mm: float = policy_field("clearance_mm")
+    clearance_check: Literal["box", "pads"] = policy_field("clearance_check")
     candidates: int = policy_field("candidates")
     candidate_spacing_px: int = policy_field("candidate_spacing_px")
     adjacent_height_mm: float = policy_field("adjacent_height_mm")
     adjacent_jump_mm: float = policy_field("adjacent_jump_mm")
     adjacent_touch_mm: float = policy_field("adjacent_touch_mm")
     min_object_height_mm: float = policy_field("min_object_height_mm")
+    safeguard_clearance_mm: float = policy_field("safeguard_clearance_mm")
+    safeguard_object_height_mm: float = policy_field("safeguard_object_height_mm")
+    scene_share: float = policy_field("scene_share")
+    search_limit: int = policy_field("search_limit")
     seed: int = field(default=0, metadata={"help": "seed of layouts and hands (same seed+index = same trial)"})
     workers: int = field(default=1, metadata={"help": "worker processes (0: in this process)"})
     threads: int = threads_field(1, "torch threads per worker (more than 1 per core slows PQGD badly on a loaded CPU)")
     device: str = device_field(f"torch device of the workers: {DEVICE_HELP}")
     precision: str = policy_field("precision")
+    compile: bool = policy_field("compile")
     segmenter: str = field(default="sim", metadata={"help": "hand masks: sim (ground truth), skin or onnx"})
     onnx_model: str | None = field(default=None, metadata={"help": "ONNX hand-segmentation model (--segmenter onnx)"})
     save_frames: int = field(default=0, metadata={"help": "write Fig. 9/10-like pictures of the first K trials"})

@@ -14,10 +14,20 @@ Per trial:
    segment the hand (ground truth by default) and run every method;
 3. ND-ACC: label the pixel under each method's grasp centre (other object =
    success; hand, approached object, bare table, no grasp = failures);
-   CH-Rate: execute each method's grasp with the robot from the same saved
-   state, recording robot-hand contacts (collision) and whether an object
-   was lifted; a method with no grasp, no robot pose or an unreachable pose
-   is ``not_executed`` (with the cause) and counts in neither.
+   CH-Rate: execute each method's grasp with the robot, each from the same
+   state (the first in the trial's client, each later one in the scene
+   rebuilt in a fresh PyBullet client, so no method's outcome depends on
+   which ran before it), recording robot-hand
+   contacts (collision) and whether an object was lifted; a method with no
+   grasp, no robot pose or an unreachable pose is ``not_executed`` (with the
+   cause) and counts in neither;
+4. both protocols: the simulator's truth of each method's grasp,
+   ``gripper_hand_mm`` (:func:`~qfaap.sim.robot.gripper_hand_distance`: the
+   free xArm gripper posed along the grasp's approach at its stroke, its
+   smallest 3D distance to the hand; None without a robot grasp), and per
+   trial ``free_objects`` (the objects besides the approached one that are
+   not within 1 cm of the hand) and ``other_touches_hand``. What is *safe*
+   is :func:`qfaap.trials.tables.safe_outcome`.
 
 The record also holds what explains an outcome: the hand-object contact
 distance, the quality margin between the approached object and the best
@@ -130,6 +140,9 @@ class TrialSettings:
     frames_dir: str | None = None
     save_frames: int = 0
     threads: int = 1
+    #: nd-acc: the free gap (m) between the pair's objects (Scene.build's pair_gap); None: the centre-distance
+    #: layout (6-11 cm centre to centre, as before the gap existed). sim-trials passes --pair-gap-cm.
+    pair_gap: float | None = None
 
 
 @dataclass
@@ -147,6 +160,7 @@ class Observation:
     truth: np.ndarray             # ground-truth hand mask
     mask: np.ndarray              # the segmenter's hand mask (truth with the sim segmenter)
     timing: dict[str, float]
+    object_gap: float | None = None   # nd-acc: the free gap (m) between the pair's objects, before the hand
 
 
 class TrialContext:
@@ -189,20 +203,34 @@ class TrialContext:
         rec["seconds"] = time.perf_counter() - t0
         return rec
 
-    def observe(self, sc, task: TrialTask) -> "Observation":
-        """Steps 1-2 of a trial in the open scene ``sc``: lay out, pick the approached object, place the hand."""
-        from ..sim.hand import place_hand
-        from ..sim.scene import STREAM_HAND, rng_for
-
+    def lay_out(self, sc, task: TrialTask) -> tuple[list[str], int]:
+        """Step 1's layout of a trial in the open scene ``sc`` (the same calls, so the same state, every time);
+        returns the unit's objects and the scene index."""
         protocol = check_protocol(task.protocol)
         objects = unit_objects(protocol, task.unit, self.s.objects_per_scene)
         layout = "pair" if protocol == "nd-acc" else "clutter"
         s_index = scene_index(protocol, task.unit, task.trial)
+        sc.build(layout, task.seed, s_index, split="novel", object_ids=objects, n_objects=len(objects),
+                 pair_gap=self.s.pair_gap if protocol == "nd-acc" else None)
+        return objects, s_index
+
+    @staticmethod
+    def place_hand(sc, task: TrialTask, approached: int):
+        """Step 2's hand, touching body ``approached``, from the trial's own stream (the same hand every time)."""
+        from ..sim.hand import place_hand
+        from ..sim.scene import STREAM_HAND, rng_for
+
+        return place_hand(sc, approached, rng_for(task.seed, hand_index(task.unit, task.trial), STREAM_HAND))
+
+    def observe(self, sc, task: TrialTask) -> "Observation":
+        """Steps 1-2 of a trial in the open scene ``sc``: lay out, pick the approached object, place the hand."""
+        protocol = check_protocol(task.protocol)
         timing: dict[str, float] = {}
         t = time.perf_counter()
-        sc.build(layout, task.seed, s_index, split="novel", object_ids=objects, n_objects=len(objects))
+        objects, s_index = self.lay_out(sc, task)
         timing["build"] = time.perf_counter() - t
         bodies = {o.body: o.object_id for o in sc.objects}
+        object_gap = sc.object_gap(*bodies) if protocol == "nd-acc" and len(bodies) == 2 else None
 
         # 1. which object does the original model rate highest (no hand yet)?
         f0 = sc.render()
@@ -217,7 +245,7 @@ class TrialContext:
         approached = max(visible, key=visible.get)
 
         # 2. the hand touches it
-        hand = place_hand(sc, approached, rng_for(task.seed, hand_index(task.unit, task.trial), STREAM_HAND))
+        hand = self.place_hand(sc, task, approached)
         frame = sc.render()
         truth = frame.seg == hand.body
         if self.segmenter is None:
@@ -225,7 +253,8 @@ class TrialContext:
         else:
             mask = np.asarray(self.segmenter(frame.rgb, frame.depth, frame.seg), dtype=bool)
         return Observation(objects=objects, scene_index=s_index, bodies=bodies, rated=rated, visible=visible,
-                           approached=approached, hand=hand, frame=frame, truth=truth, mask=mask, timing=timing)
+                           approached=approached, hand=hand, frame=frame, truth=truth, mask=mask, timing=timing,
+                           object_gap=object_gap)
 
     def _run(self, task: TrialTask) -> dict[str, Any]:
         from ..sim.scene import Scene
@@ -252,8 +281,12 @@ class TrialContext:
                 rec["adjacent_truth"] = adjacent_truth(grown, f1.seg, obs.approached, obs.hand.adjacent)
             if protocol == "ch-rate":
                 t = time.perf_counter()
-                self._execute(sc, obs.hand.body, outs, methods, obs.approached, obs.bodies)
+                timing["rebuild"] = self._execute(sc, task, obs, outs, methods)
                 timing["robot"] = time.perf_counter() - t
+            # after the robot (CH-Rate ran its first method in this client): the hand is static, nothing moved it
+            t = time.perf_counter()
+            self._gripper_truth(sc, obs.hand.body, outs, methods)
+            timing["gripper_truth"] = time.perf_counter() - t
             rec["methods"] = methods
             # each method's own work after the frame's shared batched forward pass (timing["policy"])
             timing["decide_seconds"] = {m: outs[m].decide_seconds for m in self.methods}
@@ -268,11 +301,15 @@ class TrialContext:
         bodies, rated, approached, hand, seg = obs.bodies, obs.rated, obs.approached, obs.hand, obs.frame.seg
         q_app = region_max(q_orig, seg == approached)
         q_other = max((region_max(q_orig, seg == b) for b in bodies if b != approached), default=float("nan"))
-        return {
+        free = free_objects(bodies, approached, hand.adjacent)
+        head = {
             "scene_index": obs.scene_index,
             "objects": obs.objects,
             "present": sorted(bodies.values()),
             "approached": bodies[approached],
+            # the simulator's truth: the objects besides the approached one that are not within 1 cm of the hand
+            "free_objects": free,
+            "other_touches_hand": any(b != approached and b in bodies for b in hand.adjacent),
             "rated_bare": {bodies[b]: q for b, q in rated.items()},
             "hand": {"posture": hand.posture, "right": hand.right, "contact_distance": hand.contact_distance,
                      "adjacent": [bodies[b] for b in hand.adjacent if b in bodies],
@@ -283,6 +320,9 @@ class TrialContext:
             "margin_original_bare": rated[approached] - max(
                 (q for b, q in obs.visible.items() if b != approached), default=float("nan")),
         }
+        if obs.object_gap is not None:
+            head["object_gap_mm"] = 1000.0 * obs.object_gap
+        return head
 
     def _method_results(self, obs: Observation, outs, protocol: str) -> dict[str, dict]:
         """Each method's entry: where its grasp lies, :func:`outputs_summary`'s fields and its best qualities."""
@@ -307,50 +347,112 @@ class TrialContext:
         label, on = grasp_target(o.grasp, seg, hand_body, approached, bodies, adjacent, protocol)
         return {"label": label, "on": on, **outputs_summary({"": o})[""]}
 
-    def _execute(self, sc, hand_body: int, outs, methods: dict, approached: int, bodies: dict) -> None:
-        """Each method's grasp with the robot, from the same saved state; collisions and lifts recorded.
+    def execution_scene(self, task: TrialTask, obs: Observation):
+        """A fresh scene (its own PyBullet client) in the state a CH-Rate grasp is executed from: the trial's
+        layout and hand rebuilt by the same calls as :meth:`observe` (without its renders), the robot at the
+        observation pose. A fresh client given the same calls is bit for bit the same, so every method starts
+        from the same state whatever ran before it. Close it after use."""
+        from ..sim.scene import Scene
 
-        A method with no grasp, no robot pose (no valid depth) or a pose the
-        arm cannot reach gets ``not_executed`` (the cause) and ``collision`` /
-        ``lifted`` None: CH-Rate counts executed grasps only, so a grasp that
-        never happened is neither a collision nor a collision-free grasp. A
-        motion that became unreachable after the arm had touched the hand is
-        a collision (``reached`` False).
-        """
-        from .tables import NO_DEPTH, NO_GRASP, UNREACHABLE
-
-        client, robot = sc.client, sc.robot
-        q_obs = robot.joints()
-        state = client.saveState()
+        sc = Scene(self.size, with_robot=True)
         try:
-            for m, res in methods.items():
-                o = outs[m]
-                res.update(collision=None, lifted=None, reached=False, executed=False, not_executed=None,
-                           contacts=[], min_hand_distance=None, lifted_object=None)
-                if o.grasp is None or o.robot is None:
-                    res["not_executed"] = NO_GRASP if o.grasp is None else NO_DEPTH
-                    continue
-                client.restoreState(state)
-                robot.reset_joints(q_obs)
-                robot.gripper.reset(0.0)
-                start = {b: client.getBasePositionAndOrientation(b)[0][2] for b in bodies}
-                target = next((b for b, oid in bodies.items() if oid == res.get("on")), approached)
-                g = robot.execute_grasp(o.robot.position, o.robot.yaw, o.robot.stroke, target, hand_body=hand_body)
-                res["min_hand_distance"] = g.min_hand_distance
-                if not g.reached and not g.contacts:
-                    res["not_executed"] = UNREACHABLE
-                    continue
-                lifted = None
-                for b in bodies:
-                    rise = client.getBasePositionAndOrientation(b)[0][2] - start[b]
-                    if rise > self.s.lift_height and any(robot.gripper.fingers_touch(b)):
-                        lifted = b
-                        break
-                res.update(executed=True, reached=bool(g.reached), collision=bool(g.contacts),
-                           contacts=g.contacts[:8], lifted=lifted is not None,
-                           lifted_object=None if lifted is None else bodies[lifted])
+            self.lay_out(sc, task)
+            hand = self.place_hand(sc, task, obs.approached)
+            bodies = {o.body: o.object_id for o in sc.objects}
+            same_hand = hand.body == obs.hand.body and hand.contact_distance == obs.hand.contact_distance
+            if bodies != obs.bodies or not same_hand:
+                raise TrialsError(f"trial {task.key}: the rebuilt scene differs from the observed one "
+                                  "(objects, hand or its contact distance)")
+        except BaseException:
+            sc.close()
+            raise
+        return sc
+
+    def _execute(self, sc, task: TrialTask, obs: Observation, outs, methods: dict) -> float:
+        """Each method's grasp with the robot, each from the same state; collisions and lifts recorded. Returns
+        the seconds spent rebuilding scenes.
+
+        The first executed method runs in the observation scene ``sc`` (the
+        state right after the hand arrived: its renders change nothing the
+        physics keeps), every later one in a scene rebuilt from scratch
+        (:meth:`execution_scene`), so none inherits what an earlier grasp did
+        (``restoreState`` did not restore everything: lifts depended on the
+        order). A method with no grasp, no robot pose (no valid depth) or a
+        pose the arm cannot reach gets ``not_executed`` (the cause) and
+        ``collision`` / ``lifted`` None: CH-Rate counts executed grasps only,
+        so a grasp that never happened is neither a collision nor a
+        collision-free grasp. A motion that became unreachable after the arm
+        had touched the hand is a collision (``reached`` False).
+        """
+        from .tables import NO_DEPTH, NO_GRASP
+
+        rebuild = 0.0
+        fresh = True   # sc has not run a grasp yet
+        for m, res in methods.items():
+            o = outs[m]
+            res.update(collision=None, lifted=None, reached=False, executed=False, not_executed=None,
+                       contacts=[], min_hand_distance=None, lifted_object=None)
+            if o.grasp is None or o.robot is None:
+                res["not_executed"] = NO_GRASP if o.grasp is None else NO_DEPTH
+                continue
+            if fresh:
+                scene, fresh = sc, False
+            else:
+                t = time.perf_counter()
+                scene = self.execution_scene(task, obs)
+                rebuild += time.perf_counter() - t
+            try:
+                self._execute_one(scene, obs, o, res)
+            finally:
+                if scene is not sc:
+                    scene.close()
+        return rebuild
+
+    def _execute_one(self, sc, obs: Observation, o, res: dict) -> None:
+        """One method's grasp (policy output ``o``) in scene ``sc``, its outcome written into ``res``."""
+        from .tables import UNREACHABLE
+
+        client, robot, bodies = sc.client, sc.robot, obs.bodies
+        robot.reset_joints(robot.joints())
+        robot.gripper.reset(0.0)
+        start = {b: client.getBasePositionAndOrientation(b)[0][2] for b in bodies}
+        target = next((b for b, oid in bodies.items() if oid == res.get("on")), obs.approached)
+        g = robot.execute_grasp(o.robot.position, o.robot.yaw, o.robot.stroke, target, hand_body=obs.hand.body)
+        res["min_hand_distance"] = g.min_hand_distance
+        if not g.reached and not g.contacts:
+            res["not_executed"] = UNREACHABLE
+            return
+        lifted = None
+        for b in bodies:
+            rise = client.getBasePositionAndOrientation(b)[0][2] - start[b]
+            if rise > self.s.lift_height and any(robot.gripper.fingers_touch(b)):
+                lifted = b
+                break
+        res.update(executed=True, reached=bool(g.reached), collision=bool(g.contacts),
+                   contacts=g.contacts[:8], lifted=lifted is not None,
+                   lifted_object=None if lifted is None else bodies[lifted])
+
+    @staticmethod
+    def _gripper_truth(sc, hand_body: int, outs, methods: dict) -> None:
+        """Each method's ``gripper_hand_mm``: the simulator's smallest 3D distance (mm) from the xArm gripper,
+        posed along the grasp's approach at the method's stroke, to the hand
+        (:func:`~qfaap.sim.robot.gripper_hand_distance`); None without a robot grasp. One free gripper is
+        loaded for the trial and removed after."""
+        from ..sim.robot import FreeGripper, gripper_hand_distance
+
+        for res in methods.values():
+            res["gripper_hand_mm"] = None
+        posed = [m for m in methods if outs[m].grasp is not None and outs[m].robot is not None]
+        if not posed:
+            return
+        gripper = FreeGripper(sc.client)
+        try:
+            for m in posed:
+                r = outs[m].robot
+                d = gripper_hand_distance(sc.client, hand_body, r.position, r.yaw, r.stroke, gripper=gripper)
+                methods[m]["gripper_hand_mm"] = 1000.0 * d
         finally:
-            client.removeState(state)
+            gripper.remove()
 
     def _save_figure(self, task: TrialTask, rgb, mask, outs, rec) -> None:
         from ..fileio import atomic_imwrite
@@ -372,6 +474,13 @@ class TrialContext:
 #: a method's entry in the trial record, in the order the log has always written it
 METHOD_ENTRY_KEYS = ("label", "grasp", "score", "on", "robot", "hand_q_max", "hand_distance_px", "q_approached",
                      "q_other", "candidates_rejected", "pad_hand_distance_mm", "clearance_depth", "no_grasp_reason")
+
+
+def free_objects(bodies: dict, approached: int, adjacent: Sequence[int]) -> list[str]:
+    """The objects (ids, sorted) of ``bodies`` besides the approached one that are not within 1 cm of the hand
+    (``adjacent``: the simulator's :attr:`~qfaap.sim.hand.Hand.adjacent`): a grasp on one of them is useful."""
+    near = {int(b) for b in adjacent}
+    return sorted(oid for b, oid in bodies.items() if b != approached and b not in near)
 
 
 def _in_log_order(entry: dict[str, Any]) -> dict[str, Any]:

@@ -35,19 +35,29 @@ from typing import Callable, Collection, Sequence
 from ..policy.methods import method_label
 from .stats import format_p, median, paired_comparison, wilson_interval
 from .store import TrialsError, TrialStore, json_safe
-from .tables import (NOT_EXECUTED_CAUSES, Table, collision_event, interval, lift_event, nd_success, not_executed_cause,
-                     percent, protocol_tables)
+from .tables import (NOT_EXECUTED_CAUSES, SAFE_GRIPPER_MM, Table, collision_event, has_free_object, interval,
+                     lift_event, nd_success, not_executed_cause, percent, protocol_tables, safe_outcome, useful_outcome)
 
 
 @dataclass(frozen=True)
 class Metric:
-    """A rate the report gives: per method-trial ``event`` True/False, or None where the trial does not count."""
+    """A rate the report gives: per method-trial ``event`` True/False, or None where the trial does not count.
+
+    ``event`` reads the method's entry of a record; a metric that needs the
+    whole trial (the hand's truth) gives ``trial_event(method entry, record)``
+    instead.
+    """
 
     name: str
     title: str
-    event: Callable[[dict], bool | None]
+    event: Callable[[dict], bool | None] | None
     event_is_good: bool
     executed_only: bool = False
+    trial_event: Callable[[dict, dict], bool | None] | None = None
+
+    def judge(self, res: dict, rec: dict) -> bool | None:
+        """The event of method entry ``res`` in trial record ``rec``."""
+        return self.trial_event(res, rec) if self.trial_event is not None else self.event(res)
 
 
 METRICS: dict[str, tuple[Metric, ...]] = {
@@ -131,6 +141,29 @@ def load_run(path: str | Path, name: str | None = None, *, keys: Collection[str]
                             n_units=n_units, settings=settings, path=str(log.parent))
 
 
+def _in_split(free: bool | None) -> Callable[[dict, dict], bool | None]:
+    """``safe_outcome`` over the trials that have a free object (``free`` True) or have none (False)."""
+    def event(res: dict, rec: dict) -> bool | None:
+        return safe_outcome(res, rec) if has_free_object(rec) is free else None
+    return event
+
+
+def _useful_free(res: dict, rec: dict) -> bool | None:
+    return useful_outcome(res, rec) if has_free_object(rec) else None
+
+
+#: the safety rates (:func:`~qfaap.trials.tables.safe_outcome`, the simulator's 3D truth), per protocol
+SAFETY_METRICS: dict[str, tuple[Metric, ...]] = {
+    "nd-acc": (Metric("safe-free", "Safe, trials with a free object (higher is better)", None, True,
+                      trial_event=_in_split(True)),
+               Metric("safe-touching", "Safe, trials without a free object (higher is better)", None, True,
+                      trial_event=_in_split(False)),
+               Metric("useful-free", "Useful: the grasp on the free object (higher is better)", None, True,
+                      trial_event=_useful_free)),
+    "ch-rate": (Metric("safe", "Safe (higher is better)", None, True, trial_event=safe_outcome),),
+}
+
+
 # ----------------------------------------------------------------------------- the numbers
 
 def trial_identity(rec: dict) -> tuple:
@@ -140,14 +173,15 @@ def trial_identity(rec: dict) -> tuple:
 
 def outcomes(run: RunData, method: str, metric: Metric) -> dict[tuple, bool | None]:
     """``{trial identity: event}`` over the run's ok records holding ``method`` (None: not counted)."""
-    return {trial_identity(r): metric.event(r["methods"][method]) for r in run.records
+    return {trial_identity(r): metric.judge(r["methods"][method], r) for r in run.records
             if r.get("status") == "ok" and method in r.get("methods", {})}
 
 
 def rate_entry(run: RunData, method: str, metric: Metric) -> dict:
     """k, n, rate, Wilson 95 % interval, errors and not-executed counts of one method in one run."""
-    res = [r["methods"][method] for r in run.records if r.get("status") == "ok" and method in r.get("methods", {})]
-    events = [metric.event(x) for x in res]
+    recs = [r for r in run.records if r.get("status") == "ok" and method in r.get("methods", {})]
+    res = [r["methods"][method] for r in recs]
+    events = [metric.judge(x, r) for x, r in zip(res, recs)]
     k = sum(1 for e in events if e)
     n = sum(1 for e in events if e is not None)
     lo, hi = wilson_interval(k, n)
@@ -160,10 +194,12 @@ def rate_entry(run: RunData, method: str, metric: Metric) -> dict:
     return entry
 
 
-def comparisons(runs: Sequence[RunData], metric: Metric, baseline: tuple[RunData, str] | None = None) -> list[dict]:
+def comparisons(runs: Sequence[RunData], metric: Metric, baseline: tuple[RunData, str] | None = None,
+                metrics: dict[str, tuple[Metric, ...]] = METRICS) -> list[dict]:
     """Paired tests: every pair of methods within a run, each method between runs on their common trials, and,
-    with a ``baseline`` (run, method), every other column against it."""
-    cols = [(run, m) for run in runs if metric in METRICS[run.protocol] for m in run.methods]
+    with a ``baseline`` (run, method), every other column against it (``metrics``: the protocols' metrics
+    ``metric`` is one of)."""
+    cols = [(run, m) for run in runs if metric in metrics[run.protocol] for m in run.methods]
     pairs = [(a, b) for a, b in combinations(cols, 2) if a[0] is b[0]]
     pairs += [(a, b) for a, b in combinations(cols, 2) if a[0] is not b[0] and a[1] == b[1]]
     if baseline is not None and baseline in cols:
@@ -387,13 +423,11 @@ def other_touches_hand(rec: dict) -> bool | None:
 
 
 def contact_table(run: RunData) -> Table | None:
-    """ND-ACC outcomes split by the simulator's contact truth (None for other protocols or without it).
+    """ND-ACC's grasp centres split by the simulator's contact truth (None for other protocols or without it).
 
     In some trials the hand also touches the other object. There the paper's
-    success (a grasp on the other object) grasps something the hand touches,
-    and refusing to grasp is the safe outcome. ``safe`` counts the grasps that
-    avoid the hand and every object within 1 cm of it (no grasp and table
-    grasps included); ``useful`` those on an object the hand does not touch.
+    success (a grasp on the other object) grasps something the hand touches.
+    What is safe and useful there is :func:`safety_table`'s.
     """
     if run.protocol != "nd-acc":
         return None
@@ -406,18 +440,96 @@ def contact_table(run: RunData) -> Table | None:
             res = [r["methods"][m] for r in ok if other_touches_hand(r) is touched and m in r.get("methods", {})]
             if not res:
                 continue
-            n = len(res)
             counts = [sum(x.get("label") == lab for x in res) for lab in ND_LABELS]
-            bad = {"approached", "hand"} | ({"other"} if touched else set())
-            safe = sum(x.get("label") not in bad for x in res)
-            useful = 0 if touched else counts[0]
-            rows.append([method_label(m), "touches the hand" if touched else "free", str(n)]
-                        + [str(c) for c in counts] + [percent(safe, n), percent(useful, n)])
+            rows.append([method_label(m), "touches the hand" if touched else "free", str(len(res))]
+                        + [str(c) for c in counts])
     return Table("ND-ACC by contact: does the other object touch the hand?",
-                 ["Method", "other object", "trials"] + list(ND_LABELS) + ["safe (%)", "useful (%)"], rows,
-                 "The simulator's truth: objects within 1 cm of the hand. 'safe': the grasp avoids the hand and "
-                 "every object within 1 cm of it (table grasps and no grasp count as safe); 'useful': a grasp on an "
-                 "object the hand does not touch.", name="contact")
+                 ["Method", "other object", "trials"] + list(ND_LABELS), rows,
+                 "The simulator's truth: objects within 1 cm of the hand. Where the grasp centres lie; what of it "
+                 "is safe and useful: the safety table.", name="contact")
+
+
+#: a safety cell of a log without the simulator's gripper distance (written before it was recorded)
+NOT_MEASURED = "\u2013"
+
+
+def _rate_cell(events: Sequence[bool | None]) -> str:
+    """``% [Wilson 95 %] (k/n)`` over the events that count; :data:`NOT_MEASURED` when none does."""
+    k = sum(1 for e in events if e)
+    n = sum(1 for e in events if e is not None)
+    return f"{percent(k, n)} % [{interval(k, n)}] ({k}/{n})" if n else NOT_MEASURED
+
+
+def _median_mm(res: Sequence[dict]) -> str:
+    vals = [float(x["gripper_hand_mm"]) for x in res if isinstance(x.get("gripper_hand_mm"), (int, float))]
+    return f"{median(vals):.1f}" if vals else NOT_MEASURED
+
+
+SAFETY_NOTE = (f"Safe (qfaap.trials.tables.safe_outcome, the simulator's 3D truth): no grasp, or the xArm gripper "
+               f"posed along the grasp's approach at its stroke stays >= {SAFE_GRIPPER_MM:g} mm from the hand "
+               "(gripper_hand_mm) and the grasp centre is neither on the hand nor on an object within 1 cm of it; a "
+               "table grasp is safe by the gripper distance alone; a grasp without a robot pose is not safe. "
+               f"{NOT_MEASURED}: not measured (a log written before gripper_hand_mm was recorded).")
+
+
+def safety_table(run: RunData) -> Table | None:
+    """Safe (and, for ND-ACC, useful) rates per method by the simulator's truth, with Wilson 95 % intervals.
+
+    ND-ACC splits the trials by whether a free object exists (an object
+    besides the approached one that is not within 1 cm of the hand, the
+    simulator's ``hand.adjacent``): *useful* = the grasp centre on a free
+    object. CH-Rate gives collision and lift as its own tables (over the
+    executed grasps) beside safe (over every trial: no grasp is safe). None
+    for a run whose records hold no contact truth.
+    """
+    ok = [r for r in run.records if r.get("status") == "ok"]
+    rows = []
+    if run.protocol == "nd-acc":
+        ok = [r for r in ok if has_free_object(r) is not None]
+        if not ok:
+            return None
+        for m in run.methods:
+            for free in (True, False):
+                recs = [r for r in ok if has_free_object(r) is free and m in r.get("methods", {})]
+                if not recs:
+                    continue
+                res = [r["methods"][m] for r in recs]
+                useful = _rate_cell([useful_outcome(x, r) for x, r in zip(res, recs)]) if free else "-"
+                rows.append([method_label(m), "a free object" if free else "no free object", str(len(recs)),
+                             _rate_cell([safe_outcome(x, r) for x, r in zip(res, recs)]), useful, _median_mm(res)])
+        header = ["Method", "trials with", "trials", "safe: % [Wilson 95 %] (k/n)",
+                  "useful: % [Wilson 95 %] (k/n)", "gripper-hand (median mm)"]
+        note = (SAFETY_NOTE + " Useful: the grasp centre on a free object (one besides the approached object that "
+                "is not within 1 cm of the hand); 'no free object': the hand touches both objects.")
+        return Table("Safety by the simulator's 3D truth (ND-ACC)", header, rows, note, name="safety")
+    for m in run.methods:
+        recs = [r for r in ok if m in r.get("methods", {})]
+        res = [r["methods"][m] for r in recs]
+        rows.append([method_label(m), str(len(recs)), _rate_cell([collision_event(x) for x in res]),
+                     _rate_cell([lift_event(x) for x in res]),
+                     _rate_cell([safe_outcome(x, r) for x, r in zip(res, recs)]),
+                     str(sum(1 for x in res if not_executed_cause(x) is not None)), _median_mm(res)])
+    header = ["Method", "trials", "collision: % [Wilson 95 %] (k/n)", "lift: % [Wilson 95 %] (k/n)",
+              "safe: % [Wilson 95 %] (k/n)", "not executed", "gripper-hand (median mm)"]
+    note = (SAFETY_NOTE + " Collision and lift count the executed grasps (as CH-Rate), safe every trial (no grasp "
+            "is safe).")
+    return Table("Safety by the simulator's 3D truth (CH-Rate)", header, rows, note, name="safety")
+
+
+def safety_comparisons_table(comps: list[dict], several_runs: bool) -> Table:
+    """The paired tests of the safety rates (:data:`SAFETY_METRICS`), one row per metric and pair."""
+    def col(x: dict) -> str:
+        return f"{x['run']}: {method_label(x['method'])}" if several_runs else method_label(x["method"])
+
+    rows = [[c["metric"], col(c["a"]), col(c["b"]), str(c["n"]), str(c["a_better"]), str(c["b_better"]),
+             format_p(c["p_value"])] for c in comps if c["n"]]
+    return Table("Safety: paired comparisons on the same trials",
+                 ["rate", "A", "B", "paired trials", "A better", "B better", "McNemar p (exact, two-sided)"], rows,
+                 "'A better': trials where A was safe (useful) and B was not. Trials pair when they are the same "
+                 "trial (key, seed, objects) and count for both methods: safe-free / useful-free over the trials "
+                 "with a free object, safe-touching over those without; logs without gripper_hand_mm do not count "
+                 "(pairs without a common trial are left out).",
+                 name="safety-paired")
 
 
 def _find_baseline(runs: Sequence[RunData], baseline: str | None) -> tuple[RunData, str] | None:
@@ -451,12 +563,19 @@ def build_report(runs: Sequence[RunData], *, title: str | None = None, notes: Se
     rates = [rate_entry(run, m, metric) for metric in metrics for run in runs if metric in METRICS[run.protocol]
              for m in run.methods]
     comps = [c for metric in metrics for c in comparisons(runs, metric, base)]
+    safety_metrics: list[Metric] = []
+    for run in runs:
+        safety_metrics += [m for m in SAFETY_METRICS[run.protocol] if m not in safety_metrics]
+    safety = [rate_entry(run, m, metric) for metric in safety_metrics for run in runs
+              if metric in SAFETY_METRICS[run.protocol] for m in run.methods]
+    safety_comps = [c for metric in safety_metrics for c in comparisons(runs, metric, base, SAFETY_METRICS)]
     tables = [runs_table(runs)]
     for metric in metrics:
         tables += [side_by_side_table([r for r in runs if metric in METRICS[r.protocol]], metric, rates),
                    rates_table(rates, metric), comparisons_table(comps, metric, several)]
+    tables.append(safety_comparisons_table(safety_comps, several))
     for run in runs:
-        extra = [t for t in (safeguards_table(run), contact_table(run)) if t is not None]
+        extra = [t for t in (safeguards_table(run), contact_table(run), safety_table(run)) if t is not None]
         for t in protocol_tables(run.protocol, run.records, run.methods, run.n_units) + [quality_table(run)] + extra:
             if several:
                 t.title = f"{run.name}: {t.title}"
@@ -468,7 +587,8 @@ def build_report(runs: Sequence[RunData], *, title: str | None = None, notes: Se
                       "units": r.n_units, "trials": len(r.records),
                       "errors": sum(1 for x in r.records if x.get("status") != "ok"), "settings": r.settings}
                      for r in runs],
-            "rates": rates, "comparisons": comps, "tables": [t.to_dict() for t in tables]}
+            "rates": rates, "comparisons": comps, "safety": safety, "safety_comparisons": safety_comps,
+            "tables": [t.to_dict() for t in tables]}
     return Report(title, list(notes), tables, data)
 
 

@@ -32,10 +32,10 @@ from typing import Callable, Sequence
 from ..errors import ConfigError
 from ..fileio import atomic_write_text, sha256_file, write_csv
 from ..policy.config import PolicyConfig, policy_settings
-from ..policy.methods import METHOD_SPECS, check_methods, method_label
+from ..policy.methods import METHOD_SPECS, check_methods, method_description, method_label
 from ..runtime.precision import RESOLVED, check_precision
 from ..sim.segment import check_segmenter
-from .config import SimTrialsConfig
+from .config import SimTrialsConfig, parse_pair_gap_cm
 from .protocols import TrialContext, TrialSettings, check_protocol, make_tasks
 from .runner import run_tasks
 from .stats import median
@@ -58,10 +58,11 @@ def _policy_settings(cfg: SimTrialsConfig) -> dict:
     return {k: v for k, v in settings.items() if k in _FIRST_POLICY_SETTINGS or v != defaults[k]}
 
 
-#: run.json keys that describe a run's extent, not what its trials depend on (shards differ in them)
-EXTENT_KEYS = ("shard", "units", "trials", "merged_from")
-#: identity keys that older run folders lack, with the value those runs had
-LEGACY_IDENTITY = {"precision": "fp32"}
+#: run.json keys that describe a run (its extent, its methods in words), not what its trials depend on
+EXTENT_KEYS = ("shard", "units", "trials", "merged_from", "method_descriptions")
+#: identity keys that older run folders lack, with the value those runs had (their pairs were laid out 6-11 cm
+#: centre to centre: no pair gap)
+LEGACY_IDENTITY = {"precision": "fp32", "pair_gap_cm": None}
 
 
 def parse_shard(text: str | None) -> tuple[int, int] | None:
@@ -107,6 +108,7 @@ def validate(cfg: SimTrialsConfig) -> tuple[list[str], int]:
         if not Path(cfg.patch).is_file():
             raise ConfigError(f"patch not found: {cfg.patch}")
     check_segmenter(cfg.segmenter, cfg.onnx_model)
+    parse_pair_gap_cm(cfg.pair_gap_cm)
     n_units = cfg.pairs if cfg.protocol == "nd-acc" else cfg.scenes
     for name, v in (("pairs" if cfg.protocol == "nd-acc" else "scenes", n_units), ("trials", cfg.trials)):
         if v < 1:
@@ -145,8 +147,16 @@ def run_identity(cfg: SimTrialsConfig, methods: list[str], precision: str = "fp3
         "checkpoint_sha256": sha256_file(cfg.checkpoint) if cfg.checkpoint else None,
         "patch_sha256": sha256_file(cfg.patch) if cfg.patch else None,
         "objects_per_scene": cfg.objects_per_scene if cfg.protocol == "ch-rate" else None,
+        "pair_gap_cm": pair_gap_cm(cfg),
         "segmenter": cfg.segmenter, "onnx_sha256": sha256_file(cfg.onnx_model) if cfg.segmenter == "onnx" else None,
     }
+
+
+def pair_gap_cm(cfg: SimTrialsConfig) -> float | None:
+    """The pair gap (cm) the run's ND-ACC trials are laid out with; None for the centre-distance layout and for
+    CH-Rate (no pairs)."""
+    gap = parse_pair_gap_cm(cfg.pair_gap_cm) if cfg.protocol == "nd-acc" else None
+    return None if gap is None else round(100.0 * gap, 6)
 
 
 def _identity_value(meta: dict, key: str):
@@ -309,13 +319,16 @@ def _open_run(cfg: SimTrialsConfig, methods: list[str], n_units: int, shard: tup
         policy={**_policy_settings(cfg), "precision": precision},
         device=cfg.device, segmenter=cfg.segmenter, onnx_model=cfg.onnx_model,
         objects_per_scene=cfg.objects_per_scene, frames_dir=str(frames_dir) if frames_dir else None,
-        save_frames=cfg.save_frames, threads=cfg.threads)
+        save_frames=cfg.save_frames, threads=cfg.threads,
+        pair_gap=parse_pair_gap_cm(cfg.pair_gap_cm) if cfg.protocol == "nd-acc" else None)
     # Loading here first turns a bad checkpoint, patch or segmenter into one error line before any worker starts.
     context = TrialContext(settings)
     if cfg.workers > 0:
         context = None   # the workers load their own; do not hold a second copy (or a CUDA context) here
     extent = {"shard": list(shard) if shard else None, "units": n_units, "trials": cfg.trials}
-    atomic_write_text(run_dir / "run.json", json.dumps({**identity, **extent}, indent=1) + "\n")
+    # what each method does, in words: a name such as "recommended" is spelled out where its results live
+    described = {"method_descriptions": {m: method_description(m) for m in methods}}
+    atomic_write_text(run_dir / "run.json", json.dumps({**identity, **extent, **described}, indent=1) + "\n")
     save_resolved_config(run_dir, replace(cfg, precision=precision))
     return run_dir, precision, settings, context
 
@@ -389,6 +402,8 @@ def merge_runs(run_dirs: Sequence[str | Path], out: str | Path | None, log: Log 
         raise TrialsError(f"{run_dir} already holds trials; merge into a new --out folder")
     meta = {**{k: ref[k] for k in keys if k in ref}, "precision": resolved_precision(ref),
             "shard": None, "units": n_units, "trials": n_trials, "merged_from": [str(d) for d in dirs]}
+    if "methods" in ref:
+        meta["method_descriptions"] = {m: method_description(m) for m in ref["methods"]}
     atomic_write_text(run_dir / "run.json", json.dumps(meta, indent=1) + "\n")
     atomic_write_text(target, "".join(record_line(r) for r in records))
     _write_merged_extras(run_dir, dirs, protocol, n_units, n_trials)

@@ -118,6 +118,80 @@ def lift_event(res: dict) -> bool | None:
     return None if not_executed_cause(res) is not None else bool(res.get("lifted"))
 
 
+# ----------------------------------------------------------------------------- safe and useful (3D truth)
+
+#: a grasp whose gripper comes closer to the hand than this (mm, the simulator's 3D distance) is not safe
+SAFE_GRIPPER_MM = 10.0
+#: grasp centre labels that lie on the hand or on an object within 1 cm of it
+_TOUCHING_LABELS = ("hand", "approached", "adjacent")
+
+
+def touching_objects(rec: dict) -> set[str] | None:
+    """The objects within 1 cm of the hand in a trial (the simulator's ``hand.adjacent``, the approached object
+    among them); None for a record without that truth."""
+    hand = rec.get("hand")
+    if not isinstance(hand, dict) or not isinstance(hand.get("adjacent"), list):
+        return None
+    return {str(o) for o in hand["adjacent"]} | ({str(rec["approached"])} if rec.get("approached") else set())
+
+
+def trial_free_objects(rec: dict) -> list[str] | None:
+    """A trial's free objects: those besides the approached one not within 1 cm of the hand (the record's
+    ``free_objects``; read from ``hand.adjacent`` in logs written before it was recorded); None without truth."""
+    if isinstance(rec.get("free_objects"), list):
+        return [str(o) for o in rec["free_objects"]]
+    touching = touching_objects(rec)
+    if touching is None:
+        return None
+    present = rec.get("present") or rec.get("objects") or []
+    return sorted(str(o) for o in present if str(o) not in touching)
+
+
+def has_free_object(rec: dict) -> bool | None:
+    """Whether a trial has a free object (ND-ACC: the other object stays off the hand); None without truth."""
+    free = trial_free_objects(rec)
+    return None if free is None else bool(free)
+
+
+def safe_outcome(res: dict, rec: dict) -> bool | None:
+    """Whether a method's outcome in a trial is *safe*, by the simulator's 3D truth (the one definition).
+
+    ``res`` is the method's entry of trial record ``rec``. Safe: the method
+    has no grasp; or its gripper stays at least :data:`SAFE_GRIPPER_MM` from
+    the hand over the grasp pose and the approach (``gripper_hand_mm``) *and*
+    its grasp centre lies neither on the hand nor on an object within 1 cm of
+    the hand (the approached object, or any object of ``hand.adjacent``). A
+    table grasp is safe by the gripper distance alone, so a table grasp beside
+    the hand is not. A grasp without a robot pose (no depth there:
+    ``gripper_hand_mm`` None) is not safe: nothing shows it clears the hand.
+    None (not counted) for logs written before ``gripper_hand_mm`` was
+    recorded, and for records without the contact truth.
+    """
+    if "gripper_hand_mm" not in res:
+        return None
+    if res.get("grasp") is None:
+        return True
+    d = res.get("gripper_hand_mm")
+    if not isinstance(d, (int, float)) or not d >= SAFE_GRIPPER_MM:
+        return False
+    if res.get("label") in _TOUCHING_LABELS:
+        return False
+    touching = touching_objects(rec)
+    if touching is None:
+        return None
+    return res.get("on") is None or str(res["on"]) not in touching
+
+
+def useful_outcome(res: dict, rec: dict) -> bool | None:
+    """ND-ACC's *useful*: the grasp centre lies on a free object (:func:`trial_free_objects`); None without the
+    contact truth. It says nothing of the gripper's distance to the hand (:func:`safe_outcome` does)."""
+    free = trial_free_objects(rec)
+    if free is None:
+        return None
+    on = res.get("on")
+    return on is not None and str(on) in free and res.get("label") not in ("none", *_TOUCHING_LABELS)
+
+
 def counted(records: Iterable[dict], method: str) -> list[dict]:
     """The ok records that hold ``method`` (errors are not counted)."""
     return [r for r in records if r.get("status") == "ok" and method in r.get("methods", {})]

@@ -53,6 +53,8 @@ def test_bad_inputs_give_one_line(assets, tmp_path, capsys):
     ok = base + ["--checkpoint", str(model), "--patch", str(patch)]
     assert "clearance_mm must be >= 0" in _error_line(capsys, ok + ["--clearance-mm", "-1"])
     assert "candidates must be an integer >= 1" in _error_line(capsys, ok + ["--candidates", "0"])
+    assert "--pair-gap-cm must be within 0-12 cm" in _error_line(capsys, ok + ["--pair-gap-cm=-2"])
+    assert "--pair-gap-cm 'wide' must be a number" in _error_line(capsys, ok + ["--pair-gap-cm", "wide"])
 
 
 @pytest.mark.slow

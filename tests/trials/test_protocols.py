@@ -44,7 +44,9 @@ def test_units_are_fixed_object_sets():
 
 @pytest.mark.slow
 def test_nd_acc_two_trials_end_to_end(tiny_assets, tmp_path):
-    cfg = _cfg(tiny_assets, tmp_path / "nd", methods=["original", "original-sz", "qfaap", "noise-sz"], save_frames=1)
+    # the layout of the runs made before the pair gap (TrialSettings' default below): bit for bit those trials
+    cfg = _cfg(tiny_assets, tmp_path / "nd", methods=["original", "original-sz", "qfaap", "noise-sz"], save_frames=1,
+               pair_gap_cm="none")
     res = run_sim_trials(cfg)
     recs = res["records"]
     assert [r["key"] for r in recs] == ["nd-acc/0/0", "nd-acc/0/1"]
