@@ -424,23 +424,32 @@ class QfaapPolicy:
 
     def _free_objects(self, depth: np.ndarray, mask: Tensor | None, intrinsics: Intrinsics, plane,
                       adjacent: np.ndarray | None) -> np.ndarray:
-        """H×W bool: where a recommended method may grasp: surfaces ``safeguard_object_height_mm`` above the
-        table plane, off the hand, off what touches it, and further than the safeguard clearance from the hand
-        (the clearance in pixels at the frame's median depth)."""
-        from .tabletop import height_above_plane
+        """H×W bool: where a recommended method may grasp. Objects are the surfaces ``safeguard_object_height_mm``
+        above the table plane, off the hand; an object is free unless any of its pixels is part of what touches
+        the hand (grown over the depth image) or lies within ``adjacent_touch_mm`` of the hand in the image:
+        then its whole connected surface is left out, whatever depth steps it has. What stays must also lie
+        further than the safeguard clearance from the hand (in pixels at the frame's median depth)."""
+        import cv2
+
+        from .tabletop import height_above_plane, touching_seeds
 
         if plane is None:
             plane = self._plane(depth, mask, intrinsics, "the recommended methods")
         height = np.nan_to_num(height_above_plane(depth, intrinsics, plane), nan=-np.inf)
-        free = height >= self.cfg.safeguard_object_height_mm / 1000.0
+        hand = np.zeros(depth.shape, bool) if mask is None else mask[0, 0].cpu().numpy()
+        objects = (height >= self.cfg.safeguard_object_height_mm / 1000.0) & ~hand
+        if not hand.any():
+            return objects
+        valid = depth[np.isfinite(depth) & (depth > 0)]
+        z = float(np.median(valid)) if valid.size else 1.0
+        px_per_m = intrinsics.fx / z
+        touched = touching_seeds(hand, objects, int(math.ceil(self.cfg.adjacent_touch_mm / 1000.0 * px_per_m)))
         if adjacent is not None:
-            free &= ~adjacent
-        if mask is not None and bool(mask.any()):
-            valid = depth[np.isfinite(depth) & (depth > 0)]
-            z = float(np.median(valid)) if valid.size else 1.0
-            r = int(math.ceil(self.cfg.safeguard_clearance_mm / 1000.0 * intrinsics.fx / z))
-            free &= ~dilate_mask(mask, r)[0, 0].cpu().numpy()
-        return free
+            touched |= adjacent
+        _, labels = cv2.connectedComponents(objects.astype(np.uint8), connectivity=8)
+        out = objects & ~np.isin(labels, np.unique(labels[touched & objects]))
+        r = int(math.ceil(self.cfg.safeguard_clearance_mm / 1000.0 * px_per_m))
+        return out & ~dilate_mask(mask, r)[0, 0].cpu().numpy()
 
     def _network_maps(self, methods: Sequence[str], frame: _Frame) -> dict[tuple[PatchKind, bool], tuple]:
         """``(input, Q, angle, opening)`` (smoothed, fp32) of each distinct ``(patch kind, PQGD)`` input of
