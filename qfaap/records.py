@@ -57,8 +57,10 @@ class RecordLog:
     """A JSONL log keyed by each record's ``key``: :meth:`append` one record, :meth:`records` to read back.
 
     With ``repair=False`` (reading another run's log, as ``--merge`` does) a
-    torn last line is skipped but left in the file. Subclasses name what the
-    log is (``what``) and the error it raises (``error``).
+    torn last line is skipped but left in the file. A ``.gz`` path (a log kept
+    compressed, as the published runs under ``docs/results`` are) is read only:
+    never repaired, never appended to. Subclasses name what the log is (``what``)
+    and the error it raises (``error``).
     """
 
     what = "record log"
@@ -66,7 +68,8 @@ class RecordLog:
 
     def __init__(self, path: str | os.PathLike, *, repair: bool = True):
         self.path = Path(path)
-        self.repair = repair
+        self.compressed = self.path.suffix == ".gz"
+        self.repair = repair and not self.compressed
         self._records: dict[str, dict] = {}
         self._load()
 
@@ -74,6 +77,13 @@ class RecordLog:
         if not self.path.exists():
             return
         data = self.path.read_bytes()
+        if self.compressed:
+            import gzip
+
+            try:
+                data = gzip.decompress(data)
+            except (OSError, EOFError) as exc:
+                raise self.error(f"{self.path}: not a readable gzip file ({exc})") from None
         good_end = 0
         pos = 0
         lineno = 0
@@ -118,6 +128,8 @@ class RecordLog:
 
     def append(self, record: Mapping[str, Any]) -> None:
         """Write one record as one line and make it durable before returning."""
+        if self.compressed:
+            raise self.error(f"{self.path} is a compressed log: it is read, never appended to")
         line = record_line(record)
         rec = json.loads(line)
         self.path.parent.mkdir(parents=True, exist_ok=True)

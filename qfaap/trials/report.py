@@ -122,8 +122,10 @@ def load_run(path: str | Path, name: str | None = None, *, keys: Collection[str]
     """
     folder = Path(path)
     log = folder / "trials.jsonl" if folder.is_dir() else folder
+    if folder.is_dir() and not log.is_file() and (folder / "trials.jsonl.gz").is_file():
+        log = folder / "trials.jsonl.gz"   # a published run: the log kept compressed
     if not log.is_file():
-        raise TrialsError(f"no trial log at {log} (expected RUN_DIR/trials.jsonl)")
+        raise TrialsError(f"no trial log at {log} (expected RUN_DIR/trials.jsonl or trials.jsonl.gz)")
     records = TrialStore(log, repair=False).records()   # a report only reads; it never cuts a torn line
     if keys is not None:
         records = [r for r in records if r["key"] in keys]
