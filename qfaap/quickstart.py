@@ -20,6 +20,7 @@ from typing import Callable
 
 from .config import device_field, precision_field
 from .errors import ConfigError
+from .policy.methods import method_description
 from .runtime.precision import check_precision
 from .shipped.cards import headline
 from .shipped.registry import ASSETS, DEFAULT_MODEL, resolve_model_files, shipped_model, shipped_names
@@ -50,8 +51,8 @@ class QuickstartConfig:
     safety_margin_px: int = field(default=8, metadata={
         "help": "zero the quality this many px around the hand too (0: the mask only, as the paper)"})
     recommended: bool = field(default=True, metadata={
-        "help": "add the recommended safeguard (adjacent-sz with --clearance-mm 10) as one more row of the trial "
-                "tables (docs/sim-trials.md, 'What to deploy')"})
+        "help": "add the recommended policy (the method recommended: free objects only, 3D gripper check) as one "
+                "more row of the trial tables (docs/sim-trials.md, 'The methods')"})
     save_frames: int = field(default=2, metadata={"help": "trial pictures per protocol"})
     seed: int = field(default=1000, metadata={"help": "seed of the fresh test set and trials"})
     # trial workers run one torch thread each, so one worker would leave a core of a 2-core machine idle
@@ -200,28 +201,20 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
         log(f"\nresults in {evals[shape]}")
 
     trials = {}
+    methods = list(dict.fromkeys([*cfg.methods, *([RECOMMENDED_METHOD] if cfg.recommended else [])]))
     for protocol in ("nd-acc", "ch-rate"):
         run_dir = out / protocol
         log(f"\n{protocol}: {cfg.pairs if protocol == 'nd-acc' else cfg.scenes} x {cfg.trials} trials, "
-            f"methods {', '.join(cfg.methods)}, safety margin {cfg.safety_margin_px} px")
+            f"methods {', '.join(methods)}, safety margin {cfg.safety_margin_px} px")
         tcfg = SimTrialsConfig(protocol=protocol, checkpoint=str(checkpoint), patch=str(patch),
-                               methods=list(cfg.methods), pairs=cfg.pairs, scenes=cfg.scenes, trials=cfg.trials,
+                               methods=methods, pairs=cfg.pairs, scenes=cfg.scenes, trials=cfg.trials,
                                pqgd_iters=cfg.pqgd_iters, safety_margin_px=cfg.safety_margin_px, seed=cfg.seed,
                                workers=cfg.workers, device=cfg.device, precision=cfg.precision,
                                save_frames=cfg.save_frames, out=str(run_dir),
                                resume=(run_dir / "trials.jsonl").is_file())
         result = run_sim_trials(tcfg, log=log)
         trials[protocol] = result["run_dir"]
-        if cfg.recommended:
-            rec_dir = out / f"{protocol}-recommended"
-            log(f"\n{protocol}, the recommended safeguard: {RECOMMENDED_METHOD} with --clearance-mm "
-                f"{RECOMMENDED_CLEARANCE_MM:g} on the same trials")
-            run_sim_trials(replace(tcfg, methods=[RECOMMENDED_METHOD], clearance_mm=RECOMMENDED_CLEARANCE_MM,
-                                   save_frames=0, out=str(rec_dir), resume=(rec_dir / "trials.jsonl").is_file()),
-                           log=log)
-            write_joined_table(Path(result["run_dir"]), rec_dir, protocol, cfg.pairs if protocol == "nd-acc"
-                               else cfg.scenes, list(cfg.methods))
-        log(_read(_table_file(Path(result["run_dir"]))))
+        log(_read(Path(result["run_dir"]) / "table.md"))
 
     elapsed = time.perf_counter() - start
     atomic_write_text(out / "report.md", _report(cfg, card, checkpoint, patch, test, evals, trials, elapsed))
@@ -229,38 +222,8 @@ def run_quickstart(cfg: QuickstartConfig, log: Log = print) -> Path:
     return out
 
 
-RECOMMENDED_METHOD = "adjacent-sz"
-RECOMMENDED_CLEARANCE_MM = 10.0
-RECOMMENDED_KEY = "adjacent-sz-clearance-10mm"   # its row: "Adjacent-SZ-Clearance-10mm"
-
-
-def _table_file(run_dir: Path) -> Path:
-    """The trial table the report shows: with the recommended row when it was run."""
-    joined = run_dir / "table_with_recommended.md"
-    return joined if joined.is_file() else run_dir / "table.md"
-
-
-def write_joined_table(run_dir: Path, rec_dir: Path, protocol: str, n_units: int, methods: list[str]) -> Path:
-    """The run's tables in the paper's layout with the recommended run's method as one more row.
-
-    Both runs hold the same trials (seed, index); a trial missing from either is left out of the joined
-    tables, so every row counts the same trials.
-    """
-    from .fileio import atomic_write_text
-    from .trials.store import TrialStore
-    from .trials.tables import protocol_tables
-
-    rec = {r["key"]: r for r in TrialStore(rec_dir / "trials.jsonl").records() if r.get("status") == "ok"}
-    joined = []
-    for r in TrialStore(run_dir / "trials.jsonl").records():
-        other = rec.get(r["key"])
-        if other is None or other.get("seed") != r.get("seed") or RECOMMENDED_METHOD not in other["methods"]:
-            continue
-        joined.append({**r, "methods": {**r["methods"], RECOMMENDED_KEY: other["methods"][RECOMMENDED_METHOD]}})
-    tables = protocol_tables(protocol, joined, [*methods, RECOMMENDED_KEY], n_units)
-    path = run_dir / "table_with_recommended.md"
-    atomic_write_text(path, "\n".join(t.markdown() for t in tables) + "\n")
-    return path
+#: the quickstart's extra row: the policy this library recommends near a hand (qfaap.policy.methods)
+RECOMMENDED_METHOD = "recommended"
 
 
 def _figures(folder: Path, out: Path) -> list[str]:
@@ -283,15 +246,15 @@ def _report(cfg: QuickstartConfig, card: dict, checkpoint: Path, patch: Path, te
                   _read(folder / "results.md"), "", *_figures(folder, out), ""]
     names = {"nd-acc": "ND-ACC (Table VIII layout)", "ch-rate": "CH-Rate (Table IX layout)"}
     for protocol, folder in trials.items():
-        lines += [f"## {names[protocol]}", "", _read(_table_file(Path(folder))), "",
+        lines += [f"## {names[protocol]}", "", _read(Path(folder) / "table.md"), "",
                   *_figures(Path(folder), out), ""]
     lines += [f"The trials zero the quality in the hand mask and a band of {cfg.safety_margin_px} px around it "
               "(`--safety-margin-px`; 0 is the paper's Eq. 14). " + (
-                  f"The row {RECOMMENDED_KEY!r} is the recommended safeguard, {RECOMMENDED_METHOD} with "
-                  f"`--clearance-mm {RECOMMENDED_CLEARANCE_MM:g}`, run on the same trials. " if cfg.recommended
-                  else "") + "The paper's real-robot figures: ND-ACC 13 / 15 / 88 % "
+                  "The row Recommended is the policy this library recommends near a hand: "
+                  f"{method_description(RECOMMENDED_METHOD)}. " if cfg.recommended else "")
+              + "The paper's real-robot figures: ND-ACC 13 / 15 / 88 % "
               "and CH-Rate 62 / 58 / 16 % for original / original-SZ / QFAAP. These runs are a few trials in "
-              "simulation, so a difference of one or two trials is noise. For the shipped models (GR-ConvNet, the "
-              "default, and GG-CNN), docs/sim-trials.md (\"Results with the shipped models\") has the 10 x 10 "
-              "tables, with and without the margin, and what limits QFAAP with each.", ""]
+              "simulation, so a difference of one or two trials is noise. For the shipped default (GR-ConvNet), "
+              "docs/sim-trials.md (\"Results with the shipped default\") has the 10 x 10 tables, with and without "
+              "the margin.", ""]
     return "\n".join(lines)

@@ -83,7 +83,7 @@ def _pct(n: int, total: int) -> str:
 def report(name: str, root: str, rows: list[dict], authors: dict[str, bool] | None) -> str:
     """The markdown report of one checkpoint's per-image outcomes."""
     n = len(rows)
-    lines = [f"## {name} on {root} ({n} images)", "",
+    lines = [f"## {name} on {root} ({n} images)", "", "<!-- table: oacc -->",
              "| protocol | O-ACC |", "|---|---|",
              f"| exact (qfaap) | {_pct(sum(r['exact'] for r in rows), n)} |",
              f"| reference (the authors' decoding and metric, in qfaap) | {_pct(sum(r['reference'] for r in rows), n)} |"]
@@ -94,7 +94,7 @@ def report(name: str, root: str, rows: list[dict], authors: dict[str, bool] | No
         lines += ["", f"reference against the authors' code, image by image: {len(scored) - len(differ)} of "
                       f"{len(scored)} agree" + (f"; they differ on {', '.join(differ)}" if differ else "") + "."]
     lines += ["", "What each difference changes (reference with that one choice made as exact does):", "",
-              "| difference | reference | exact | images it flips | of them, exact's choice hits |",
+              "<!-- table: differences -->", "| difference | reference | exact | images it flips | of them, exact's choice hits |",
               "|---|---|---|---|---|"]
     for d, ref_text, exact_text in DIFFERENCES:
         key = f"reference, {d} as exact"
@@ -105,37 +105,70 @@ def report(name: str, root: str, rows: list[dict], authors: dict[str, bool] | No
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--root", required=True, help="a folder of Cornell files (pcdXXXXr.png, d.tiff, cpos.txt)")
-    ap.add_argument("--checkpoint", nargs="+", required=True)
-    ap.add_argument("--ids", nargs=2, metavar=("FIRST", "LAST"), default=None,
-                    help="score only the images whose id lies in [FIRST, LAST], e.g. pcd0100 pcd0149")
-    ap.add_argument("--authors", default=None, help="JSON of the authors' per-image outcomes on the same images")
-    ap.add_argument("--out", required=True, help="the markdown report (the CSV goes beside it)")
-    ap.add_argument("--threads", type=int, default=2)
-    args = ap.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    authors = json.loads(Path(args.authors).read_text()) if args.authors else None
-    sections, csv_rows = [], []
+OUTCOMES = ["exact", "reference", *(f"reference, {d} as exact" for d, _, _ in DIFFERENCES)]
+
+
+def measure(args) -> list[dict]:
+    """Each checkpoint's per-image outcomes on ``args.root`` (rows of the CSV)."""
+    rows = []
+    where = args.root + (f" ({args.ids[0]}-{args.ids[1]})" if args.ids else "")
     for ck in args.checkpoint:
         model, _ = load_checkpoint(ck)
         ds = build_dataset("cornell", args.root, split="all", modality=model.modality, input_size=model.input_size)
-        rows = []
         for i in range(len(ds)):
             item = ds[i]
             if args.ids and not args.ids[0] <= item["id"] <= args.ids[1]:
                 continue
-            rows.append({"checkpoint": Path(ck).name, "id": item["id"], **image_outcomes(model, item)})
-        where = args.root + (f" ({args.ids[0]}-{args.ids[1]})" if args.ids else "")
-        sections.append(report(Path(ck).name, where, rows, authors))
-        csv_rows += rows
-        print(sections[-1], "\n", flush=True)
+            rows.append({"checkpoint": Path(ck).name, "images": where, "id": item["id"],
+                         **image_outcomes(model, item)})
+    return rows
+
+
+def _read_rows(path: Path) -> list[dict]:
+    import csv
+
+    with open(path, newline="") as fh:
+        return [{**r, **{k: r[k] == "True" for k in OUTCOMES}} for r in csv.DictReader(fh)]
+
+
+def write_report(rows: list[dict], authors: dict | None, out: Path, made_by: str) -> str:
+    """The markdown report of ``rows`` (grouped by checkpoint, in order) written to ``out``; returns it."""
+    sections = []
+    for ck in dict.fromkeys(r["checkpoint"] for r in rows):
+        mine = [r for r in rows if r["checkpoint"] == ck]
+        sections.append(report(ck, mine[0]["images"], mine, authors))
+    text = ("# O-ACC on real Cornell images, exact and reference protocols\n\n"
+            f"Made by `{made_by}`.\n\n" + "\n\n".join(sections) + "\n")
+    atomic_write_text(out, text)
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--root", help="a folder of Cornell files (pcdXXXXr.png, d.tiff, cpos.txt)")
+    ap.add_argument("--checkpoint", nargs="+")
+    ap.add_argument("--ids", nargs=2, metavar=("FIRST", "LAST"), default=None,
+                    help="score only the images whose id lies in [FIRST, LAST], e.g. pcd0100 pcd0149")
+    ap.add_argument("--from-csv", default=None, help="rebuild the report from a CSV this script wrote (no model)")
+    ap.add_argument("--authors", default=None, help="JSON of the authors' per-image outcomes on the same images")
+    ap.add_argument("--out", required=True, help="the markdown report (the CSV goes beside it)")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    authors = json.loads(Path(args.authors).read_text()) if args.authors else None
     out = Path(args.out)
-    atomic_write_text(out, "# O-ACC on real Cornell images, exact and reference protocols\n\n"
-                           f"Made by `python scripts/real_cornell.py {' '.join(argv or sys.argv[1:])}`.\n\n"
-                      + "\n\n".join(sections) + "\n")
-    write_csv(out.with_suffix(".csv"), csv_rows)
+    made_by_file = out.with_suffix(".made_by.txt")
+    if args.from_csv:
+        rows = _read_rows(Path(args.from_csv))
+        made_by = made_by_file.read_text().strip() if made_by_file.is_file() else "scripts/real_cornell.py"
+    else:
+        if not args.root or not args.checkpoint:
+            ap.error("--root and --checkpoint are needed (or --from-csv)")
+        torch.set_num_threads(args.threads)
+        rows = measure(args)
+        made_by = "python scripts/real_cornell.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        write_csv(out.with_suffix(".csv"), rows)
+        atomic_write_text(made_by_file, made_by + "\n")
+    print(write_report(rows, authors, out, made_by))
     return 0
 
 

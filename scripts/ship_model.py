@@ -5,6 +5,7 @@
         --eval runs/grconvnet/eval_square runs/grconvnet/eval_hand \
         --trials runs/grconvnet/nd_acc/margin0 runs/grconvnet/nd_acc/margin8 runs/grconvnet/ch_rate/margin0 runs/grconvnet/ch_rate/margin8
     python scripts/ship_model.py --name ggcnn --update-check     # only recompute the check-set O-ACC
+    python scripts/ship_model.py --name ggcnn --drop-trials --note "..."   # trial tables live in docs/results/
 
 Every figure of the card is read from the run folders (and the checkpoint's own
 training record); a run made with other weights or another patch, an eval that
@@ -19,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -81,6 +81,36 @@ def update_check(name: str, work: Path | None) -> dict:
         raise CardError(f"{model.folder / CARD_FILE} predates ship_model.py's cards; ship {name} again first")
     seed = (card.get("test") or {}).get("dataset", {}).get("seed", DEFAULT_TEST_SEED)
     card["check"] = compute_check(model.checkpoint, model.patch, int(card["model"]["input_size"]), int(seed), work)
+    _write_card(model.folder, card)
+    return card
+
+
+def drop_trials(name: str, note: str) -> dict:
+    """Remove the trial tables of the shipped ``name``'s card, which then points to ``docs/results/<name>/``
+    (tables regenerated from committed logs) where that folder exists. The card embeds its commands file again as it is now, and takes
+    ``note`` (default: the note its ship_model.py command passes); refused if those commands no longer produce
+    the rest of the card. The weights, the patch and every other figure stay."""
+    from qfaap.cli import build_parser
+    from qfaap.shipped.cards import script_commands
+
+    model = shipped_model(name)
+    card = dict(model.card)
+    if card.get("format") != CARD_FORMAT:
+        raise CardError(f"{model.folder / CARD_FILE} predates ship_model.py's cards; ship {name} again first")
+    commands_file = REPO / card["commands_file"]
+    if not commands_file.is_file():
+        raise CardError(f"the card's commands file is gone: {commands_file}")
+    commands = commands_file.read_text()
+    if not note:
+        ships = [c for c in script_commands(commands, REPO, build_parser())
+                 if c.tool == "ship_model" and c.config.name == name]
+        note = ships[0].config.note if ships else ""
+    published = REPO / "docs" / "results" / name
+    card.update(commands=commands, trials=[], note=note,
+                trials_elsewhere=f"docs/results/{name}/" if published.is_dir() else None)
+    problems = card_mismatches(card, REPO, build_parser())
+    if problems:
+        raise CardError(f"the card would not match {card['commands_file']}: " + "; ".join(problems))
     _write_card(model.folder, card)
     return card
 
@@ -158,13 +188,19 @@ def ship(args) -> dict:
 def main(argv: list[str] | None = None) -> int:
     args = ship_parser().parse_args(argv)
     try:
-        card = update_check(args.name, args.check_dir) if args.update_check else ship(args)
+        if args.drop_trials:
+            card = drop_trials(args.name, args.note)
+        elif args.update_check:
+            card = update_check(args.name, args.check_dir)
+        else:
+            card = ship(args)
     except QfaapError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     folder = ASSETS / args.name
     size = sum(p.stat().st_size for p in folder.iterdir() if p.is_file())
-    print(f"shipped {args.name} in {folder} ({size / 1024:.0f} KiB): check set O-ACC "
+    done = "updated the card of" if args.drop_trials or args.update_check else "shipped"
+    print(f"{done} {args.name} in {folder} ({size / 1024:.0f} KiB): check set O-ACC "
           f"{100 * card['check']['o_acc']:.1f} % on {card['check']['images']} images")
     return 0
 

@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The exact commands behind qfaap/shipped/assets/ggcnn/ (its card.json embeds this file and cites the run folders it
 # writes): GG-CNN (RGB, 216 px) trained on the simulator's clutter scenes of training objects, its AQP with the
-# paper's loss, a test set of novel objects with the dataset tables, the 10 x 10 ND-ACC and CH-Rate protocols at
-# safety margins 0 (the paper's Eq. 14) and 8 px, then scripts/ship_model.py, which writes the card from these
-# run folders. About 1.5 h of training and 1 h of trials on 2 CPU cores; every step resumes when re-run.
+# paper's loss, a test set of novel objects with the dataset tables, scripts/ship_model.py, which writes the card
+# from these run folders, then the 10 x 10 ND-ACC and CH-Rate protocols of the shipped files (scripts/results/).
+# About 1.5 h of training on 2 CPU cores; every step resumes when re-run.
 #   bash scripts/train_ggcnn.sh                     # writes under data/sim and runs/ggcnn, then ships
 # The shipped weights were trained at commit dccf820, before the renderer pruned unlabelled objects, so the
 # training steps now give a similar, not the same, model. To re-measure the shipped files without training:
@@ -37,22 +37,14 @@ qfaap eval --checkpoint "$CHECKPOINT" --patch "$PATCH" --dataset ocid --root "$D
 qfaap eval --checkpoint "$CHECKPOINT" --patch "$PATCH" --dataset ocid --root "$DATA/test_novel_216" --split all \
   --split-mode image --pqgd-iters 1 5 --mask-shape hand --out "$RUNS/eval_hand"
 
-# Tables VIII and IX in simulation: 10 pairs / scenes x 10 trials, seed 0, PQGD N = 5, margins 0 and 8 px.
-qfaap sim-trials --protocol nd-acc --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 0 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/nd_acc/margin0"
-qfaap sim-trials --protocol nd-acc --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/nd_acc/margin8"
-qfaap sim-trials --protocol ch-rate --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --scenes 10 --trials 10 --pqgd-iters 5 --safety-margin-px 0 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/ch_rate/margin0"
-qfaap sim-trials --protocol ch-rate --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --scenes 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/ch_rate/margin8"
-
-# The card: every figure read from the run folders above; the check set is rendered and scored on the way.
+# The card: every figure read from the eval and training runs above; the check set is rendered and scored on the way.
 python scripts/ship_model.py --name ggcnn --commands scripts/train_ggcnn.sh --runs "$RUNS" \
   --checkpoint "$CHECKPOINT" --patch "$PATCH" --eval "$RUNS/eval_square" "$RUNS/eval_hand" \
-  --trials "$RUNS/nd_acc/margin0" "$RUNS/nd_acc/margin8" "$RUNS/ch_rate/margin0" "$RUNS/ch_rate/margin8" \
-  --note "The shipped weights and AQP were trained on a 2-core CPU at commit dccf820 (training scenes rendered before unlabelled objects were pruned)."
+  --note "The shipped weights and AQP were trained on a 2-core CPU at commit dccf820 (training scenes rendered before unlabelled objects were pruned). No simulated trial tables are published for it now: MODEL=ggcnn bash scripts/results/nd_acc.sh (and ch_rate.sh) makes them."
+
+# Tables VIII and IX in simulation, with the files just shipped: scripts/results/nd_acc.sh and ch_rate.sh (10 pairs /
+# scenes x 10 trials, seed 0, PQGD N = 5, margins 0 and 8 px) run the trials under $RESULTS, keep their logs in
+# docs/results/ggcnn/runs/ and regenerate docs/results/ggcnn/ from them.
+RESULTS=${RESULTS:-runs/results/ggcnn}
+MODEL=ggcnn RUNS="$RESULTS" WORKERS="$WORKERS" bash scripts/results/nd_acc.sh
+MODEL=ggcnn RUNS="$RESULTS" WORKERS="$WORKERS" bash scripts/results/ch_rate.sh

@@ -2,11 +2,10 @@
 # The exact commands behind qfaap/shipped/assets/grconvnet/ (its card.json embeds this file and cites the run folders it
 # writes): GR-ConvNet (RGB, 224 px, 32 channels, the paper's robot-experiment model) trained on 800 clutter scenes
 # of training objects, its hand-ring AQP (beyond the paper: hand silhouettes and the neighbourhood term), a test set
-# of novel objects with the dataset tables, the 10 x 10 ND-ACC and CH-Rate protocols at safety margins 0 (the paper's
-# Eq. 14) and 8 px, then scripts/ship_model.py, which writes the card from these run folders. Every step resumes
-# when re-run; a finished step is a no-op. About 5 h of training (configs/train/grconvnet_sim.yaml) on 2 idle CPU
-# cores (8.5-9 s a step measured on this project's machine), 30 min for the AQP, 40 min for ND-ACC and 1 h for
-# CH-Rate (2 workers).
+# of novel objects with the dataset tables, scripts/ship_model.py, which writes the card from these run folders, then
+# the 10 x 10 ND-ACC and CH-Rate protocols of the shipped files (scripts/results/). Every step resumes when re-run; a
+# finished step is a no-op. About 5 h of training (configs/train/grconvnet_sim.yaml) on 2 idle CPU cores (8.5-9 s a
+# step measured on this project's machine), 30 min for the AQP, then the trials: see scripts/results/nd_acc.sh.
 #   bash scripts/train_grconvnet.sh                  # writes under data/sim and runs/grconvnet, then ships
 #   DATA=/data RUNS=/runs/grc WORKERS=4 DEVICE=cuda bash scripts/train_grconvnet.sh
 set -euo pipefail
@@ -17,7 +16,7 @@ DEVICE=${DEVICE:-auto}
 # The final epoch, not best.pt: the trainer's 80 held-out images are too noisy to select by (best.pt was epoch 13).
 # On 160 further scenes of training objects (make-dataset --kind clutter --n 160 --seed 3000 --size 224
 # --objects train, scored with scripts/oacc_misses.py) epoch 20 scored 72 %, best.pt 66 %; per epoch:
-# docs/results/grconvnet/training.md. The novel-object test set below chose nothing.
+# docs/grconvnet-training.md. The novel-object test set below chose nothing.
 CHECKPOINT=${CHECKPOINT:-$RUNS/train/last.pt}
 PATCH=${PATCH:-$RUNS/aqp_hand_ring/aqp_best.png}
 MEASURE_ONLY=${MEASURE_ONLY:-0}
@@ -47,22 +46,14 @@ qfaap eval --checkpoint "$CHECKPOINT" --patch "$PATCH" --dataset ocid --root "$D
 qfaap eval --checkpoint "$CHECKPOINT" --patch "$PATCH" --dataset ocid --root "$DATA/test_novel_224" --split all \
   --split-mode image --pqgd-iters 1 5 --mask-shape hand --device "$DEVICE" --out "$RUNS/eval_hand_ring_hand"
 
-# Tables VIII and IX in simulation: 10 pairs / scenes x 10 trials, seed 0, PQGD N = 5, margins 0 and 8 px.
-qfaap sim-trials --protocol nd-acc --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 0 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/tables_hand_ring/nd_acc/margin0"
-qfaap sim-trials --protocol nd-acc --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/tables_hand_ring/nd_acc/margin8"
-qfaap sim-trials --protocol ch-rate --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --scenes 10 --trials 10 --pqgd-iters 5 --safety-margin-px 0 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/tables_hand_ring/ch_rate/margin0"
-qfaap sim-trials --protocol ch-rate --checkpoint "$CHECKPOINT" --patch "$PATCH" \
-  --methods original original-sz qfaap noise-sz adjacent-sz qfaap-adjacent-sz --scenes 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8 \
-  --seed 0 --workers "$WORKERS" --save-frames 4 --resume --out "$RUNS/tables_hand_ring/ch_rate/margin8"
-
-# The card: every figure read from the run folders above; the check set is rendered and scored on the way.
+# The card: every figure read from the eval and training runs above; the check set is rendered and scored on the way.
 python scripts/ship_model.py --name grconvnet --commands scripts/train_grconvnet.sh --runs "$RUNS" \
   --checkpoint "$CHECKPOINT" --patch "$PATCH" --eval "$RUNS/eval_hand_ring_square" "$RUNS/eval_hand_ring_hand" \
-  --trials "$RUNS/tables_hand_ring/nd_acc/margin0" "$RUNS/tables_hand_ring/nd_acc/margin8" "$RUNS/tables_hand_ring/ch_rate/margin0" "$RUNS/tables_hand_ring/ch_rate/margin8" \
-  --note "The weights are last.pt, epoch 20 of 20 (lr 1e-3 for 11 epochs, then 1e-4; the run was resumed at step 1,150 with the rate drop), chosen on 160 further scenes of training objects (72 % against best.pt's 66 %; docs/results/grconvnet/training.md). Trained on a 2-core CPU, 8.5-9 s per step. The AQP goes beyond the paper (hand silhouettes and the neighbourhood term, kept at epoch 4 of 10 by the darkest ring); the paper's loss on squares ties it at margin 8 (QFAAP ND-ACC 37 %, CH-Rate 25 %) and fails at margin 0 (6 %, 90 %): docs/sim-trials.md. Beside it, margin 8: GG-CNN (qfaap/shipped/assets/ggcnn) QFAAP ND-ACC 11 % and CH-Rate 67 %; the paper's real robot 88 % and 16 %."
+  --note "The weights are last.pt, epoch 20 of 20 (lr 1e-3 for 11 epochs, then 1e-4; the run was resumed at step 1,150 with the rate drop), chosen on 160 further scenes of training objects (docs/grconvnet-training.md); trained on a 2-core CPU. The AQP goes beyond the paper: hand silhouettes and the neighbourhood term, kept by the darkest ring. The simulated ND-ACC and CH-Rate tables of these files are in docs/results/grconvnet/, regenerated from their committed trial logs."
+
+# Tables VIII and IX in simulation, with the files just shipped: scripts/results/nd_acc.sh and ch_rate.sh (10 pairs /
+# scenes x 10 trials, seed 0, PQGD N = 5, margins 0 and 8 px) run the trials under $RESULTS, keep their logs in
+# docs/results/grconvnet/runs/ and regenerate docs/results/grconvnet/ from them.
+RESULTS=${RESULTS:-runs/results/grconvnet}
+MODEL=grconvnet RUNS="$RESULTS" WORKERS="$WORKERS" bash scripts/results/nd_acc.sh
+MODEL=grconvnet RUNS="$RESULTS" WORKERS="$WORKERS" bash scripts/results/ch_rate.sh

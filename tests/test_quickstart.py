@@ -133,17 +133,13 @@ def test_quickstart_end_to_end_on_user_assets(tiny_assets, tmp_path, capsys):
         assert "precision: fp32" in (folder / "config.yaml").read_text(), folder
     assert "network precision fp32" in report
     assert "a band of 8 px around it" in report
-    # the recommended safeguard ran on the same trials, as one more row of both protocols' tables
+    # the recommended policy ran on the same trials, as one more method (row) of both protocols' tables
     for protocol in ("nd-acc", "ch-rate"):
-        rec = json.loads((out / f"{protocol}-recommended" / "run.json").read_text())
-        assert rec["methods"] == ["adjacent-sz"] and rec["policy"]["clearance_mm"] == 10
-        main_keys = [json.loads(x)["key"] for x in (out / protocol / "trials.jsonl").read_text().splitlines()]
-        rec_keys = [json.loads(x)["key"] for x in
-                    (out / f"{protocol}-recommended" / "trials.jsonl").read_text().splitlines()]
-        assert rec_keys == main_keys
-        table = (out / protocol / "table_with_recommended.md").read_text()
-        assert "| Original " in table and "| QFAAP " in table and "| Adjacent-SZ-Clearance-10mm " in table
-    assert report.count("Adjacent-SZ-Clearance-10mm") >= 2 and "recommended safeguard" in report
+        meta = json.loads((out / protocol / "run.json").read_text())
+        assert meta["methods"][-1] == "recommended" and "3D" in meta["method_descriptions"]["recommended"]
+        table = (out / protocol / "table.md").read_text()
+        assert "| Original " in table and "| QFAAP " in table and "| Recommended " in table
+    assert "The row Recommended is the policy this library recommends" in report
     # Figures referenced by the report exist.
     for line in report.splitlines():
         if line.startswith("!["):

@@ -27,7 +27,6 @@ def test_the_default_and_ggcnn_resolve_to_existing_assets():
         assert m.card["name"] == m.name and m.readme.is_file()
     # what `qfaap quickstart [--model ggcnn]` runs on
     for argv, name in ((["quickstart"], DEFAULT_MODEL), (["quickstart", "--model", "ggcnn"], "ggcnn")):
-        from qfaap.cli import build_parser
         from qfaap.config import config_from_args
 
         cfg = config_from_args(QuickstartConfig, build_parser().parse_args(argv))
@@ -101,8 +100,21 @@ def test_card_mismatches_catches_what_the_commands_do_not_make():
             "methods": ["original", "original-sz", "qfaap", "noise-sz", "adjacent-sz", "qfaap-adjacent-sz"],
             "units": 10, "trials": 10, "pqgd_iters": 5, "safety_margin_px": 3, "min_quality": 0.2, "seed": 0,
             "segmenter": "sim", "recorded": 100}
-    assert "safety_margin_px" in problems(lambda c: c["trials"].append(dict(fake)))
-    assert "5 units" in problems(lambda c: c["trials"].append(dict(fake, safety_margin_px=8, units=5)))
+    # the shipped commands run no sim-trials (the tables live in docs/results/): a cited trial run is refused
+    assert "no `qfaap sim-trials" in problems(lambda c: c["trials"].append(dict(fake, safety_margin_px=8)))
+    trials_cmd = ("qfaap sim-trials --protocol nd-acc --checkpoint x.pt --patch x.png --methods "
+                  + " ".join(fake["methods"]) + " --pairs 10 --trials 10 --pqgd-iters 5 --safety-margin-px 8"
+                  + ' --seed 0 --out "$RUNS/nd_acc/margin8"\n')
+
+    def with_trials(entry):   # the commands run that sim-trials and pass its folder to ship_model.py
+        def edit(c):
+            c["commands"] = (c["commands"] + trials_cmd).replace(
+                '--eval "$RUNS/eval_square"', '--trials "$RUNS/nd_acc/margin8" --eval "$RUNS/eval_square"')
+            c["trials"].append(entry)
+        return edit
+    assert problems(with_trials(dict(fake, safety_margin_px=8))) == ""
+    assert "safety_margin_px" in problems(with_trials(dict(fake)))
+    assert "5 units" in problems(with_trials(dict(fake, safety_margin_px=8, units=5)))
     assert "ship_model.py" in problems(lambda c: c.update(name="other"))
     assert problems(lambda c: None) == ""
 

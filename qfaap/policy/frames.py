@@ -28,7 +28,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Literal, Mapping, Sequence
 
 from ..config import checkpoint_field, device_field, patch_field
 from ..errors import ConfigError, DatasetError
@@ -57,8 +57,8 @@ class RunFramesConfig:
         "help": "metres per depth unit (default: 0.001 for integer images, 1 for float)"})
     out: str = field(default="", metadata={"help": "output folder"})
     methods: list[str] = field(default_factory=lambda: ["original", "qfaap"], metadata={
-        "help": "methods: original, original-sz, qfaap, qfaap-nsz, noise-sz, adjacent-sz (needs --depth), "
-                "qfaap-adjacent-sz (needs --depth)"})
+        "help": "methods: original, original-sz, qfaap, qfaap-nsz, noise-sz, adjacent-sz, qfaap-adjacent-sz, "
+                "recommended, qfaap-recommended (the last four need --depth)"})
     segmenter: str = field(default="skin", metadata={"help": "hand segmenter: skin or onnx"})
     onnx_model: str | None = field(default=None, metadata={"help": "ONNX hand-segmentation model (--segmenter onnx)"})
     # the policy's settings: one definition each, in qfaap.policy.config (defaults and help from PolicyConfig)
@@ -67,6 +67,7 @@ class RunFramesConfig:
     min_quality: float = policy_field("min_quality")
     grasp_depth: float = policy_field("grasp_depth")
     clearance_mm: float = policy_field("clearance_mm")
+    clearance_check: Literal["box", "pads"] = policy_field("clearance_check")
     candidates: int = policy_field("candidates")
     candidate_spacing_px: int = policy_field("candidate_spacing_px")
     clearance_depth_m: float | None = policy_field("clearance_depth_m")
@@ -74,6 +75,10 @@ class RunFramesConfig:
     adjacent_jump_mm: float = policy_field("adjacent_jump_mm")
     adjacent_touch_mm: float = policy_field("adjacent_touch_mm")
     min_object_height_mm: float = policy_field("min_object_height_mm")
+    safeguard_clearance_mm: float = policy_field("safeguard_clearance_mm")
+    safeguard_object_height_mm: float = policy_field("safeguard_object_height_mm")
+    scene_share: float = policy_field("scene_share")
+    search_limit: int = policy_field("search_limit")
     crop: str = field(default="center", metadata={
         "help": "center: centre crop to the model size (as the reference robot loop); resize: whole frame"})
     fx: float = field(default=612.0, metadata={"help": "focal length x of the recorded frames (px; D435 colour)"})

@@ -122,12 +122,15 @@ class PolicyOutput:
     can land a few pixels from the hand (``safety_margin_px`` moves it away).
 
     With a gripper clearance, ``candidates_rejected`` counts the candidates
-    whose finger pads came too close to the hand before the one taken (all of
-    them when none passed), ``pad_hand_distance_mm`` is the chosen grasp's
-    pad-to-hand distance, and ``clearance_depth`` says which depth scaled the
-    pads: ``"grasp"`` (the depth at the candidate), ``"frame-median"`` (no
-    valid depth there: the frame's median valid depth) or ``"assumed"`` (no
-    depth image: ``clearance_depth_m``). ``no_grasp_reason`` says why
+    whose gripper came too close to the hand or the scene before the one taken
+    (all of them when none passed; ``rejected_hand`` / ``rejected_scene`` split
+    the 3D box check's), and ``clearance_depth`` says which depth placed the
+    gripper: ``"grasp"`` (the depth at the candidate; always so for the box
+    check, which works on the depth image's points), ``"frame-median"`` (pads
+    check, no valid depth there: the frame's median valid depth) or
+    ``"assumed"`` (no depth image: ``clearance_depth_m``, pads check).
+    ``pad_hand_distance_mm`` is the pads check's pad-to-hand distance of the
+    chosen grasp (nan for the box check). ``no_grasp_reason`` says why
     ``grasp`` is None. ``adjacent`` is the region grown from the hand for the
     ``adjacent-sz`` methods (hand excluded; None for the others).
     """
@@ -615,9 +618,10 @@ class QfaapPolicy:
             return _Pick(None, f"none of {len(g)} candidates' grippers clears the hand by {self.cfg.clearance_mm:g} mm"
                          f" and the scene ({c.rejected_hand} hit the hand, {c.rejected_scene} the scene)",
                          rejected=len(g), checked=c.checked, rejected_hand=c.rejected_hand,
-                         rejected_scene=c.rejected_scene)
+                         rejected_scene=c.rejected_scene, depth_source="grasp")
+        # the box check places the gripper on the depth image's own points: its depth is always the grasp's
         return _Pick(g[c.index], rejected=c.index, checked=c.checked, rejected_hand=c.rejected_hand,
-                     rejected_scene=c.rejected_scene)
+                     rejected_scene=c.rejected_scene, depth_source="grasp")
 
     def _pads(self, g: np.ndarray, frame: _Frame, intrinsics: Intrinsics) -> "_Pick":
         """The finger-pad test (``clearance_check="pads"``): the first candidate whose pads clear the hand."""

@@ -321,6 +321,9 @@ def ship_parser() -> argparse.ArgumentParser:
     ap.add_argument("--name", required=True, help="asset folder name (qfaap/shipped/assets/NAME)")
     ap.add_argument("--update-check", action="store_true",
                     help="only recompute the check-set O-ACC of the shipped NAME (no other flag needed)")
+    ap.add_argument("--drop-trials", action="store_true",
+                    help="only remove the trial tables of the shipped NAME's card (their logs are not kept) and "
+                    "point to docs/results/NAME/; --note replaces the card's note")
     ap.add_argument("--checkpoint", type=Path, help="the trained model (best.pt of a train-model run)")
     ap.add_argument("--patch", type=Path, help="its AQP (aqp_best.png of an optimize-aqp run)")
     ap.add_argument("--eval", type=Path, nargs="*", default=[],
@@ -530,6 +533,25 @@ def _cmd_line(argv: Sequence[str]) -> str:
     return "qfaap " + " ".join(shlex.quote(t) for t in argv)
 
 
+def _trials_markdown(card: dict[str, Any]) -> list[str]:
+    """The card's "Simulated trials" section: its tables, or where the tables of these files are."""
+    lines = ["## Simulated trials", ""]
+    if card.get("trials"):
+        for t in card["trials"]:
+            unit = "pairs" if t["protocol"] == "nd-acc" else "scenes"
+            lines += [f"### {t['protocol']}, {t['units']} {unit} x {t['trials']} trials, safety margin "
+                      f"{t['safety_margin_px']} px, PQGD N = {t['pqgd_iters']}, seed {t['seed']} (run `{t['run']}`)", "",
+                      f"{t['recorded']} trials recorded, {t['errors']} errors.", "", t["tables_md"], ""]
+    elif card.get("trials_elsewhere"):
+        lines += [f"Not in this card: the ND-ACC and CH-Rate tables of these files are in "
+                  f"`{card['trials_elsewhere']}`, made by `MODEL={card.get('name')} bash scripts/results/nd_acc.sh` "
+                  "(and `ch_rate.sh`) and rebuilt from their committed trial logs by "
+                  "`bash scripts/results/regenerate.sh`.", ""]
+    else:
+        lines += ["None in this card.", ""]
+    return lines
+
+
 def card_markdown(card: dict[str, Any]) -> str:
     """The card's README.md: generated, so it says nothing the card does not hold."""
     m = card["model"]
@@ -572,15 +594,7 @@ def card_markdown(card: dict[str, Any]) -> str:
             lines.append(f"| {r['method']} | {_pct(r['o_acc'])} | {_pct(r['q_acc'])} | {_pct(r['q_acc_raw'])} | "
                          f"{'—' if ring in (None, '') else f'{float(ring):.3f}'} |")
         lines.append("")
-    if card.get("trials"):
-        lines += ["## Simulated trials", ""]
-        for t in card["trials"]:
-            unit = "pairs" if t["protocol"] == "nd-acc" else "scenes"
-            lines += [f"### {t['protocol']}, {t['units']} {unit} x {t['trials']} trials, safety margin "
-                      f"{t['safety_margin_px']} px, PQGD N = {t['pqgd_iters']}, seed {t['seed']} (run `{t['run']}`)", "",
-                      f"{t['recorded']} trials recorded, {t['errors']} errors.", "", t["tables_md"], ""]
-    else:
-        lines += ["## Simulated trials", "", "None in this card.", ""]
+    lines += _trials_markdown(card)
     train = card.get("training") or {}
     cfg = train.get("config") or {}
     lines += ["## How it was made", "",

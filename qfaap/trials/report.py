@@ -232,8 +232,10 @@ class Report:
     data: dict
 
     def markdown(self) -> str:
+        """The report as Markdown; each table follows a ``<!-- table: NAME -->`` line, so that another page can
+        quote it (``scripts/results/quote.py``)."""
         head = [f"# {self.title}", ""] + [f"{n}\n" for n in self.notes]
-        return "\n".join(head + [t.markdown() for t in self.tables])
+        return "\n".join(head + [f"<!-- table: {t.name} -->\n{t.markdown()}" for t in self.tables])
 
     def text(self) -> str:
         return "\n".join([self.title, *self.notes, ""] + [t.text() for t in self.tables])

@@ -6,15 +6,8 @@
 #   SHARED  [../shared/data/real-samples]   cornell-10 and upstream-grconvnet/epoch_30_iou_0.97
 #   RUNS    [runs/results]   where the converted checkpoint goes
 # pcd0150-pcd0199 are a held-out test and are not scored here.
-set -euo pipefail
-CORNELL=${CORNELL:-data/cornell}
-SHARED=${SHARED:-../shared/data/real-samples}
-RUNS=${RUNS:-runs/results}
-QFAAP=${QFAAP:-qfaap}
-PYTHON=${PYTHON:-python}
-OUT=docs/results/real
-CKPT=$RUNS/grconvnet_cornell_ch16.pt
-$QFAAP import-weights "$SHARED/upstream-grconvnet/epoch_30_iou_0.97" --out "$CKPT"
+source "$(dirname "$0")/_real.sh"
+convert_published
 $PYTHON scripts/real_cornell.py --root "$SHARED/cornell-10" --checkpoint "$CKPT" \
   --authors $OUT/authors_cornell10.json --out $OUT/cornell10.md
 $PYTHON scripts/real_cornell.py --root "$CORNELL" --ids pcd0100 pcd0149 --checkpoint "$CKPT" \

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# The safeguards table: every method (the paper's rows, the noise control, the touched-object exclusion
-# adjacent-sz alone and after QFAAP) with and without the gripper-clearance check, on the same 10 x 10
-# ND-ACC and CH-Rate trials at an 8 px safety margin, each column tested against Original-SZ without
-# clearance (paired exact McNemar): docs/results/$MODEL/safeguards_nd_acc.md and safeguards_ch_rate.md.
-# The runs without clearance are the margin-8 runs of nd_acc.sh and ch_rate.sh (shared, not repeated).
+# The safeguards table: every method with and without the gripper-clearance check on any method (--clearance-mm,
+# judged by the 3D gripper), on the same 10 x 10 ND-ACC and CH-Rate trials at an 8 px safety margin, each column
+# tested against Original-SZ without clearance (paired exact McNemar): the runs are kept under
+# docs/results/$MODEL/runs/ and regenerate.sh makes docs/results/$MODEL/safeguards_nd_acc.md and
+# safeguards_ch_rate.md. The runs without clearance are the margin-8 runs of nd_acc.sh and ch_rate.sh (shared:
+# kept once, a column of both reports).
 #   CLEARANCE [10] mm   MARGIN [8] px
 #   MIN_HEIGHT [0] mm   > 0 adds a run with clearance and --min-object-height-mm MIN_HEIGHT (no table grasps)
 #   PROTOCOLS [nd-acc ch-rate]
@@ -14,7 +15,6 @@ CLEARANCE=${CLEARANCE:-10}
 MARGIN=${MARGIN:-8}
 MIN_HEIGHT=${MIN_HEIGHT:-0}
 HAND_AWARE=${HAND_AWARE:-}
-[[ -n "$HAND_AWARE" ]] && NOTE="$NOTE Hand-aware rows: checkpoint \`$HAND_AWARE\`."
 for proto in ${PROTOCOLS:-nd-acc ch-rate}; do
   dir=${proto/-/_}
   base="clearance 0 mm"
@@ -36,6 +36,9 @@ for proto in ${PROTOCOLS:-nd-acc ch-rate}; do
         --safety-margin-px "$MARGIN" --clearance-mm "$c"
     done
   fi
-  publish "safeguards_$dir" "Safeguards, $proto, $MODEL, safety margin $MARGIN px" "${runs[@]}" \
-    --names "${names[@]}" --baseline "$base:original-sz"
+  title="Safeguards, $proto, $MODEL, safety margin $MARGIN px"
+  for i in "${!runs[@]}"; do
+    keep "${runs[$i]}" "safeguards_$dir" "$title" "${names[$i]}" "$i" "$base:original-sz"
+  done
 done
+regenerate

@@ -69,7 +69,8 @@ def test_video_with_depth(assets, tmp_path, capsys):
     assert not list(out.glob(".*tmp*"))
 
 
-def test_clearance_and_adjacent_sz_on_frames_with_depth(assets, tmp_path):
+@pytest.mark.parametrize("check", ["box", "pads"])
+def test_clearance_and_adjacent_sz_on_frames_with_depth(assets, tmp_path, check):
     model, patch = assets
     frames, depth = tmp_path / "frames", tmp_path / "depth"
     frames.mkdir()
@@ -82,7 +83,7 @@ def test_clearance_and_adjacent_sz_on_frames_with_depth(assets, tmp_path):
     out = tmp_path / "out"
     assert main(["run-frames", "--checkpoint", str(model), "--input", str(frames), "--depth", str(depth),
                  "--out", str(out), "--min-quality=-1e9", "--methods", "original", "adjacent-sz",
-                 "--clearance-mm", "5"]) == 0
+                 "--clearance-mm", "5", "--clearance-check", check]) == 0
     recs = [json.loads(x) for x in (out / "grasps.jsonl").read_text().splitlines()]
     assert len(recs) == 2
     for r in recs:
@@ -90,8 +91,12 @@ def test_clearance_and_adjacent_sz_on_frames_with_depth(assets, tmp_path):
             s = r["methods"][m]
             assert s["clearance_depth"] == "grasp" and s["candidates_rejected"] >= 0
             assert (s["grasp"] is None) == (s["no_grasp_reason"] is not None)
-            if s["grasp"] is not None:
+            if s["grasp"] is not None and check == "pads":
                 assert s["pad_hand_distance_mm"] > 5
+            if check == "box":   # the 3D check reports no pad distance, and says what it rejected
+                assert s["pad_hand_distance_mm"] is None
+                if s["grasp"] is None:
+                    assert "hit the hand" in s["no_grasp_reason"]
 
 
 def test_image_folder_with_camera_pose(assets, tmp_path):

@@ -129,6 +129,17 @@ def test_the_card_holds_what_the_run_folders_hold(shipped_world, capsys):
     again = json.loads((folder / "card.json").read_text())
     assert again == card
 
+    # --drop-trials removes only the trial tables (and replaces the note); the card still matches its commands
+    assert ship.main(["--name", "tiny", "--drop-trials", "--note", "Trials: see the results."]) == 0
+    dropped = json.loads((folder / "card.json").read_text())
+    # (no docs/results/tiny/ in the repository: nothing to point to)
+    assert dropped == dict(card, trials=[], trials_elsewhere=None, note="Trials: see the results.")
+    readme = (folder / "README.md").read_text()
+    assert readme == card_markdown(dropped) and "None in this card." in readme and "### nd-acc" not in readme
+    assert "Trials: see the results." in readme
+    assert "are in `docs/results/tiny/`" in card_markdown(dict(dropped, trials_elsewhere="docs/results/tiny/"))
+    assert card_mismatches(dropped, tmp, build_parser()) == []
+
 
 @pytest.mark.slow
 def test_a_card_its_runs_or_commands_do_not_support_is_refused(shipped_world, capsys):
