@@ -11,6 +11,8 @@ EXAMPLES = """examples:
   qfaap make-dataset --kind single --n 500 --out data/sim-cornell --seed 0 --workers 2
   qfaap make-dataset --kind clutter --n 200 --out data/sim-ocid --seed 0 --verify-physics --preview
   qfaap make-dataset --kind clutter --n 400 --out data/sim-hands --seed 2 --hands 0.5   (hand-aware training data)
+  qfaap make-dataset --kind single --n 500 --out data/sim-cornell-dr --randomize cornell   (Cornell-like looks)
+  qfaap make-dataset --kind single --n 500 --out data/sim-dr2 --randomize-config configs/sim/randomize-cornell.yaml
 then train with --dataset cornell --root data/sim-cornell or --dataset ocid --root data/sim-ocid
 """
 
@@ -35,6 +37,13 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--hand-prob", type=float, default=0.0,
                    help="like --hands, but the object the hand touches keeps its labels (they only avoid the "
                         "hand's pixels); for pictures and hand masks, not for teaching a model about hands")
+    p.add_argument("--randomize", choices=("none", "cornell"), default=None,
+                   help="domain randomisation: none (default: the plain renders) or cornell (textured "
+                        "or plain light tables, light, camera height/tilt/focal jitter, RGB and depth sensor "
+                        "effects with depth holes; each scene's look is a function of (seed, i))")
+    p.add_argument("--randomize-config", metavar="FILE.yaml", default=None,
+                   help="knobs on top of the cornell preset (implies --randomize cornell); see "
+                        "configs/sim/randomize-cornell.yaml for every key")
     p.add_argument("--verify-physics", action="store_true",
                    help="keep only rectangles whose free-gripper close-and-lift succeeds")
     p.add_argument("--preview", action="store_true",
@@ -46,11 +55,13 @@ def register(subparsers, name: str, help_text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..sim._bullet import SimError
     from ..sim.dataset import DatasetSpec, make_dataset, write_preview
+    from ..sim.randomize import resolve_randomization
 
     if args.workers < 1:
         raise SimError(f"--workers must be at least 1, got {args.workers}")
     spec = DatasetSpec(kind=args.kind, n=args.n, seed=args.seed, size=args.size, split=args.objects,
-                       verify_physics=args.verify_physics, hand_prob=args.hand_prob, hands=args.hands)
+                       verify_physics=args.verify_physics, hand_prob=args.hand_prob, hands=args.hands,
+                       randomize=resolve_randomization(args.randomize, args.randomize_config))
     spec.validate()
     t0 = time.perf_counter()
     stats = make_dataset(spec, args.out, workers=args.workers, progress=not args.no_progress)

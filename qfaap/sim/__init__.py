@@ -12,6 +12,8 @@ Modules (import what you need; nothing here imports PyBullet at package import):
     segment  ``HandSegmenter``: ``sim`` (ground truth), ``skin`` (OpenCV), ``onnx`` (optional)
     labels   antipodal grasp rectangles from masks and depth; ``rect_to_grasp``
     dataset  ``make_dataset`` behind ``qfaap make-dataset`` (Cornell / OCID layouts)
+    randomize  ``Randomization`` (``make-dataset --randomize``): per-scene looks towards real Cornell
+    imaging  the pure image-space pieces of that: procedural textures, RGB and depth sensor effects
 
 Every scene is reproducible from ``(seed, index)`` (:func:`qfaap.sim.scene.rng_for`).
 """

@@ -23,13 +23,18 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from ..fileio import atomic_imwrite, atomic_write_text
 from ._bullet import SimError, min_distance
+from .randomize import Randomization, apply_to_scene, draw_look, finish_frame
 from .scene import OBJECT_MASS, STREAM_HAND, STREAM_LABELS, TABLE_TOP, Scene, rng_for
+
+if TYPE_CHECKING:
+    from .camera import Frame
+    from .hand import Hand
 
 MANIFEST = "qfaap_sim_dataset.json"
 FORMAT = "qfaap-sim-dataset"
@@ -47,6 +52,7 @@ class DatasetSpec:
     verify_physics: bool = False
     hand_prob: float = 0.0
     hands: float = 0.0
+    randomize: Randomization | None = None   # domain randomisation (qfaap.sim.randomize); None = off
 
     def validate(self) -> None:
         if self.kind not in ("single", "clutter"):
@@ -66,6 +72,8 @@ class DatasetSpec:
         if self.hands > 0 and self.hand_prob > 0:
             raise SimError(f"--hands {self.hands} and --hand-prob {self.hand_prob} both place hands: use one "
                            "(--hands leaves the touched objects unlabelled, --hand-prob labels them)")
+        if self.randomize is not None:
+            self.randomize.validate()
 
     @property
     def hand_share(self) -> float:
@@ -77,6 +85,9 @@ class DatasetSpec:
         d.pop("n")   # more scenes may be added later to the same dataset
         if not self.hands:
             d.pop("hands")   # datasets made before --hands existed keep their manifest
+        d.pop("randomize")
+        if self.randomize is not None:   # recorded in full, so a resume with other knobs is refused
+            d["randomize"] = self.randomize.to_dict()
         return {"format": FORMAT, "version": VERSION, **d}
 
 
@@ -114,14 +125,30 @@ def prepare_out_dir(out: str | Path, spec: DatasetSpec) -> Path:
         except (OSError, ValueError):
             raise SimError(f"{mpath} is not a qfaap dataset manifest (unreadable JSON)") from None
         if have != want:
-            diff = ", ".join(f"{k}={have.get(k)!r} (asked {want[k]!r})" for k in want if have.get(k) != want[k])
-            raise SimError(f"output folder {out} holds another dataset: {diff}")
+            raise SimError(f"output folder {out} holds another dataset: {_manifest_diff(have, want)}")
     else:
         if any(p.name != MANIFEST and not p.name.startswith(".") for p in out.iterdir()):
             raise SimError(f"output folder {out} holds another dataset (files without a {MANIFEST}); "
                            "use an empty folder")
         atomic_write_text(mpath, json.dumps(want, indent=2, sort_keys=True) + "\n")
     return out
+
+
+def _manifest_diff(have: dict, want: dict) -> str:
+    """The keys where a folder's manifest and the asked dataset differ (randomisation knob by knob)."""
+    parts = []
+    for k in sorted(set(have) | set(want)):
+        a, b = have.get(k), want.get(k)
+        if a == b:
+            continue
+        if k == "randomize" and isinstance(a, dict) and isinstance(b, dict):
+            parts += [f"randomize.{n}={a.get(n)!r} (asked {b.get(n)!r})" for n in sorted(set(a) | set(b))
+                      if a.get(n) != b.get(n)]
+        elif k == "randomize":
+            parts.append(f"randomize={'off' if a is None else 'on'} (asked {'off' if b is None else 'on'})")
+        else:
+            parts.append(f"{k}={a!r} (asked {b!r})")
+    return ", ".join(parts)
 
 
 def ocid_location(index: int) -> tuple[str, str]:
@@ -174,25 +201,56 @@ def render_scene(sc: Scene, spec: DatasetSpec, index: int) -> SceneSample:
     labels only the objects the hand does not touch (within 1 cm, as the
     trials' ``Hand.adjacent``): the hand and what it touches carry no
     rectangle, and no rectangle's footprint reaches onto them.
-    """
-    from .hand import place_hand
-    from .labels import label_frame
 
-    layout = "single" if spec.kind == "single" else "clutter"
-    sc.build(layout, spec.seed, index, split=spec.split)
-    hand = None
+    With ``spec.randomize``, the scene is rendered under its drawn look
+    (table, light, camera: :mod:`qfaap.sim.randomize`) and labelled on that
+    very frame, and the sample holds the textured, sensor-degraded RGB and
+    depth; the scene's camera is restored afterwards.
+    """
+    sc.build("single" if spec.kind == "single" else "clutter", spec.seed, index, split=spec.split)
+    hand = _place_hand(sc, spec, index)
+    look = draw_look(spec.randomize, spec.seed, index) if spec.randomize is not None else None
+    camera, pose = sc.camera, None
+    if look is not None:
+        sc.camera, pose = apply_to_scene(sc, look)
+    try:
+        frame, sample = _label_scene(sc, spec, index, hand, pose)
+        if spec.verify_physics:
+            verify_rects(sc, frame, sample)
+    finally:
+        sc.camera = camera
+    if look is not None:
+        sample.rgb, sample.depth = finish_frame(frame, look, sc.table, sample.bodies, TABLE_TOP)
+    return sample
+
+
+def _place_hand(sc: Scene, spec: DatasetSpec, index: int) -> Hand | None:
+    """The scene's hand (None without one): the share's draw, then a target object, from the hand's stream."""
+    from .hand import place_hand
+
     hrng = rng_for(spec.seed, index, STREAM_HAND)
     if spec.hand_share > 0 and hrng.random() < spec.hand_share:
         target = sc.objects[int(hrng.integers(len(sc.objects)))]
         try:
-            hand = place_hand(sc, target, hrng)
+            return place_hand(sc, target, hrng)
         except SimError:
-            hand = None
+            return None
+    return None
+
+
+def _label_scene(sc: Scene, spec: DatasetSpec, index: int, hand: Hand | None,
+                 pose: np.ndarray | None) -> tuple[Frame, SceneSample]:
+    """Render and label the built scene, pruning objects no grasp reaches; ``(frame, sample)``.
+
+    ``pose`` is the camera pose to render from (None: the scene's own).
+    """
+    from .labels import label_frame
+
     exclude_touched = hand is not None and spec.hands > 0
     label_rng = rng_for(spec.seed, index, STREAM_LABELS)
     touched: list[int] = []
     for _ in range(MAX_PRUNE_ROUNDS + 1):
-        frame = sc.render()
+        frame = sc.render(pose)
         hand_mask = hand.mask(frame) if hand is not None else None
         table_px = frame.seg == sc.table
         table_depth = float(np.median(frame.depth[table_px])) if table_px.any() else float(frame.depth.max())
@@ -219,10 +277,7 @@ def render_scene(sc: Scene, spec: DatasetSpec, index: int) -> SceneSample:
         for o in unlabelled:
             sc.remove_object(o)
         sc.settle()
-    sample = SceneSample(frame.rgb, frame.depth, rects, bodies, frame.seg, hand_mask, touched=touched)
-    if spec.verify_physics:
-        verify_rects(sc, frame, sample)
-    return sample
+    return frame, SceneSample(frame.rgb, frame.depth, rects, bodies, frame.seg, hand_mask, touched=touched)
 
 
 #: m: an object this close to the hand touches it (as ``Hand.adjacent``, the trials' hand-object gap)
@@ -355,7 +410,10 @@ def make_dataset(spec: DatasetSpec, out: str | Path, *, workers: int = 1, progre
 
 
 def write_preview(spec: DatasetSpec, path: str | Path, index: int = 0) -> Path:
-    """A PNG of one clutter scene with a hand: RGB with the labelled rectangles | the hand mask."""
+    """A PNG of one clutter scene with a hand: RGB with the labelled rectangles | the hand mask.
+
+    With ``spec.randomize`` the scene wears its drawn look, as the dataset's scenes do.
+    """
     import cv2
 
     from ..grasp import rects_to_corners
@@ -366,18 +424,23 @@ def write_preview(spec: DatasetSpec, path: str | Path, index: int = 0) -> Path:
         sc.build("clutter", spec.seed, index, split=spec.split)
         hrng = rng_for(spec.seed, index, STREAM_HAND)
         hand = place_hand(sc, sc.objects[int(hrng.integers(len(sc.objects)))], hrng)
-        frame = sc.render()
+        look = draw_look(spec.randomize, spec.seed, index) if spec.randomize is not None else None
+        pose = None
+        if look is not None:
+            sc.camera, pose = apply_to_scene(sc, look)
+        frame = sc.render(pose)
         mask = hand.mask(frame)
         table_depth = float(np.median(frame.depth[frame.seg == sc.table]))
         bodies = [b for b in sc.object_bodies() if (frame.seg == b).any()]
         rects = label_frame(frame, bodies, table_depth, rng_for(spec.seed, index, STREAM_LABELS), obstacle=mask)
-    img = frame.rgb.copy()
+        rgb = frame.rgb if look is None else finish_frame(frame, look, sc.table, bodies)[0]
+    img = rgb.copy()
     for r in rects.values():
         for cs in rects_to_corners(r):
             pts = np.round(cs).astype(np.int32)
             cv2.polylines(img, [pts], True, (255, 40, 40), 1, cv2.LINE_AA)
             cv2.line(img, tuple(int(v) for v in pts[1]), tuple(int(v) for v in pts[2]), (40, 220, 40), 1)
-    over = frame.rgb.copy()
+    over = rgb.copy()
     over[mask] = (0.45 * over[mask] + 0.55 * np.array([255, 0, 255])).astype(np.uint8)
     mask_rgb = np.repeat((mask * 255).astype(np.uint8)[..., None], 3, axis=2)
     big = np.concatenate([img, over, mask_rgb], axis=1)

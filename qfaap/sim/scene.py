@@ -34,6 +34,7 @@ OBJECT_MASS = 0.1   # kg, every object (random_urdfs' own value)
 
 _LAYOUT_CAMERA = Camera(224)
 STREAM_LAYOUT, STREAM_APPEARANCE, STREAM_HAND, STREAM_TRIAL, STREAM_LABELS = 0, 1, 2, 3, 4
+STREAM_RANDOMIZE = 5   # make-dataset --randomize (qfaap.sim.randomize); off by default
 Layout = Literal["single", "pair", "clutter"]
 Split = Literal["train", "novel", "all"]
 
