@@ -125,6 +125,8 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, *, help_prefix: 
             kwargs["choices"] = choices
         if nargs:
             kwargs["nargs"] = nargs
+        if f.metadata.get("metavar"):   # the field's own placeholder in --help (default: its name)
+            kwargs["metavar"] = f.metadata["metavar"]
         parser.add_argument(flag, **kwargs)
 
 

@@ -57,3 +57,18 @@ def train_tiny_ggcnn(root: Path, *, input_size: int = 48, steps: int = 60, seed:
         opt.step()
     model.zero_grad(set_to_none=True)
     return model.eval()
+
+
+def write_toy_ocid(root: Path, n: int, *, size: int = 80, seed: int = 0, seqs: int = 3) -> Path:
+    """``n`` procedural toy scenes (``qfaap.data.synthetic.toy_scene``) in the OCID_grasp layout, over ``seqs``
+    sequences, as the simulator writes its clutter scenes; returns ``root``."""
+    import numpy as np
+
+    from qfaap.data import write_ocid_sample
+    from qfaap.data.synthetic import toy_scene
+
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        rgb, depth, rects = toy_scene(rng, size)
+        write_ocid_sample(root, f"seq{i % seqs:02d}", f"scene{i:04d}", rgb, depth, rects)
+    return Path(root)

@@ -6,6 +6,8 @@ Examples::
     qfaap train-model --dataset jacquard --root data/jacquard --model tf_grasp --out runs/tf_jacquard
     qfaap train-model --config configs/train/grconvnet_cornell.yaml --root data/cornell \\
         --out runs/gr --resume
+    qfaap train-model --config configs/train/grconvnet_sim.yaml --dataset ocid --root data/sim/clutter800 \\
+        --mix cornell:data/cornell:8
     torchrun --nproc-per-node 4 -m qfaap train-model --config configs/train/grconvnet_jacquard.yaml \\
         --root data/jacquard
 """

@@ -2,6 +2,7 @@
 
     config  TrainConfig: the ``train-model`` settings (importable without torch)
     loop    the training loop for CPU, one GPU and DistributedDataParallel
+    mix     the training set: the main dataset's training split and the ``mix`` sources'
 
 ``from qfaap.training import train, TrainConfig`` is the face (the names load on first use).
 """

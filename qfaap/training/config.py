@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from pathlib import PurePath
+from typing import Any, Literal, get_args
 
 from ..config import (DEFAULT_SPLIT, DatasetName, SplitMode, channels_last_field, compile_field, device_field,
                       num_workers_field, precision_field, setting)
@@ -23,6 +25,9 @@ class TrainConfig:
 
     dataset: DatasetName = _f("cornell", "dataset format")
     root: str | None = _f(None, "dataset root folder")
+    mix: list[str] = setting([], "extra training sources, each DATASET:ROOT[:REPEAT]: the training split of each "
+                                 "(same split settings) joins every pass REPEAT times (default 1); held-out scoring "
+                                 "stays on --dataset (default: none)", metavar="SPEC")
     model: str = _f("grconvnet", "network of the zoo (qfaap.models.list_models())")
     modality: Literal["rgb", "depth", "rgbd"] = _f("rgb", "network input")
     input_size: int | None = _f(None, "crop side in pixels (default: 300 for ggcnn/ggcnn2, 224 otherwise)")
@@ -53,6 +58,53 @@ class TrainConfig:
                                 "input size; the optimiser starts fresh")
     progress: bool = _f(True, "show a progress bar")
     out: str | None = _f(None, "run folder (default: runs/train/<model>_<dataset>-<time>)")
+
+
+@dataclass(frozen=True)
+class MixSource:
+    """One ``mix`` entry: ``repeat`` copies of the training split of ``dataset`` at ``root`` join each pass."""
+
+    spec: str
+    dataset: str
+    root: str
+    repeat: int = 1
+
+    def key(self) -> tuple[str, str, int]:
+        """What a resume compares: ``cornell:data/c/`` and ``cornell:data/c:1`` are the same source."""
+        return self.dataset, PurePath(self.root).as_posix(), self.repeat
+
+
+#: a last ':'-field that reads as a number was meant as REPEAT (so ``:1.5`` is an error, not part of the root)
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+
+
+def parse_mix_spec(spec: str) -> MixSource:
+    """``DATASET:ROOT`` or ``DATASET:ROOT:REPEAT`` -> :class:`MixSource`; a bad spec is a one-line ConfigError.
+
+    DATASET is the text before the first ':' (no dataset name holds one); REPEAT
+    is the last ':'-field when it is a number, so a ROOT may hold ':' (write
+    ``:1`` after a ROOT that itself ends in ``:<number>``).
+    """
+    known = get_args(DatasetName)
+    dataset, sep, rest = str(spec).partition(":")
+    if not sep:
+        raise ConfigError(f"mix spec {spec!r}: expected DATASET:ROOT or DATASET:ROOT:REPEAT")
+    if dataset not in known:
+        raise ConfigError(f"mix spec {spec!r}: unknown dataset {dataset!r}; known: {', '.join(known)}")
+    root, repeat = rest, 1
+    head, sep, tail = rest.rpartition(":")
+    if sep and _NUMBER.fullmatch(tail):
+        if not re.fullmatch(r"[+-]?\d+", tail) or int(tail) < 1:
+            raise ConfigError(f"mix spec {spec!r}: REPEAT must be a positive integer, got {tail!r}")
+        root, repeat = head, int(tail)
+    if not root:
+        raise ConfigError(f"mix spec {spec!r}: no ROOT folder")
+    return MixSource(str(spec), dataset, root, repeat)
+
+
+def mix_sources(cfg: TrainConfig) -> list[MixSource]:
+    """The parsed ``cfg.mix`` entries, in order."""
+    return [parse_mix_spec(spec) for spec in cfg.mix]
 
 
 def epoch_lr(cfg: TrainConfig, epoch: int) -> float:
@@ -88,4 +140,5 @@ def validate_config(cfg: TrainConfig) -> None:
         raise ConfigError(f"lr_gamma must be in (0, 1], got {cfg.lr_gamma}")
     if any(m < 1 for m in cfg.lr_milestones) or list(cfg.lr_milestones) != sorted(set(cfg.lr_milestones)):
         raise ConfigError(f"lr_milestones must be increasing epoch numbers >= 1, got {list(cfg.lr_milestones)}")
+    mix_sources(cfg)  # the spelling of each spec now; its root folder is checked when the data is built
     check_precision(cfg.precision)

@@ -24,6 +24,9 @@ steps as an uninterrupted one. Every file is written atomically.
 Under ``torchrun`` (``WORLD_SIZE`` > 1) the loop uses DistributedDataParallel
 (NCCL on CUDA, gloo on CPU), each rank reads its own share of every batch
 position, metrics are reduced across ranks and only rank 0 writes files.
+
+``cfg.mix`` adds the training splits of further datasets to the main one's
+(:mod:`qfaap.training.mix`); the held-out scoring stays on the main dataset.
 """
 
 from __future__ import annotations
@@ -45,7 +48,8 @@ from ..config import config_to_yaml
 from ..errors import CheckpointError, ConfigError
 from ..fileio import atomic_write_text, write_csv
 from ..runtime.distributed import DistContext, all_reduce_values, barrier, broadcast_object, setup_distributed
-from .config import TrainConfig, epoch_lr, resolved_augment, validate_config
+from .config import TrainConfig, epoch_lr, mix_sources, parse_mix_spec, resolved_augment, validate_config
+from .mix import SourcePart, build_train_set, describe_parts
 
 
 # --------------------------------------------------------------------------- sampling
@@ -210,11 +214,13 @@ def default_run_dir(cfg: TrainConfig) -> Path:
 
 
 def _build_data(cfg: TrainConfig, input_size: int, ctx: DistContext, device: torch.device):
+    """Training set (the main dataset's split and the mix sources'), held-out set, sampler and loaders."""
     from ..data import build_dataset, collate_grasp_batch
 
     common = dict(modality=cfg.modality, input_size=input_size, split_mode=cfg.split_mode,
                   split_ratio=cfg.split_ratio, seed=cfg.split_seed)
-    train_ds = build_dataset(cfg.dataset, cfg.root, split="train", augment=resolved_augment(cfg), **common)
+    train_ds, parts = build_train_set(cfg, augment=resolved_augment(cfg), **common)
+    # the held-out split of the main dataset alone: what O-ACC and best.pt are about
     val_ds = build_dataset(cfg.dataset, cfg.root, split="val", augment=False, **common)
     steps = cfg.batches_per_epoch or max(1, len(train_ds) // (cfg.batch_size * ctx.world_size))
     sampler = ResumableDistributedSampler(len(train_ds), cfg.batch_size, steps, seed=cfg.seed,
@@ -226,7 +232,7 @@ def _build_data(cfg: TrainConfig, input_size: int, ctx: DistContext, device: tor
     n_val = len(val_ds) if cfg.max_eval_samples is None else min(len(val_ds), cfg.max_eval_samples)
     val_part = Subset(val_ds, list(range(ctx.rank, n_val, ctx.world_size)))  # each rank scores its share
     val_loader = DataLoader(val_part, batch_size=cfg.eval_batch_size or cfg.batch_size, shuffle=False, **workers)
-    return train_ds, val_ds, sampler, train_loader, val_loader
+    return train_ds, val_ds, sampler, train_loader, val_loader, parts
 
 
 def _checkpoint_extra(cfg: TrainConfig, state: TrainState, optimizer: torch.optim.Optimizer,
@@ -269,11 +275,12 @@ class TrainRun:
     sampler: ResumableDistributedSampler
     train_loader: DataLoader
     val_loader: DataLoader
-    n_train: int                   # training images
+    n_train: int                   # training images per pass (the mix sources' and their repeats included)
     n_val: int                     # held-out images (before max_eval_samples)
     use_cl: bool                   # channels_last inputs and weights
     state: TrainState
     say: Callable[[str], None]     # the log (silent on ranks other than 0)
+    sources: list[SourcePart] = dataclasses.field(default_factory=list)  # the main dataset first, then cfg.mix
 
     @property
     def last_path(self) -> Path:
@@ -314,7 +321,7 @@ def setup_training(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str
     model = create_model(cfg.model, modality=cfg.modality, input_size=cfg.input_size,
                          channel_size=cfg.channel_size, dropout=cfg.dropout)
     input_size = model.input_size  # the model refuses sizes its arithmetic cannot return
-    train_ds, val_ds, sampler, train_loader, val_loader = _build_data(cfg, input_size, ctx, device)
+    train_ds, val_ds, sampler, train_loader, val_loader, parts = _build_data(cfg, input_size, ctx, device)
 
     model.to(device)
     use_cl = cfg.channels_last and model.size_multiple != 32  # TF-Grasp works on tokens
@@ -323,7 +330,7 @@ def setup_training(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     run = TrainRun(cfg=cfg, ctx=ctx, device=device, run_dir=run_dir, model=model, net=model, optimizer=optimizer,
                    sampler=sampler, train_loader=train_loader, val_loader=val_loader, n_train=len(train_ds),
-                   n_val=len(val_ds), use_cl=use_cl, state=TrainState(), say=say)
+                   n_val=len(val_ds), use_cl=use_cl, state=TrainState(), say=say, sources=parts)
 
     if resume:
         _restore(run)
@@ -370,6 +377,7 @@ def _restore(run: TrainRun) -> None:
     if trainer.get("world_size", 1) != ctx.world_size:
         raise ConfigError(f"{last_path} was trained by {trainer.get('world_size', 1)} process(es), this run has "
                           f"{ctx.world_size}: resume with the same number of processes")
+    _check_same_mix(cfg, data.get("train_config") or {}, last_path)
     if trainer.get("steps_per_epoch") != run.steps_per_epoch:
         raise ConfigError(f"{last_path} has {trainer.get('steps_per_epoch')} steps per epoch, this config "
                           f"{run.steps_per_epoch}: resume with the same dataset, batch size and world size")
@@ -388,6 +396,14 @@ def _restore(run: TrainRun) -> None:
             state.best_o_acc, state.best_epoch = float(best["o_acc"]), int(best.get("epoch", -1))
     run.say(f"resuming {run.run_dir} at epoch {state.epoch + 1}, step {state.step_in_epoch}/{run.steps_per_epoch} "
             f"({state.global_step} optimiser steps done)")
+
+
+def _check_same_mix(cfg: TrainConfig, old_cfg: dict[str, Any], last_path: Path) -> None:
+    """A resumed run trains on the sources it started with: another ``mix`` is refused (spelling aside)."""
+    old = list(old_cfg.get("mix") or [])  # a checkpoint from before mixing existed: no mix
+    if [parse_mix_spec(s).key() for s in old] != [s.key() for s in mix_sources(cfg)]:
+        raise ConfigError(f"{last_path} was trained with mix {' '.join(old) or '(none)'}, the config asks for "
+                          f"{' '.join(cfg.mix) or '(none)'}: resume with the same --mix")
 
 
 def save_last(run: TrainRun) -> None:
@@ -497,11 +513,14 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
 
     run = setup_training(cfg, resume=resume, log=log)
     cfg, ctx = run.cfg, run.ctx
-    run.say(f"training {cfg.model} ({cfg.modality}, {run.model.input_size}px) on {cfg.dataset}: {run.n_train} "
+    data = f"{cfg.dataset} + mix" if cfg.mix else cfg.dataset
+    run.say(f"training {cfg.model} ({cfg.modality}, {run.model.input_size}px) on {data}: {run.n_train} "
             f"train / {run.n_val} held-out images, {run.steps_per_epoch} steps × {cfg.epochs} epochs, "
             f"batch {cfg.batch_size}×{ctx.world_size}, {run.device}, {describe(cfg.precision)}"
             f"{', torch.compile (the first steps compile)' if cfg.compile else ''}; "
             f"run folder {run.run_dir}")
+    if cfg.mix:
+        run.say(describe_parts(run.sources))
     while run.state.epoch < cfg.epochs:
         t0 = time.perf_counter()
         totals = train_epoch(run)

@@ -146,3 +146,61 @@ def test_torchrun_two_processes_on_gloo(toy_root, tmp_path):
     last = read_checkpoint(out / "last.pt")
     assert last["trainer"]["global_step"] == 9 and _adam_steps(last) == 9
     assert len((out / "metrics.csv").read_text().splitlines()) == 4
+
+
+# --------------------------------------------------------------------------- --mix
+
+
+@pytest.fixture(scope="module")
+def sim_root(tmp_path_factory):
+    """12 toy scenes in the OCID layout (the simulator's): 10 train / 2 held out."""
+    from helpers import write_toy_ocid
+
+    return write_toy_ocid(tmp_path_factory.mktemp("sim") / "ocid", 12, size=72, seed=4)
+
+
+def _mix_args(sim_root, out, *extra):
+    return _args(sim_root, out, "--dataset", "ocid", "--epochs", "1", "--batches-per-epoch", "1", *extra)
+
+
+def test_a_mixed_run_trains_records_its_mix_and_resumes_only_with_it(sim_root, toy_root, tmp_path, capsys):
+    import yaml
+
+    out, spec = tmp_path / "mixed", f"cornell:{toy_root}:2"
+    assert main(_mix_args(sim_root, out, "--mix", spec)) == 0
+    err = capsys.readouterr().err
+    # 24 Cornell scenes: 21 train (3 held out), twice per pass; 12 OCID scenes: 10 train, 2 held out
+    assert "on ocid + mix: 52 train / 2 held-out images" in err
+    assert f"ocid {sim_root}: 10; cornell {toy_root}: 21 × 2 = 42 (52 in all)" in err
+    assert yaml.safe_load((out / "config.yaml").read_text())["mix"] == [spec]
+    last = read_checkpoint(out / "last.pt")
+    assert last["train_config"]["mix"] == [spec] and last["trainer"]["global_step"] == 1
+    header, row = (out / "metrics.csv").read_text().splitlines()
+    assert float(row.split(",")[header.split(",").index("val_images")]) == 2  # OCID's held-out images only
+    # the same sources spelt otherwise resume (a finished run: a no-op); another mix or none is refused
+    assert main(_mix_args(sim_root, out, "--mix", f"cornell:{toy_root}/:2", "--resume")) == 0
+    capsys.readouterr()
+    for other in (["--mix", f"cornell:{toy_root}:3"], ["--mix", spec, spec], []):
+        assert main(_mix_args(sim_root, out, *other, "--resume")) == 2
+        err = capsys.readouterr().err.strip()
+        assert "resume with the same --mix" in err and "\n" not in err, err
+    assert read_checkpoint(out / "last.pt")["trainer"]["global_step"] == 1
+
+
+@pytest.mark.parametrize("spec, why", [
+    ("kitti:{toy}", "unknown dataset 'kitti'"),
+    ("cornell", "expected DATASET:ROOT"),
+    ("cornell:", "no ROOT"),
+    ("cornell:{toy}:0", "positive integer, got '0'"),
+    ("cornell:{toy}:-3", "positive integer, got '-3'"),
+    ("cornell:{toy}:1.5", "positive integer, got '1.5'"),
+    ("cornell:{toy}/missing:2", "root folder not found"),
+    ("ocid:{toy}", "no ocid samples found"),          # a folder of another dataset's format
+])
+def test_a_bad_mix_spec_is_a_one_line_error_naming_it(sim_root, toy_root, tmp_path, capsys, spec, why):
+    spec = spec.format(toy=toy_root)
+    out = tmp_path / "bad"
+    assert main(_mix_args(sim_root, out, "--mix", f"cornell:{toy_root}", spec)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: mix spec {spec!r}: ") and why in err and "\n" not in err, err
+    assert not out.exists()  # refused before the run folder is made
