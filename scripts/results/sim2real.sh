@@ -30,6 +30,7 @@ VARIANT_TABLE=(
   "dr-rgbd|--kind single --n 800 --seed 1 --randomize cornell|--dataset cornell --modality rgbd|domain randomisation, RGB-D"
   "dr-rgb|--kind single --n 800 --seed 1 --randomize cornell|--dataset cornell --modality rgb|domain randomisation, RGB"
   "dr-rgbd-real|--kind single --n 800 --seed 1 --randomize cornell|--dataset cornell --modality rgbd --mix cornell:$DATA/cornell_0100-0129:8|domain randomisation, RGB-D, plus pcd0100-pcd0129 x 8"
+  "dr-rgb-real|--kind single --n 800 --seed 1 --randomize cornell|--dataset cornell --modality rgb --mix cornell:$DATA/cornell_0100-0129:8|domain randomisation, RGB, plus pcd0100-pcd0129 x 8"
 )
 
 # pcd0100-pcd0129 as a folder of their own (links), for the variants that mix real images
@@ -40,8 +41,6 @@ done
 $QFAAP make-dataset --kind clutter --n 40 --out "$DATA/test_novel_224" --seed 1000 --size 224 --objects novel \
   --workers "$WORKERS" --no-progress
 
-# the shipped default on the same images, for comparison (not a variant: levers.py skips it)
-checkpoints=("${BASELINE:-qfaap/shipped/assets/grconvnet/model.pt}")
 for row in "${VARIANT_TABLE[@]}"; do
   IFS='|' read -r name render train what <<< "$row"
   [[ -n "${VARIANTS:-}" && " $VARIANTS " != *" $name "* ]] && continue
@@ -56,7 +55,14 @@ for row in "${VARIANT_TABLE[@]}"; do
   $QFAAP eval --checkpoint "$RUNS/$name/train/last.pt" --dataset ocid --root "$DATA/test_novel_224" --split all \
     --split-mode image --pqgd-iters 0 --no-noise --overlays 0 --no-progress --out "$RUNS/$name/eval_sim"
   printf '%s\n' "$what" > "$RUNS/$name/what.txt"
-  checkpoints+=("$RUNS/$name/train/last.pt")
+done
+
+# every finished variant (this call's and earlier ones') is scored again, so the table always holds them all;
+# the shipped default goes first, for comparison (not a variant: levers.py skips it)
+checkpoints=("${BASELINE:-qfaap/shipped/assets/grconvnet/model.pt}")
+for row in "${VARIANT_TABLE[@]}"; do
+  name=${row%%|*}
+  [[ -f "$RUNS/$name/what.txt" ]] && checkpoints+=("$RUNS/$name/train/last.pt")
 done
 
 mkdir -p "$OUT"
