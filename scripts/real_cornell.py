@@ -112,10 +112,9 @@ def measure(args) -> list[dict]:
     """Each checkpoint's per-image outcomes on ``args.root`` (rows of the CSV)."""
     rows = []
     where = args.root + (f" ({args.ids[0]}-{args.ids[1]})" if args.ids else "")
-    names = [Path(ck).name for ck in args.checkpoint]
     for ck in args.checkpoint:
-        # several runs' last.pt are told apart by their paths
-        label = Path(ck).name if names.count(Path(ck).name) == 1 else Path(ck).as_posix()
+        # the path as given: several runs' last.pt stay apart, and a checkpoint's label does not depend on the others
+        label = Path(ck).as_posix()
         model, _ = load_checkpoint(ck)
         ds = build_dataset("cornell", args.root, split="all", modality=model.modality, input_size=model.input_size)
         for i in range(len(ds)):

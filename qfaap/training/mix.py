@@ -24,16 +24,14 @@ from .config import MixSource, TrainConfig, mix_sources
 
 @dataclass(frozen=True)
 class SourcePart:
-    """What one source adds to each pass: ``images`` training images, ``repeat`` times."""
+    """What one source adds to each pass: its ``images`` training images, ``source.repeat`` times."""
 
-    dataset: str
-    root: str
+    source: MixSource
     images: int
-    repeat: int = 1
 
     @property
     def per_pass(self) -> int:
-        return self.images * self.repeat
+        return self.images * self.source.repeat
 
 
 def build_train_set(cfg: TrainConfig, *, augment: bool, **common: Any) -> tuple[Dataset, list[SourcePart]]:
@@ -46,14 +44,14 @@ def build_train_set(cfg: TrainConfig, *, augment: bool, **common: Any) -> tuple[
     from ..data import build_dataset
 
     main = build_dataset(cfg.dataset, cfg.root, split="train", augment=augment, **common)
-    parts = [SourcePart(cfg.dataset, str(cfg.root), len(main))]
+    parts = [SourcePart(MixSource(f"{cfg.dataset}:{cfg.root}", cfg.dataset, str(cfg.root)), len(main))]
     if not cfg.mix:
         return main, parts
     pieces: list[Dataset] = [main]
     for source in mix_sources(cfg):
         ds = _source_train_split(source, augment, common)
         pieces += [ds] * source.repeat
-        parts.append(SourcePart(source.dataset, source.root, len(ds), source.repeat))
+        parts.append(SourcePart(source, len(ds)))
     return ConcatDataset(pieces), parts
 
 
@@ -72,9 +70,11 @@ def _source_train_split(source: MixSource, augment: bool, common: dict[str, Any]
 def describe_parts(parts: list[SourcePart]) -> str:
     """The start-of-run line: training images per pass from each source (after repeats)."""
     def one(p: SourcePart) -> str:
-        count = f"{p.images} × {p.repeat} = {p.per_pass}" if p.repeat > 1 else f"{p.images}"
-        return f"{p.dataset} {p.root}: {count}"
+        s = p.source
+        count = f"{p.images} × {s.repeat} = {p.per_pass}" if s.repeat > 1 else f"{p.images}"
+        return f"{s.dataset} {s.root}: {count}"
 
     total = sum(p.per_pass for p in parts)
+    main = parts[0].source
     return (f"training images per pass: {'; '.join(one(p) for p in parts)} ({total} in all); held-out "
-            f"scoring on {parts[0].dataset} {parts[0].root} only")
+            f"scoring on {main.dataset} {main.root} only")

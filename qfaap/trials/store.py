@@ -23,7 +23,6 @@ class TrialStore(RecordLog):
 #: what a published log leaves out of each record: nothing a table or report reads (tests/trials/test_store.py
 #: builds the report from a full and a compacted log and compares)
 DROPPED_TRIAL_KEYS = ("traceback",)
-DROPPED_METHOD_KEYS = ()
 DROPPED_ROBOT_KEYS = ("camera_point",)
 #: contacts a published record keeps per method (tables read whether there was one, not the list)
 KEPT_CONTACTS = 2
@@ -37,7 +36,7 @@ def compact_record(rec: dict) -> dict:
     if isinstance(methods, dict):
         out["methods"] = {}
         for name, res in methods.items():
-            res = {k: v for k, v in res.items() if k not in DROPPED_METHOD_KEYS}
+            res = dict(res)
             if isinstance(res.get("robot"), dict):
                 res["robot"] = {k: v for k, v in res["robot"].items() if k not in DROPPED_ROBOT_KEYS}
             if isinstance(res.get("contacts"), list):

@@ -79,7 +79,7 @@ def test_the_training_set_is_the_main_split_then_each_source_split_repeated(sim_
     real_val = build_dataset("cornell", real_root, split="val", augment=False, **COMMON)
     assert (len(main_train), len(real_train), len(real_val)) == (12, 7, 3)
     assert len(train) == len(main_train) + 3 * len(real_train) == 33
-    assert [(p.dataset, p.images, p.repeat, p.per_pass) for p in parts] == [("ocid", 12, 1, 12),
+    assert [(p.source.dataset, p.images, p.source.repeat, p.per_pass) for p in parts] == [("ocid", 12, 1, 12),
                                                                            ("cornell", 7, 3, 21)]
     # every main training image once, every real training image 3 times, no real held-out image at all
     ids = Counter(_ids(train))
