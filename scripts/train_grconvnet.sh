@@ -20,6 +20,10 @@ DEVICE=${DEVICE:-auto}
 CHECKPOINT=${CHECKPOINT:-$RUNS/train/last.pt}
 PATCH=${PATCH:-$RUNS/aqp_hand_ring/aqp_best.png}
 MEASURE_ONLY=${MEASURE_ONLY:-0}
+# Real Cornell images for the card (public repository yoon-dongmin/Cornell-Dataset): the ten of ../shared, and
+# pcd0150-pcd0199, the held-out test that no step trains, tunes or selects on (scored once, for the card).
+SHARED=${SHARED:-../shared/data/real-samples}
+CORNELL_TEST=${CORNELL_TEST:-data/cornell_test}
 
 if [ "$MEASURE_ONLY" != 1 ]; then
   # 800 ten-object clutter scenes of training objects (OCID layout) at 224 px; the novel objects stay for testing.
@@ -49,7 +53,8 @@ qfaap eval --checkpoint "$CHECKPOINT" --patch "$PATCH" --dataset ocid --root "$D
 # The card: every figure read from the eval and training runs above; the check set is rendered and scored on the way.
 python scripts/ship_model.py --name grconvnet --commands scripts/train_grconvnet.sh --runs "$RUNS" \
   --checkpoint "$CHECKPOINT" --patch "$PATCH" --eval "$RUNS/eval_hand_ring_square" "$RUNS/eval_hand_ring_hand" \
-  --note "The weights are last.pt, epoch 20 of 20 (lr 1e-3 for 11 epochs, then 1e-4; the run was resumed at step 1,150 with the rate drop), chosen on 160 further scenes of training objects (docs/grconvnet-training.md); trained on a 2-core CPU. The AQP goes beyond the paper: hand silhouettes and the neighbourhood term, kept by the darkest ring. The simulated ND-ACC and CH-Rate tables of these files are in docs/results/grconvnet/, regenerated from their committed trial logs."
+  --real cornell-10="$SHARED/cornell-10" held-out="$CORNELL_TEST" \
+  --note "The weights are last.pt, epoch 20 of 20 (lr 1e-3 for 11 epochs, then 1e-4; the run was resumed at step 1,150 with the rate drop), chosen on 160 further scenes of training objects (docs/grconvnet-training.md); trained on a 2-core CPU. The AQP goes beyond the paper: hand silhouettes and the neighbourhood term, kept by the darkest ring. The simulated ND-ACC and CH-Rate tables of these files are in docs/results/grconvnet/, regenerated from their committed trial logs. It saw no real image, so its real Cornell figures are on images no step trained, tuned or selected on; it does not transfer to real images (the levers tried, fine-tuning on real Cornell images among them: docs/results/sim2real/levers.md)."
 
 # Tables VIII and IX in simulation, with the files just shipped: scripts/results/nd_acc.sh and ch_rate.sh (10 pairs /
 # scenes x 10 trials, seed 0, PQGD N = 5, margins 0 and 8 px) run the trials under $RESULTS, keep their logs in

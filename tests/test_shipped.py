@@ -189,3 +189,45 @@ def test_each_shipped_model_reproduces_its_check_set_o_acc(name, tmp_path, capsy
     o_acc, images = eval_o_acc(tmp_path / "eval")
     assert images == check["images"]
     assert abs(o_acc - check["o_acc"]) <= 1 / images + 1e-9
+
+
+@pytest.mark.parametrize("specs, says", [(["cornell-10"], "LABEL=FOLDER"), (["=x"], "LABEL=FOLDER"),
+                                         (["a=b=c"], "LABEL=FOLDER"), (["a=x", "a=y"], "given twice")])
+def test_a_bad_real_set_spec_is_a_clear_error(specs, says):
+    from qfaap.shipped.cards import CardError, parse_real_sets
+
+    with pytest.raises(CardError, match=says):
+        parse_real_sets(specs)
+    assert parse_real_sets(["cornell-10=../x/cornell-10", "held-out=d"]) == [("cornell-10", Path("../x/cornell-10")),
+                                                                           ("held-out", Path("d"))]
+
+
+def _real_entries(card: dict, label: str) -> list[dict]:
+    return sorted((e for e in card.get("real") or [] if e["label"] == label), key=lambda e: e["protocol"])
+
+
+def test_the_default_card_gives_its_held_out_real_o_acc_under_both_protocols():
+    from qfaap.shipped.cards import REAL_PROTOCOLS
+
+    held_out = _real_entries(shipped_model(None).card, "held-out")
+    assert [e["protocol"] for e in held_out] == sorted(REAL_PROTOCOLS)
+    assert all((e["first"], e["last"], e["images"]) == ("pcd0150", "pcd0199", 50) for e in held_out)
+
+
+@pytest.mark.slow
+def test_the_default_reproduces_its_card_figures_on_cornell_10(real_samples, tmp_path):
+    """Re-score the ten real Cornell images of ../shared with the card's commands (slack: one image, as the
+    check set's, for another CPU's rounding)."""
+    from qfaap.shipped.cards import REAL_PROTOCOLS
+
+    m = shipped_model(None)
+    entries = _real_entries(m.card, "cornell-10")
+    assert [e["protocol"] for e in entries] == sorted(REAL_PROTOCOLS)
+    for e in entries:
+        out = tmp_path / e["protocol"]
+        (argv,) = fill_argv([e["argv"]], root=str(real_samples / "cornell-10"), checkpoint=str(m.checkpoint),
+                            patch=str(m.patch), out=str(out))
+        assert main(argv) == 0
+        o_acc, images = eval_o_acc(out)
+        assert images == e["images"] == 10
+        assert abs(o_acc - e["o_acc"]) <= 1 / images + 1e-9

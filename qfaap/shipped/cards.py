@@ -16,7 +16,9 @@ for selection; the checkpoint's own held-out O-ACC is kept as the
 *selection* figure (the one that picked ``best.pt``, or the final epoch's for
 ``last.pt``). ``check`` is a small fixed set (the first scenes of the
 test set) with its O-ACC and the commands that compute it, so a test can
-re-render and re-evaluate it.
+re-render and re-evaluate it. ``real`` holds the O-ACC on folders of real Cornell
+images (``--real LABEL=FOLDER``) under both ``--o-acc-protocol`` values, with the
+eval command that gives each figure.
 """
 
 from __future__ import annotations
@@ -241,6 +243,40 @@ def fill_argv(argv: Iterable[Sequence[str]], **values: str) -> list[list[str]]:
     return [[tok.format(**values) if "{" in tok else tok for tok in cmd] for cmd in argv]
 
 
+# --------------------------------------------------------------------------- real images
+
+#: every real-image set of a card is scored under both O-ACC protocols (``qfaap eval --o-acc-protocol``)
+REAL_PROTOCOLS = ("exact", "reference")
+
+
+def real_argv(protocol: str) -> list[str]:
+    """The eval command of a real-image figure, with ``{root}``, ``{checkpoint}``, ``{patch}`` and ``{out}``."""
+    if protocol not in REAL_PROTOCOLS:
+        raise CardError(f"unknown O-ACC protocol {protocol!r} (expected one of {', '.join(REAL_PROTOCOLS)})")
+    return ["eval", "--checkpoint", "{checkpoint}", "--patch", "{patch}", "--dataset", "cornell", "--root", "{root}",
+            "--split", "all", "--split-mode", "image", "--pqgd-iters", "0", "--no-noise", "--overlays", "0",
+            "--o-acc-protocol", protocol, "--threads", "1", "--no-progress", "--out", "{out}"]
+
+
+def parse_real_sets(specs: Iterable[str]) -> list[tuple[str, Path]]:
+    """``--real LABEL=FOLDER`` specs as ``(label, folder)``; a malformed spec or a repeated label is an error."""
+    sets: list[tuple[str, Path]] = []
+    for spec in specs:
+        label, sep, folder = spec.partition("=")
+        if not sep or not label or not folder or "=" in folder:
+            raise CardError(f"--real {spec!r}: expected LABEL=FOLDER (e.g. cornell-10=../shared/data/real-samples/"
+                            "cornell-10)")
+        if label in {lab for lab, _ in sets}:
+            raise CardError(f"--real: the label {label!r} is given twice")
+        sets.append((label, Path(folder)))
+    return sets
+
+
+def real_labels(card: dict[str, Any]) -> list[str]:
+    """The real-image sets of a card, in the order they were given."""
+    return list(dict.fromkeys(e["label"] for e in card.get("real") or []))
+
+
 # --------------------------------------------------------------------------- the embedded commands
 
 @dataclasses.dataclass
@@ -324,6 +360,12 @@ def ship_parser() -> argparse.ArgumentParser:
     ap.add_argument("--drop-trials", action="store_true",
                     help="only remove the trial tables of the shipped NAME's card (their logs are not kept) and "
                     "point to docs/results/NAME/; --note replaces the card's note")
+    ap.add_argument("--update-real", action="store_true",
+                    help="only re-score the shipped NAME on the --real sets (its commands file must pass the same "
+                    "--real labels to ship_model.py)")
+    ap.add_argument("--real", nargs="*", default=[], metavar="LABEL=FOLDER",
+                    help="real Cornell folders scored under both O-ACC protocols for the card, e.g. "
+                    "cornell-10=../shared/data/real-samples/cornell-10")
     ap.add_argument("--checkpoint", type=Path, help="the trained model (best.pt of a train-model run)")
     ap.add_argument("--patch", type=Path, help="its AQP (aqp_best.png of an optimize-aqp run)")
     ap.add_argument("--eval", type=Path, nargs="*", default=[],
@@ -478,6 +520,10 @@ def _check_ship(check: _CardCheck, card: dict[str, Any]) -> None:
     if not ships:
         check.problems.append(f"the commands never run `scripts/ship_model.py --name {card.get('name')}`")
         return
+    given = [label for label, _ in parse_real_sets(ships[0].config.real)]
+    if given != real_labels(card):
+        check.problems.append(f"the card's real-image sets are {real_labels(card)}, its ship_model.py command's "
+                              f"--real gives {given}")
     cited_by_ship = {_folder_of(str(p), RUNS_VAR) for p in [*ships[0].config.eval, *ships[0].config.trials]}
     for entry in [*card.get("eval", []), *card.get("trials", [])]:
         if entry["run"] not in cited_by_ship:
@@ -552,6 +598,28 @@ def _trials_markdown(card: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _real_markdown(card: dict[str, Any]) -> list[str]:
+    """The card's "Real images" section: O-ACC of each real set under both protocols, and the command."""
+    entries = card.get("real") or []
+    if not entries:
+        return []
+    lines = ["## O-ACC on real Cornell images", "",
+             "Top-1 grasp, `qfaap eval --o-acc-protocol exact` (qfaap's decoding and metric) and `reference` (the "
+             "GR-ConvNet / QFAAP authors' evaluation; docs/published-weights.md lists the differences).", "",
+             # quotable blocks (scripts/results/quote.py): the table, then the command
+             "<!-- table: real -->",
+             "| set | images | O-ACC exact (%) | O-ACC reference (%) |", "|---|---|---|---|"]
+    for label in real_labels(card):
+        by = {e["protocol"]: e for e in entries if e["label"] == label}
+        first = next(iter(by.values()))
+        lines.append(f"| {label} (`{first['folder']}`, {first['first']}-{first['last']}) | {first['images']} | "
+                     + " | ".join(_pct(by[p]["o_acc"]) if p in by else "—" for p in REAL_PROTOCOLS) + " |")
+    lines += ["", "<!-- table: real-command -->", "Each figure is this command (`{root}`: the set's folder; `{checkpoint}`, `{patch}`: the shipped "
+              "files; `{out}`: a fresh folder) with its protocol; `tests/test_shipped.py` re-scores cornell-10:", "",
+              "```bash", _cmd_line(real_argv("exact")), "```", ""]
+    return lines
+
+
 def card_markdown(card: dict[str, Any]) -> str:
     """The card's README.md: generated, so it says nothing the card does not hold."""
     m = card["model"]
@@ -584,6 +652,7 @@ def card_markdown(card: dict[str, Any]) -> str:
         lines.append(f"- Selection figure: {_pct(sel['o_acc'])} % on {sel.get('images')} images of the "
                      f"{sel['label']}; epoch {sel.get('epoch')} of {sel.get('epochs')}.")
     lines.append("")
+    lines += _real_markdown(card)
     for entry in card.get("eval", []):
         lines += [f"## Dataset evaluation, patch in {entry['mask_shape']} masks (run `{entry['run']}`)", "",
                   f"{entry['images']} images of `{entry['dataset']['folder']}`, split {entry['split']}, placement seed "

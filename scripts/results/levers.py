@@ -6,9 +6,11 @@ O-ACC side by side.
         --out docs/results/sim2real/levers.csv
     python scripts/results/levers.py report --csv docs/results/sim2real/levers.csv --out docs/results/sim2real/levers.md
 
-``collect`` reads each variant's folder (``what.txt``, ``train/config.yaml``, ``eval_sim/results.csv``) and the
-per-image CSV of ``scripts/real_cornell.py``; ``report`` needs only the CSV, so regenerate.sh can rebuild the
-table from what is committed.
+``collect`` reads each variant's folder (``what.txt``, ``train/config.yaml`` and ``metrics.csv``,
+``eval_sim/results.csv``, ``eval_val/results.csv``) and the per-image CSV of ``scripts/real_cornell.py``; a blend's
+folder holds only ``train/last.pt`` (scripts/blend_weights.py), whose ``blend`` record names the fine-tuned run
+that gives its settings and cost. ``report`` needs only the CSV, so regenerate.sh can rebuild the table from what
+is committed.
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ import yaml
 from qfaap.fileio import atomic_write_text, write_csv
 from qfaap.trials.stats import wilson_interval
 
-COLUMNS = ["variant", "what", "modality", "steps", "real_images", "real_exact", "real_reference", "sim_images",
-           "sim_o_acc", "train_minutes", "mix"]
+COLUMNS = ["variant", "what", "modality", "channels", "steps", "real_images", "real_exact", "real_reference", "sim_images",
+           "sim_o_acc", "val_images", "val_o_acc", "train_minutes", "mix"]
 
 
 def _real_counts(real_csv: Path) -> dict[str, tuple[int, int, int]]:
@@ -51,6 +53,20 @@ def _train_minutes(metrics_csv: Path) -> float:
         return round(sum(float(r["seconds"]) for r in csv.DictReader(fh)) / 60, 1)
 
 
+def _training_folder(folder: Path) -> Path:
+    """The run folder whose config and cost a variant reports: its own, or a blend's fine-tuned run (a variant
+    beside it, found by name so the record's path need not be valid from here)."""
+    train = folder / "train"
+    if (train / "config.yaml").is_file():
+        return train
+    import torch
+
+    blend = torch.load(train / "last.pt", weights_only=True, map_location="cpu").get("blend")
+    if not blend:
+        raise SystemExit(f"error: {train} has no config.yaml and its last.pt is not a blend")
+    return folder.parent / Path(blend["tuned"]).parent.parent.name / "train"
+
+
 def collect(runs: Path, real_csv: Path) -> list[dict]:
     """One row per variant folder under ``runs`` that has been scored on both sides."""
     real = _real_counts(real_csv)
@@ -59,14 +75,18 @@ def collect(runs: Path, real_csv: Path) -> list[dict]:
         label = next((k for k in real if Path(k).parent.parent.name == folder.name), None)
         if label is None:
             raise SystemExit(f"error: {real_csv} has no images of {folder.name}'s checkpoint")
-        cfg = yaml.safe_load((folder / "train" / "config.yaml").read_text())
+        train = _training_folder(folder)
+        cfg = yaml.safe_load((train / "config.yaml").read_text())
         images, exact, reference = real[label]
         sim_images, sim_o_acc = _sim_row(folder / "eval_sim" / "results.csv")
+        val_images, val_o_acc = _sim_row(folder / "eval_val" / "results.csv")
         rows.append({"variant": folder.name, "what": (folder / "what.txt").read_text().strip(),
-                     "modality": cfg["modality"], "steps": cfg["epochs"] * cfg["batches_per_epoch"],
+                     "modality": cfg["modality"], "channels": cfg["channel_size"],
+                     "steps": cfg["epochs"] * cfg["batches_per_epoch"],
                      "real_images": images, "real_exact": exact, "real_reference": reference,
                      "sim_images": sim_images, "sim_o_acc": round(sim_o_acc, 4),
-                     "train_minutes": _train_minutes(folder / "train" / "metrics.csv"), "mix": " ".join(cfg.get("mix") or [])})
+                     "val_images": val_images, "val_o_acc": round(val_o_acc, 4),
+                     "train_minutes": _train_minutes(train / "metrics.csv"), "mix": " ".join(cfg.get("mix") or [])})
     return rows
 
 
@@ -75,22 +95,32 @@ def _rate(k: int, n: int) -> str:
     return f"{100 * k / n:.0f} % [{100 * lo:.0f}-{100 * hi:.0f}] ({k}/{n})"
 
 
+def _share(o_acc: str, images: str) -> str:
+    """A rate given as O-ACC and image count (an eval's results.csv)."""
+    n = int(images)
+    return _rate(round(float(o_acc) * n), n)
+
+
 def report(rows: list[dict]) -> str:
     """The Markdown table of the variants."""
-    lines = ["# Sim-to-real levers, GR-ConvNet 16 channels at 224 px", "",
-             "Made by `bash scripts/results/sim2real.sh`; every variant has the same budget. Real: Cornell "
+    lines = ["# Sim-to-real levers, GR-ConvNet at 224 px", "",
+             "Made by `bash scripts/results/sim2real.sh`; the variants trained from scratch share one budget "
+             "(16 channels, 600 steps). Real: Cornell "
              "pcd0130-pcd0149 (development images no variant trains on), top-1 grasp, exact and reference "
-             "protocols. Simulator: the shipped card's 40 clutter scenes of novel objects (exact). "
+             "protocols. Sim novel: the shipped card's 40 clutter scenes of novel objects; sim val: 160 clutter "
+             "scenes of training objects (make-dataset seed 3000) that no variant trains on (both exact). "
              "% [Wilson 95 %] (k/n). Cost: the training run's wall time on 2 CPU cores (fp32), its "
-             "per-epoch scoring included.", "", "<!-- table: levers -->",
-             "| variant | what | input | steps | real O-ACC exact | real O-ACC reference | sim O-ACC | cost (min) |",
-             "|---|---|:---:|:---:|:---:|:---:|:---:|:---:|"]
+             "per-epoch scoring included (a blend: its fine-tuned run's; blending takes seconds).", "",
+             "<!-- table: levers -->",
+             "| variant | what | input | channels | steps | real O-ACC exact | real O-ACC reference | sim novel O-ACC | "
+             "sim val O-ACC | cost (min) |",
+             "|---|---|:---:|:---:|:---:|:---:|:---:|:---:|:---:|:---:|"]
     for r in rows:
-        sim_k = round(float(r["sim_o_acc"]) * int(r["sim_images"]))
-        lines.append(f"| {r['variant']} | {r['what']} | {r['modality']} | {r['steps']} | "
+        lines.append(f"| {r['variant']} | {r['what']} | {r['modality']} | {r['channels']} | {r['steps']} | "
                      f"{_rate(int(r['real_exact']), int(r['real_images']))} | "
                      f"{_rate(int(r['real_reference']), int(r['real_images']))} | "
-                     f"{_rate(sim_k, int(r['sim_images']))} | {r['train_minutes']} |")
+                     f"{_share(r['sim_o_acc'], r['sim_images'])} | {_share(r['val_o_acc'], r['val_images'])} | "
+                     f"{r['train_minutes']} |")
     return "\n".join(lines) + "\n"
 
 

@@ -14,21 +14,27 @@ ROOT = Path(__file__).resolve().parents[2]
 LEVERS = ROOT / "scripts" / "results" / "levers.py"
 
 
-def _variant(runs: Path, name: str, modality: str, seconds: list[float], sim_o_acc: float) -> None:
+def _variant(runs: Path, name: str, modality: str, seconds: list[float], sim_o_acc: float,
+             channels: int = 16) -> None:
     train = runs / name / "train"
     train.mkdir(parents=True)
     (runs / name / "what.txt").write_text(f"{name} described\n")
-    (train / "config.yaml").write_text(yaml.safe_dump({"modality": modality, "epochs": len(seconds),
+    (train / "config.yaml").write_text(yaml.safe_dump({"modality": modality, "channel_size": channels, "epochs": len(seconds),
                                                        "batches_per_epoch": 50, "mix": []}))
     with open(train / "metrics.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, ["epoch", "seconds"])
         w.writeheader()
         w.writerows({"epoch": i + 1, "seconds": s} for i, s in enumerate(seconds))
-    (runs / name / "eval_sim").mkdir()
-    with open(runs / name / "eval_sim" / "results.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, ["method", "images", "o_acc"])
-        w.writeheader()
-        w.writerow({"method": "original", "images": 40, "o_acc": sim_o_acc})
+    _scored(runs / name, sim_o_acc)
+
+
+def _scored(folder: Path, sim_o_acc: float, val_o_acc: float = 0.625) -> None:
+    for run, images, o_acc in (("eval_sim", 40, sim_o_acc), ("eval_val", 160, val_o_acc)):
+        (folder / run).mkdir()
+        with open(folder / run / "results.csv", "w", newline="") as fh:
+            w = csv.DictWriter(fh, ["method", "images", "o_acc"])
+            w.writeheader()
+            w.writerow({"method": "original", "images": images, "o_acc": o_acc})
 
 
 def _real_csv(path: Path, outcomes: dict[str, list[tuple[bool, bool]]]) -> None:
@@ -48,7 +54,7 @@ def _levers(*args: str) -> subprocess.CompletedProcess:
 def test_each_variant_row_counts_its_own_checkpoint_and_its_cost(tmp_path):
     runs = tmp_path / "runs"
     _variant(runs, "plain-rgbd", "rgbd", [60.0, 120.0], 0.775)
-    _variant(runs, "dr-rgb", "rgb", [30.0, 30.0, 30.0], 0.5)
+    _variant(runs, "dr-rgb", "rgb", [30.0, 30.0, 30.0], 0.5, channels=32)
     real = tmp_path / "real.csv"
     _real_csv(real, {f"{runs}/plain-rgbd/train/last.pt": [(True, True), (True, False), (False, False)],
                      f"{runs}/dr-rgb/train/last.pt": [(False, False), (True, True), (True, True)],
@@ -59,13 +65,14 @@ def test_each_variant_row_counts_its_own_checkpoint_and_its_cost(tmp_path):
     assert sorted(rows) == ["dr-rgb", "plain-rgbd"]
     assert (rows["plain-rgbd"]["real_exact"], rows["plain-rgbd"]["real_reference"]) == ("2", "1")
     assert (rows["dr-rgb"]["real_exact"], rows["dr-rgb"]["modality"], rows["dr-rgb"]["steps"]) == ("2", "rgb", "150")
+    assert (rows["plain-rgbd"]["channels"], rows["dr-rgb"]["channels"]) == ("16", "32")
     assert rows["plain-rgbd"]["train_minutes"] == "3.0" and rows["dr-rgb"]["train_minutes"] == "1.5"
 
     md = tmp_path / "levers.md"
     assert _levers("report", "--csv", str(out), "--out", str(md)).returncode == 0
     text = md.read_text()
-    assert "| plain-rgbd | plain-rgbd described | rgbd | 100 | 67 % [21-94] (2/3) | 33 % [6-79] (1/3) | " \
-           "78 % [62-88] (31/40) | 3.0 |" in text
+    assert "| plain-rgbd | plain-rgbd described | rgbd | 16 | 100 | 67 % [21-94] (2/3) | 33 % [6-79] (1/3) | " \
+           "78 % [62-88] (31/40) | 62 % [55-70] (100/160) | 3.0 |" in text
     first = text
     assert _levers("report", "--csv", str(out), "--out", str(md)).returncode == 0
     assert md.read_text() == first
@@ -79,3 +86,31 @@ def test_a_variant_the_real_csv_does_not_score_is_an_error(tmp_path):
     res = _levers("collect", "--runs", str(runs), "--real", str(real), "--out", str(tmp_path / "x.csv"))
     assert res.returncode != 0 and "dr-rgbd" in res.stderr and "real.csv" in res.stderr
 
+
+
+def test_a_blend_reports_its_fine_tuned_runs_settings_and_its_own_scores(tmp_path):
+    from qfaap.models import create_model, save_checkpoint
+
+    runs = tmp_path / "runs"
+    _variant(runs, "tuned", "rgb", [60.0], 0.5, channels=32)
+    (runs / "blend-0.5" / "train").mkdir(parents=True)
+    (runs / "blend-0.5" / "what.txt").write_text("half and half\n")
+    save_checkpoint(runs / "blend-0.5" / "train" / "last.pt", create_model("ggcnn", in_channels=3, input_size=48),
+                    blend={"base": "a.pt", "tuned": "/elsewhere/tuned/train/last.pt", "alpha": 0.5})
+    _scored(runs / "blend-0.5", 0.75, val_o_acc=0.5)
+    real = tmp_path / "real.csv"
+    _real_csv(real, {f"{runs}/tuned/train/last.pt": [(True, True)], f"{runs}/blend-0.5/train/last.pt": [(False, True)]})
+    out = tmp_path / "levers.csv"
+    assert _levers("collect", "--runs", str(runs), "--real", str(real), "--out", str(out)).returncode == 0
+    row = {r["variant"]: r for r in csv.DictReader(open(out, newline=""))}["blend-0.5"]
+    assert (row["channels"], row["steps"], row["train_minutes"]) == ("32", "50", "1.0")      # the tuned run's
+    assert (row["real_exact"], row["real_reference"], row["sim_o_acc"], row["val_o_acc"]) == ("0", "1", "0.75", "0.5")
+
+    # a folder whose last.pt is no blend and that has no config is an error, not a silent row
+    (runs / "stray" / "train").mkdir(parents=True)
+    (runs / "stray" / "what.txt").write_text("?\n")
+    save_checkpoint(runs / "stray" / "train" / "last.pt", create_model("ggcnn", in_channels=3, input_size=48))
+    _real_csv(real, {f"{runs}/tuned/train/last.pt": [(True, True)], f"{runs}/blend-0.5/train/last.pt": [(False, True)],
+                     f"{runs}/stray/train/last.pt": [(True, True)]})
+    res = _levers("collect", "--runs", str(runs), "--real", str(real), "--out", str(out))
+    assert res.returncode != 0 and "not a blend" in res.stderr

@@ -142,6 +142,39 @@ def test_the_card_holds_what_the_run_folders_hold(shipped_world, capsys):
 
 
 @pytest.mark.slow
+def test_real_image_sets_are_scored_under_both_protocols_by_the_cards_command(shipped_world):
+    from qfaap.data.synthetic import write_toy_cornell
+
+    ship, tmp, files = shipped_world
+    cornell = write_toy_cornell(tmp / "data" / "cornell", 3, size=SIZE + 32, seed=1)
+    with_real = SHIP + ["--real", "toy=$DATA/cornell"]
+    Path(files["script"]).write_text(_script([TRAIN, TRAIN_MODEL, TEST, EVAL, TRIALS], with_real))
+    assert ship.main(_real(with_real, tmp, **files)) == 0
+    folder = tmp / "assets" / "tiny"
+    card = json.loads((folder / "card.json").read_text())
+    assert [(e["label"], e["protocol"], e["images"], e["first"], e["last"], e["folder"]) for e in card["real"]] == [
+        ("toy", p, 3, "pcd0100", "pcd0102", "cornell") for p in ("exact", "reference")]
+    for e in card["real"]:
+        out = tmp / f"again-{e['protocol']}"
+        (argv,) = fill_argv([e["argv"]], root=str(cornell), checkpoint=str(folder / "model.pt"),
+                            patch=str(folder / "aqp.png"), out=str(out))
+        assert argv[argv.index("--o-acc-protocol") + 1] == e["protocol"]
+        assert main(argv) == 0
+        assert eval_o_acc(out) == (e["o_acc"], e["images"])
+    readme = (folder / "README.md").read_text()
+    assert readme == card_markdown(card) and "| toy (`cornell`, pcd0100-pcd0102) | 3 |" in readme
+
+    # --update-real re-scores the sets its commands name, and refuses a set they do not
+    (folder / "card.json").write_text(json.dumps(dict(card, real=[dict(e, o_acc=2.0) for e in card["real"]])))
+    assert ship.main(["--name", "tiny", "--update-real", "--real", f"toy={cornell}"]) == 0
+    assert json.loads((folder / "card.json").read_text()) == card
+    before = (folder / "card.json").read_text()
+    assert ship.main(["--name", "tiny", "--update-real", "--real", f"other={cornell}"]) == 2
+    assert ship.main(["--name", "tiny", "--update-real", "--real", f"toy={tmp / 'nowhere'}"]) == 2
+    assert (folder / "card.json").read_text() == before
+
+
+@pytest.mark.slow
 def test_a_card_its_runs_or_commands_do_not_support_is_refused(shipped_world, capsys):
     ship, tmp, files = shipped_world
     script = Path(files["script"])
