@@ -34,7 +34,8 @@ from qfaap.fileio import atomic_torch_save, atomic_write_bytes, atomic_write_tex
 from qfaap.shipped.cards import (CARD_FORMAT, CARD_VERSION, REAL_PROTOCOLS, CardError, aqp_entry, card_markdown,
                                  card_mismatches, check_argv, eval_entry, eval_o_acc, fill_argv, parse_real_sets,
                                  real_argv, ship_parser, training_entry, trials_entry, weights_sha256)
-from qfaap.shipped.registry import ASSETS, CARD_FILE, CHECKPOINT_FILE, PATCH_FILE, README_FILE, shipped_model
+from qfaap.shipped.registry import (ASSETS, CARD_FILE, CHECKPOINT_FILE, PATCH_FILE, README_FILE, ShippedModel,
+                                    shipped_model)
 
 KEEP = ("format", "format_version", "model_name", "model_kwargs", "modality", "in_channels", "input_size",
         "train_config", "metrics", "state_dict")
@@ -119,7 +120,8 @@ def _reembedded(card: dict) -> dict:
     return card
 
 
-def _shipped_card(name: str) -> tuple:
+def _shipped_card(name: str) -> tuple[ShippedModel, dict]:
+    """The shipped ``name`` and a copy of its card; refused for a card older than ship_model.py's format."""
     model = shipped_model(name)
     card = dict(model.card)
     if card.get("format") != CARD_FORMAT:

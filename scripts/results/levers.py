@@ -22,7 +22,9 @@ from pathlib import Path
 
 import yaml
 
+from qfaap.errors import QfaapError
 from qfaap.fileio import atomic_write_text, write_csv
+from qfaap.shipped.cards import eval_o_acc
 from qfaap.trials.stats import wilson_interval
 
 COLUMNS = ["variant", "what", "modality", "channels", "steps", "real_images", "real_exact", "real_reference", "sim_images",
@@ -39,12 +41,6 @@ def _real_counts(real_csv: Path) -> dict[str, tuple[int, int, int]]:
             n[1] += r["exact"] == "True"
             n[2] += r["reference"] == "True"
     return {k: (v[0], v[1], v[2]) for k, v in out.items()}
-
-
-def _sim_row(results_csv: Path) -> tuple[int, float]:
-    with open(results_csv, newline="") as fh:
-        row = next(r for r in csv.DictReader(fh) if r["method"] == "original")
-    return int(row["images"]), float(row["o_acc"])
 
 
 def _train_minutes(metrics_csv: Path) -> float:
@@ -78,8 +74,8 @@ def collect(runs: Path, real_csv: Path) -> list[dict]:
         train = _training_folder(folder)
         cfg = yaml.safe_load((train / "config.yaml").read_text())
         images, exact, reference = real[label]
-        sim_images, sim_o_acc = _sim_row(folder / "eval_sim" / "results.csv")
-        val_images, val_o_acc = _sim_row(folder / "eval_val" / "results.csv")
+        sim_o_acc, sim_images = eval_o_acc(folder / "eval_sim")
+        val_o_acc, val_images = eval_o_acc(folder / "eval_val")
         rows.append({"variant": folder.name, "what": (folder / "what.txt").read_text().strip(),
                      "modality": cfg["modality"], "channels": cfg["channel_size"],
                      "steps": cfg["epochs"] * cfg["batches_per_epoch"],
@@ -136,7 +132,12 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     if args.cmd == "collect":
-        write_csv(args.out, [{k: row[k] for k in COLUMNS} for row in collect(args.runs, args.real)])
+        try:
+            rows = collect(args.runs, args.real)
+        except QfaapError as exc:       # a variant folder without its eval run
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        write_csv(args.out, [{k: row[k] for k in COLUMNS} for row in rows])
     else:
         with open(args.csv, newline="") as fh:
             atomic_write_text(args.out, report(list(csv.DictReader(fh))))

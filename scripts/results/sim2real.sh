@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The sim-to-real levers of the shipped default, measured on a cheap model with one training budget: each variant
-# renders (or reuses) its training set, trains GR-ConvNet at 224 px (16 channels from scratch, unless its row says
+# The sim-to-real levers of the shipped default, each measured by one training run (cheap models share one budget):
+# each variant renders (or reuses) its training set, trains GR-ConvNet at 224 px (16 channels from scratch, unless its row says
 # otherwise), and is scored on real Cornell images pcd0130-pcd0149 (the development images no variant trains on), on
 # the novel-object test set of the simulator (40 clutter scenes, the shipped card's) and on 160 validation scenes of
 # training objects. Then blends of the shipped default with its fine-tuned copy (default-real) are made and scored

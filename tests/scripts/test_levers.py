@@ -114,3 +114,13 @@ def test_a_blend_reports_its_fine_tuned_runs_settings_and_its_own_scores(tmp_pat
                      f"{runs}/stray/train/last.pt": [(True, True)]})
     res = _levers("collect", "--runs", str(runs), "--real", str(real), "--out", str(out))
     assert res.returncode != 0 and "not a blend" in res.stderr
+
+
+def test_a_variant_without_its_validation_eval_is_an_error_naming_the_file(tmp_path):
+    runs = tmp_path / "runs"
+    _variant(runs, "dr-rgb", "rgb", [10.0], 0.7)
+    (runs / "dr-rgb" / "eval_val" / "results.csv").unlink()
+    real = tmp_path / "real.csv"
+    _real_csv(real, {f"{runs}/dr-rgb/train/last.pt": [(True, True)]})
+    res = _levers("collect", "--runs", str(runs), "--real", str(real), "--out", str(tmp_path / "x.csv"))
+    assert res.returncode == 2 and "eval_val" in res.stderr and "Traceback" not in res.stderr
