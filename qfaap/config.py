@@ -19,7 +19,7 @@ from typing import Any, Literal, Mapping, TypeVar, get_args, get_origin
 
 import yaml
 
-from .errors import ConfigError
+from .errors import ConfigError, short_repr
 from .runtime.compile import COMPILE_HELP
 from .runtime.precision import PRECISION_HELP
 
@@ -50,26 +50,27 @@ def _coerce(name: str, value: Any, tp: Any) -> Any:
     if origin is Literal:
         choices = get_args(inner)
         if value not in choices:
-            raise ConfigError(f"config key {name!r} = {value!r} is not one of {', '.join(map(str, choices))}")
+            raise ConfigError(f"config key {name!r} = {short_repr(value)} is not one of "
+                              f"{', '.join(map(str, choices))}")
         return value
     if origin in (list, tuple):
         (elem,) = get_args(inner)[:1] or (str,)
         if isinstance(value, (str, int, float)):
             value = [value]
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"config key {name!r} must be a list, got {value!r}")
+            raise ConfigError(f"config key {name!r} must be a list, got {short_repr(value)}")
         return [_coerce(name, v, elem) for v in value]
     if inner is bool:
         if isinstance(value, bool):
             return value
         if isinstance(value, str) and value.lower() in ("true", "yes", "1", "false", "no", "0"):
             return value.lower() in ("true", "yes", "1")
-        raise ConfigError(f"config key {name!r} must be true or false, got {value!r}")
+        raise ConfigError(f"config key {name!r} must be true or false, got {short_repr(value)}")
     if inner is int:
         if isinstance(value, bool) or not isinstance(value, (int, str)) or (
             isinstance(value, str) and not value.lstrip("-").isdigit()
         ):
-            raise ConfigError(f"config key {name!r} must be an integer, got {value!r}")
+            raise ConfigError(f"config key {name!r} must be an integer, got {short_repr(value)}")
         return int(value)
     if inner is float:
         try:
@@ -77,12 +78,12 @@ def _coerce(name: str, value: Any, tp: Any) -> Any:
                 raise ValueError
             return float(value)
         except (TypeError, ValueError):
-            raise ConfigError(f"config key {name!r} must be a number, got {value!r}") from None
+            raise ConfigError(f"config key {name!r} must be a number, got {short_repr(value)}") from None
     if inner is str:
         if isinstance(value, os.PathLike):   # a pathlib.Path from Python code is the path it names
             value = os.fspath(value)
         if not isinstance(value, (str, int, float)) or isinstance(value, bool):
-            raise ConfigError(f"config key {name!r} must be a string, got {value!r}")
+            raise ConfigError(f"config key {name!r} must be a string, got {short_repr(value)}")
         return str(value)
     return value
 
@@ -136,9 +137,16 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file {path} is not UTF-8 text (byte {exc.start} is 0x{exc.object[exc.start]:02x})"
+                          ) from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    except RecursionError:   # the parser is recursive: thousands of nested brackets exhaust Python's stack
+        raise ConfigError(f"config file {path} nests its values too deep to be a config") from None
+    except ValueError as exc:   # an integer of more digits than Python converts (4300)
+        raise ConfigError(f"config file {path} is not a usable config: {str(exc).splitlines()[0][:120]}") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -149,11 +157,15 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
 def build_config(cls: type[T], values: Mapping[str, Any], *, source: str = "config") -> T:
     """Construct ``cls`` from ``values``; unknown keys are an error that lists the valid ones."""
     names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
-    unknown = sorted(set(values) - set(names))
+    unknown = sorted(set(values) - set(names), key=str)   # a YAML file may mix number and string keys
     if unknown:
-        raise ConfigError(f"{source}: unknown key(s) {', '.join(unknown)}; valid keys: {', '.join(names)}")
+        shown = ", ".join(k[:60] if isinstance(k, str) else short_repr(k) for k in unknown)[:300]
+        raise ConfigError(f"{source}: unknown key(s) {shown}; valid keys: {', '.join(names)}")
     hints = _field_types(cls)
-    coerced = {k: _coerce(k, v, hints[k]) for k, v in values.items()}
+    try:
+        coerced = {k: _coerce(k, v, hints[k]) for k, v in values.items()}
+    except ConfigError as exc:   # name the file (or "command line") the value came from
+        raise ConfigError(f"{source}: {exc}") from None
     try:
         return cls(**coerced)
     except TypeError as exc:

@@ -4,6 +4,17 @@ The CLI prints ``error: <message>`` for these and exits with status 2, so every
 message names the offending file or value.
 """
 
+import reprlib
+
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel, _SHORT.maxstring, _SHORT.maxother, _SHORT.maxlong = 3, 60, 60, 40
+
+
+def short_repr(value: object) -> str:
+    """``repr(value)`` cut short, for a message: a value read from a file can be a structure of shared
+    references (YAML aliases, a pickle's memo) whose full repr would never end."""
+    return _SHORT.repr(value)
+
 
 class QfaapError(Exception):
     """Base class for errors caused by user input (files, values, configs)."""

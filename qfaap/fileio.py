@@ -16,6 +16,8 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from .errors import ConfigError
+
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
@@ -84,12 +86,21 @@ def write_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]]) -> Pat
 
 
 def read_csv(path: str | os.PathLike) -> list[dict[str, str]]:
-    """Read a CSV written by :func:`write_csv`; a missing file is an empty list."""
+    """Read a CSV written by :func:`write_csv`; a missing file is an empty list.
+
+    A file that is not UTF-8 text or not CSV (a field past the csv module's 128 KiB limit) is a
+    :class:`~qfaap.errors.ConfigError` naming it (the CSVs read are a run folder's own tables).
+    """
     path = Path(path)
     if not path.exists():
         return []
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            return list(csv.DictReader(fh))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path} is not UTF-8 text (byte {exc.start}): not a table qfaap wrote") from None
+    except csv.Error as exc:
+        raise ConfigError(f"{path} is not a readable CSV table ({exc})") from None
 
 
 def sha256_file(path: str | os.PathLike) -> str:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import zlib
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
@@ -23,6 +24,36 @@ from .errors import QfaapError
 
 class RecordsError(QfaapError, ValueError):
     """A record log is unusable (not ours, or a record without its key)."""
+
+
+#: the most bytes a compressed log may unpack to (the published ones unpack to about 2 MiB): a small gzip
+#: file that would unpack to gigabytes stops here, not in the machine's memory
+MAX_LOG_BYTES = 1 << 30
+
+
+def gunzip_bounded(data: bytes, limit: int | None = None) -> bytes:
+    """The bytes of a gzip file (one member or several), at most ``limit`` (default :data:`MAX_LOG_BYTES`).
+
+    Raises ``ValueError`` saying why for a stream that is corrupt, truncated or unpacks to more than the limit.
+    """
+    limit = MAX_LOG_BYTES if limit is None else limit
+    parts: list[bytes] = []
+    total = 0
+    while True:
+        unpacker = zlib.decompressobj(wbits=31)   # 31: a gzip header and trailer around the deflate stream
+        try:
+            part = unpacker.decompress(data, limit - total + 1)
+        except zlib.error as exc:
+            raise ValueError(f"a corrupt gzip stream ({exc})") from None
+        total += len(part)
+        if total > limit:
+            raise ValueError(f"it unpacks to more than {limit} bytes (refused)")
+        if not unpacker.eof:
+            raise ValueError("the gzip stream ends early (truncated)")
+        parts.append(part)
+        data = unpacker.unused_data
+        if not data.strip(b"\0"):   # the end, or the zero padding gzip allows after the last member
+            return b"".join(parts)
 
 
 def json_safe(obj: Any) -> Any:
@@ -78,12 +109,10 @@ class RecordLog:
             return
         data = self.path.read_bytes()
         if self.compressed:
-            import gzip
-
             try:
-                data = gzip.decompress(data)
-            except (OSError, EOFError) as exc:
-                raise self.error(f"{self.path}: not a readable gzip file ({exc})") from None
+                data = gunzip_bounded(data)
+            except ValueError as exc:
+                raise self.error(f"{self.path}: not a readable gzip file: {exc}") from None
         good_end = 0
         pos = 0
         lineno = 0
@@ -96,7 +125,8 @@ class RecordLog:
             if line.strip():
                 try:
                     rec = json.loads(line)
-                except json.JSONDecodeError:
+                # not JSON, not UTF-8, an int of more than 4300 digits, or nested past Python's stack
+                except (ValueError, RecursionError):
                     if data[nl + 1:].strip():
                         raise self.error(f"{self.path}: line {lineno} is not JSON; not a qfaap {self.what}") from None
                     break   # the last line is torn (garbage up to a newline): drop it

@@ -217,8 +217,9 @@ def load_patch(path, device: torch.device | str | None = None, *, size: int | No
     if path.suffix == ".pt":
         try:
             obj = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # truncated or foreign file
-            raise AttackError(f"cannot read patch tensor {path}: {exc}") from None
+        except Exception as exc:  # truncated or foreign file; torch's own message runs to several lines
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+            raise AttackError(f"cannot read patch tensor {path}: {first}") from None
         patch = obj.get("patch") if isinstance(obj, dict) else obj
         if not isinstance(patch, Tensor):
             raise AttackError(f"{path} holds no patch tensor")
@@ -227,7 +228,10 @@ def load_patch(path, device: torch.device | str | None = None, *, size: int | No
     else:
         import cv2
 
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        try:
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        except cv2.error:   # OpenCV refuses some headers by raising (an image past its size limits)
+            img = None
         if img is None:
             raise AttackError(f"cannot read patch image {path}")
         patch = _image_to_patch(img, path)
@@ -258,5 +262,7 @@ def check_patch(patch: Tensor, device: torch.device | str | None = None, *, size
         patch = F.interpolate(patch.unsqueeze(0), size=(size, size), mode="bilinear", align_corners=False)[0]
     elif h != w:
         raise AttackError(f"{name}: a patch must be square, got {h}×{w}")
+    elif h == 0:
+        raise AttackError(f"{name}: the patch is empty (0×0)")
     patch = patch.clamp(0, 1)
     return patch.to(device) if device is not None else patch

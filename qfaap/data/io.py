@@ -19,7 +19,11 @@ from ..grasp import rects_from_corners
 def _imread(path: Path, kind: str) -> np.ndarray:
     if not path.is_file():
         raise DatasetError(f"{kind} not found: {path}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:   # OpenCV refuses some headers by raising (a TIFF wider than its 2**20 px limit)
+        msg = (str(exc).strip().splitlines() or ["cv2.error"])[-1][:160]
+        raise DatasetError(f"cannot read {kind} (OpenCV refused it: {msg}): {path}") from None
     if img is None:
         raise DatasetError(f"cannot read {kind} (corrupt or unsupported format): {path}")
     return img

@@ -57,7 +57,11 @@ class OcidDataset(GraspDataset):
             path = self.root / "data_split" / f"{fname}.txt"
             if not path.is_file():
                 raise DatasetError(f"OCID split file not found: {path}")
-            for n, line in enumerate(path.read_text().splitlines(), 1):
+            try:
+                text = path.read_text(encoding="utf-8")
+            except UnicodeDecodeError as exc:
+                raise DatasetError(f"OCID split file is not text (byte {exc.start}): {path}") from None
+            for n, line in enumerate(text.splitlines(), 1):
                 line = line.strip()
                 if not line:
                     continue

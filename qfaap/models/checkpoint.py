@@ -19,7 +19,7 @@ from typing import Any, Mapping
 import torch
 from torch import nn
 
-from ..errors import CheckpointError, ConfigError
+from ..errors import CheckpointError, ConfigError, short_repr
 from ..fileio import atomic_write_bytes
 from ._registry import create_model, is_model
 from .base import GraspModel
@@ -135,6 +135,30 @@ def read_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[
     return data
 
 
+def _check_layout(name: str, kwargs: dict, state: Any, source: str) -> None:
+    """Refuse weights that do not fit the network ``kwargs`` describe, before the network takes any memory.
+
+    The network is laid out on the meta device (shapes, no storage), so model_kwargs that claim thousands
+    of channels beside small weights are a one-line error, not gigabytes. A constructor that computes with
+    tensor values (TF-Grasp's drop-path rates) cannot run there; its weights are checked once it is built.
+    """
+    try:
+        with torch.device("meta"):
+            shell = create_model(name, **kwargs)
+    except (ConfigError, ValueError, TypeError) as exc:
+        raise CheckpointError(f"{source}: cannot rebuild {name!r} from {short_repr(kwargs)}: {exc}") from None
+    except (NotImplementedError, RuntimeError):
+        return
+    if not isinstance(state, Mapping) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{source}: state_dict must be a dict of tensors, got {type(state).__name__}")
+    want = {k: tuple(v.shape) for k, v in shell.state_dict().items()}
+    got = {str(k): tuple(v.shape) for k, v in state.items()}
+    if want != got:
+        diff = sorted(set(want.items()) ^ set(got.items()))[:2]
+        raise CheckpointError(f"{source}: weights do not fit {name!r} {short_repr(kwargs)} (layers and shapes "
+                              f"differ: {diff})")
+
+
 def model_from_checkpoint(data: Mapping[str, Any], source: str = "checkpoint") -> GraspModel:
     """Rebuild the model a checkpoint dict describes and load its weights."""
     name = data["model_name"]
@@ -143,10 +167,12 @@ def model_from_checkpoint(data: Mapping[str, Any], source: str = "checkpoint") -
     kwargs = data["model_kwargs"]
     if not isinstance(kwargs, dict):
         raise CheckpointError(f"{source}: model_kwargs must be a dict, got {type(kwargs).__name__}")
+    shown = short_repr(kwargs)
+    _check_layout(name, kwargs, data["state_dict"], source)
     try:
         model = create_model(name, **kwargs)
-    except (ConfigError, ValueError, TypeError) as exc:
-        raise CheckpointError(f"{source}: cannot rebuild {name!r} from {kwargs}: {exc}") from None
+    except (ConfigError, ValueError, TypeError, RuntimeError) as exc:   # RuntimeError: torch out of memory
+        raise CheckpointError(f"{source}: cannot rebuild {name!r} from {shown}: {_first_line(exc)}") from None
     try:
         model.load_state_dict(data["state_dict"], strict=True)
     except (RuntimeError, TypeError, AttributeError) as exc:

@@ -31,6 +31,7 @@ import torch
 from torch import Tensor
 
 from ..errors import CheckpointError
+from .safe_pickle import describe
 from .torchfile import StandIn, module_state_dict, read_torch_file
 
 FORMATS = ("auto", "grconvnet", "ggcnn", "ggcnn2", "state-dict")
@@ -92,12 +93,22 @@ def detect_architecture(state_dict: Mapping[str, Any]) -> str | None:
 
 
 def _dropout_of(model: StandIn) -> float | None:
+    """The head dropout of a pickled GR-ConvNet (``dropout`` flag, ``dropout_pos.p``), checked: both come from
+    the file, so a flag or probability that is not a plain number is a :class:`CheckpointError`."""
     if not hasattr(model, "dropout"):
         return None
-    if not model.dropout:
+    flag = model.dropout
+    if type(flag) not in (bool, int, float):
+        raise CheckpointError(f"the pickled {model.upstream} holds {describe(flag)} as its dropout flag, not a bool")
+    if not flag:
         return 0.0
-    head = (getattr(model, "_modules", None) or {}).get("dropout_pos")
-    return float(getattr(head, "p", 0.0)) if head is not None else None
+    head = (getattr(model, "_modules", None) or {}).get("dropout_pos")   # a dict: module_state_dict checked it
+    if head is None:
+        return None
+    p = getattr(head, "p", 0.0)
+    if type(p) not in (int, float) or not 0.0 <= p <= 1.0:
+        raise CheckpointError(f"the pickled {model.upstream} holds {describe(p)} as its dropout probability")
+    return float(p)
 
 
 def read_upstream(path: str | Path, fmt: str = "auto") -> UpstreamWeights:
@@ -185,7 +196,12 @@ def convert(path: str | Path, fmt: str = "auto", *, input_size: int | None = Non
     """An upstream file as qfaap constructor arguments and a qfaap-layout state dict, with its provenance."""
     path = Path(path)
     up = read_upstream(path, fmt)
-    kwargs, state = _LAYOUTS[up.architecture](up.state_dict)
+    try:
+        kwargs, state = _LAYOUTS[up.architecture](up.state_dict)
+    except (AttributeError, IndexError, KeyError, RuntimeError, TypeError) as exc:   # names or shapes off
+        text = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        raise CheckpointError(f"{path}: its tensors do not have the names and shapes of a {up.architecture} model "
+                              f"({type(exc).__name__}: {text})") from None
     if up.architecture == "grconvnet":
         kwargs["dropout"] = up.dropout or 0.0
     size = int(input_size or DEFAULT_INPUT_SIZE[up.architecture])
@@ -213,11 +229,23 @@ def import_weights(src: str | Path, out: str | Path, fmt: str = "auto", *, input
     from ._registry import create_model
 
     conv = convert(src, fmt, input_size=input_size)
+    where = f"{src}: the weights do not fit qfaap's {conv.model_name} {conv.model_kwargs}"
     try:
+        # the network is laid out on the meta device first (no memory), so a file whose first layer claims
+        # thousands of channels is refused before it could ask for gigabytes: the real model is built only
+        # once every tensor it needs is in the file, at its shape
+        with torch.device("meta"):
+            shell = create_model(conv.model_name, **conv.model_kwargs)
+        want = {k: tuple(v.shape) for k, v in shell.state_dict().items()}
+        got = {k: tuple(v.shape) for k, v in conv.state_dict.items()}
+        if want != got:
+            diff = sorted(set(want.items()) ^ set(got.items()))[:2]
+            raise CheckpointError(f"{where} (layers and shapes differ: {diff})")
         model = create_model(conv.model_name, **conv.model_kwargs)
         model.load_state_dict(conv.state_dict, strict=True)
     except (RuntimeError, ValueError) as exc:
+        if isinstance(exc, CheckpointError):
+            raise
         first = " ".join(str(exc).strip().splitlines()[:2])[:300]
-        raise CheckpointError(f"{src}: the weights do not fit qfaap's {conv.model_name} "
-                              f"{conv.model_kwargs} ({first})") from None
+        raise CheckpointError(f"{where} ({first})") from None
     return save_checkpoint(out, model, imported=conv.imported), conv

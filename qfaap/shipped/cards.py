@@ -33,8 +33,7 @@ import shlex
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-import yaml
-
+from ..config import read_yaml
 from ..errors import ConfigError
 from ..fileio import read_csv, sha256_file
 
@@ -73,8 +72,11 @@ class CardError(ConfigError):
 def _yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise CardError(f"{path} is missing (not a qfaap run folder?)")
-    data = yaml.safe_load(path.read_text())
-    if not isinstance(data, dict):
+    try:
+        data = read_yaml(path)   # safe_load, and every way a file can fail is a one-line ConfigError
+    except ConfigError as exc:
+        raise CardError(str(exc)) from None
+    if not data:
         raise CardError(f"{path} is not a YAML mapping")
     return data
 
@@ -94,20 +96,35 @@ def dataset_entry(root: Path) -> dict[str, Any]:
     root = Path(root)
     if not (root / MANIFEST).is_file():
         raise CardError(f"{root} has no {MANIFEST}: the card cites only datasets that make-dataset rendered")
-    spec = json.loads((root / MANIFEST).read_text())
+    spec = _json(root / MANIFEST)
     scenes = len(list(root.glob("**/rgb/*.png"))) if spec.get("kind") == "clutter" else \
         len(list(root.glob("**/pcd*r.png")))
     return {"folder": root.name, "kind": spec.get("kind"), "seed": spec.get("seed"), "size": spec.get("size"),
             "split": spec.get("split"), "hand_prob": spec.get("hand_prob"), "scenes": scenes}
 
 
+def _json(path: Path) -> dict[str, Any]:
+    """A JSON object file of a run or dataset folder; anything else is a :class:`CardError` naming it."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, RecursionError) as exc:   # not UTF-8, not JSON, nested past Python's stack
+        raise CardError(f"{path} is not a JSON file qfaap wrote ({type(exc).__name__})") from None
+    if not isinstance(data, dict):
+        raise CardError(f"{path} does not hold a JSON object")
+    return data
+
+
 def eval_o_acc(run_dir: Path) -> tuple[float, int]:
     """O-ACC and the number of images of a ``qfaap eval`` run (its ``original`` row)."""
-    rows = read_csv(Path(run_dir) / "results.csv")
+    path = Path(run_dir) / "results.csv"
+    rows = read_csv(path)
     first = next((r for r in rows if r.get("method") == "original"), None)
     if first is None:
-        raise CardError(f"{Path(run_dir) / 'results.csv'} is missing or has no 'original' row")
-    return float(first["o_acc"]), int(first["images"])
+        raise CardError(f"{path} is missing or has no 'original' row")
+    try:
+        return float(first["o_acc"]), int(first["images"])
+    except (KeyError, TypeError, ValueError):   # a column missing, or not a number
+        raise CardError(f"{path}: its 'original' row has no numeric o_acc and images") from None
 
 
 def eval_entry(run_dir: Path, runs_root: Path) -> dict[str, Any]:
@@ -148,7 +165,7 @@ def trials_entry(run_dir: Path, runs_root: Path) -> dict[str, Any]:
 
     run_dir = Path(run_dir)
     cfg = _yaml(run_dir / "config.yaml")
-    identity = json.loads((run_dir / "run.json").read_text()) if (run_dir / "run.json").is_file() else {}
+    identity = _json(run_dir / "run.json") if (run_dir / "run.json").is_file() else {}
     if not (run_dir / "trials.jsonl").is_file():
         raise CardError(f"{run_dir} has no trials.jsonl (not a sim-trials run folder?)")
     protocol, methods = cfg["protocol"], list(identity.get("methods") or cfg["methods"])

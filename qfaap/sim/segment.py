@@ -104,8 +104,12 @@ class OnnxSegmenter(HandSegmenter):
         path = Path(model_path)
         if not path.is_file():
             raise SimError(f"ONNX model not found: {path}")
-        self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-        inp = self.session.get_inputs()[0]
+        self.path = path
+        try:   # onnxruntime raises its own exception types (InvalidProtobuf, Fail, ...) on a bad model
+            self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+            inp = self.session.get_inputs()[0]
+        except Exception as exc:
+            raise SimError(f"cannot load the ONNX model {path}: {_first_line(exc)}") from None
         self.input_name = inp.name
         shape = inp.shape
         if input_size is None and len(shape) == 4 and all(isinstance(d, int) for d in shape[2:]):
@@ -120,11 +124,21 @@ class OnnxSegmenter(HandSegmenter):
 
         rgb = np.asarray(rgb)[..., :3]
         H, W = rgb.shape[:2]
-        img = rgb if self.input_size is None else cv2.resize(rgb, (self.input_size[1], self.input_size[0]),
-                                                                interpolation=cv2.INTER_AREA)
-        x = img.astype(np.float32).transpose(2, 0, 1)[None] / 255.0
-        x = (x - self.mean) / self.std
-        out = np.asarray(self.session.run(None, {self.input_name: x})[0], dtype=np.float32)
+        size = self.input_size or (H, W)
+        try:   # the model is the user's: its input size, outputs and ops are known only by running it
+            img = rgb if self.input_size is None else cv2.resize(rgb, (size[1], size[0]), interpolation=cv2.INTER_AREA)
+            x = img.astype(np.float32).transpose(2, 0, 1)[None] / 255.0
+            x = (x - self.mean) / self.std
+            out = np.asarray(self.session.run(None, {self.input_name: x})[0], dtype=np.float32)
+            return self._mask(out, H, W)
+        except Exception as exc:
+            raise SimError(f"the ONNX model {self.path} does not give a hand mask for a 1x3x{size[0]}x{size[1]} "
+                           f"frame: {_first_line(exc)}") from None
+
+    def _mask(self, out: np.ndarray, H: int, W: int) -> np.ndarray:
+        """The model's output (1x1xHxW, 1xCxHxW or smaller) as the frame's boolean hand mask."""
+        import cv2
+
         if out.ndim == 4:
             out = out[0, self.hand_channel] if out.shape[1] > 1 else out[0, 0]
         elif out.ndim == 3:
@@ -134,6 +148,11 @@ class OnnxSegmenter(HandSegmenter):
         if out.shape != (H, W):
             out = cv2.resize(out, (W, H), interpolation=cv2.INTER_LINEAR)
         return out > self.threshold
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return (text.splitlines()[0] if text else type(exc).__name__)[:200]
 
 
 def create_segmenter(name: str, **kwargs) -> HandSegmenter:
