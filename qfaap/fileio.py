@@ -11,6 +11,7 @@ import hashlib
 import io
 import os
 import tempfile
+import tokenize
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -101,6 +102,40 @@ def read_csv(path: str | os.PathLike) -> list[dict[str, str]]:
         raise ConfigError(f"{path} is not UTF-8 text (byte {exc.start}): not a table qfaap wrote") from None
     except csv.Error as exc:
         raise ConfigError(f"{path} is not a readable CSV table ({exc})") from None
+
+
+def read_npy(path: str | os.PathLike, what: str, error: type[Exception] = ConfigError) -> np.ndarray:
+    """A ``.npy`` array of numbers (integers or floats) read without pickles; anything else raises ``error``
+    in one line naming ``what`` and the file.
+
+    The header is checked before any data is read: a dtype that is not a number is refused, and so is a
+    shape whose bytes the file does not hold (a header of a few bytes may declare terabytes).
+    """
+    path = Path(path)
+
+    def refuse(exc: BaseException):
+        msg = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:120]
+        return error(f"cannot read {what} {path}: {msg}")
+
+    # a truncated or garbled header raises any of these from numpy's parser (tokenize's error included)
+    garbled = (OSError, ValueError, EOFError, TypeError, SyntaxError, tokenize.TokenError, MemoryError)
+    try:
+        with open(path, "rb") as fh:
+            version = np.lib.format.read_magic(fh)
+            read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+                np.lib.format.read_array_header_2_0
+            shape, _, dtype = read_header(fh)
+            held = os.fstat(fh.fileno()).st_size - fh.tell()
+    except garbled as exc:
+        raise refuse(exc) from None
+    if dtype.kind not in "iuf":
+        raise error(f"{what} {path} holds {dtype} values, not numbers")
+    if int(np.prod(shape, dtype=np.float64)) * dtype.itemsize > held:
+        raise error(f"{what} {path} declares a {shape} array of {dtype} but holds only {held} bytes")
+    try:
+        return np.load(path, allow_pickle=False)
+    except garbled as exc:
+        raise refuse(exc) from None
 
 
 def sha256_file(path: str | os.PathLike) -> str:

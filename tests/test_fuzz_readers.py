@@ -2,8 +2,8 @@
 
 The table :data:`ROWS` has one row per reader: how to write a valid input, how qfaap reads it, the error
 types it documents, the format-specific mutations and the wrong dtypes / shapes to try (:mod:`fuzzing`).
-A reader added later is one more row: the intrinsics file that ``--intrinsics`` will read, for one, is a
-``Row("intrinsics", make=..., read=..., errors=(ConfigError,), formats=("text",))``.
+A reader added later is one more row, as the intrinsics files of ``--intrinsics`` are
+(``Row("intrinsics-json", make=..., read=..., errors=(ConfigError,), formats=("json",), variants=...)``).
 
 The whole table runs in one child process (``python tests/test_fuzz_readers.py``) in a fresh folder, with its
 address space capped, so a reader that asks for gigabytes gets a ``MemoryError`` (a finding) instead of the
@@ -373,6 +373,32 @@ def _pose_variants(folder: Path) -> Iterator[tuple[str, bytes]]:
         yield f"a pose of {name}", buf.getvalue()
 
 
+INTRINSICS_JSON = '{"fx": 605.757, "fy": 605.76, "cx": 328.244, "cy": 243.962}\n'   # as dexycb-dev's
+INTRINSICS_YAML = "color:\n  fx: 604.018\n  fy: 604.082\n  ppx: 325.111\n  ppy: 249.987\n  width: 640\n" \
+    "  height: 480\ndepth:\n  fx: 386.65\n  fy: 386.65\n  ppx: 325.288\n  ppy: 236.473\n"   # RealSense-style
+
+
+def _intrinsics_variants(folder: Path) -> Iterator[tuple[str, bytes]]:
+    """Well-formed JSON with wrong keys, types and values."""
+    base = {"fx": 600.0, "fy": 600.0, "cx": 320.0, "cy": 240.0}
+    for name, change in (("fx negative", {"fx": -600}), ("fx zero", {"fx": 0}), ("fx a string", {"fx": "six"}),
+                         ("fx a list", {"fx": [600]}), ("fx true", {"fx": True}), ("cx null", {"cx": None}),
+                         ("fx 1e999 as text", {"fx": "1e999"}), ("width 0", {"width": 0, "height": 480}),
+                         ("width 1.5", {"width": 1.5, "height": 480}), ("width without height", {"width": 640}),
+                         ("color a list", {"color": [1, 2]})):
+        yield name, json.dumps({**base, **change}).encode()
+    yield "fy missing", json.dumps({k: v for k, v in base.items() if k != "fy"}).encode()
+    yield "a 5000-digit cy", b'{"fx": 1, "fy": 1, "cx": 1, "cy": ' + b"9" * 5000 + b"}"
+    yield "a list at the top", b"[600, 600, 320, 240]"
+    yield "a color block without fx", b'{"color": {"fy": 1, "ppx": 1, "ppy": 1}}'
+
+
+def _read_intrinsics(path: Path) -> Any:
+    from qfaap.policy.frames import read_intrinsics
+
+    return read_intrinsics(path)
+
+
 def _published_records(n: int = 3) -> list[bytes]:
     return gzip.decompress((PUBLISHED_RUN / "trials.jsonl.gz").read_bytes()).splitlines()[:n]
 
@@ -524,6 +550,10 @@ def _rows() -> list[Row]:
             _read_csv, (ConfigError,), ("text",)),
         Row("pose-txt", lambda f: _make_pose(f, ".txt"), read_pose, (ConfigError,), ("text",)),
         Row("pose-npy", lambda f: _make_pose(f, ".npy"), read_pose, (ConfigError,), ("npy",), _pose_variants),
+        Row("intrinsics-json", lambda f: _make_text(f, "intrinsics.json", INTRINSICS_JSON), _read_intrinsics,
+            (ConfigError,), ("json", "text"), _intrinsics_variants),
+        Row("intrinsics-yaml", lambda f: _make_text(f, "640x480.yml", INTRINSICS_YAML), _read_intrinsics,
+            (ConfigError,), ("yaml", "text")),
         Row("record-log", lambda f: _make_trials(f, False), _read_record_log, (RecordsError,), ("json",)),
         Row("record-log-gz", lambda f: _make_trials(f, True), _read_record_log, (RecordsError,), ("gz",)),
         Row("trials-jsonl", lambda f: _make_trials(f, False), _load_run, (TrialsError,), ("json",)),
@@ -549,21 +579,16 @@ def load_patch_quiet(path: Path) -> Any:
         return load_patch(path)
 
 
-_FRAMES = ("known findings in qfaap/policy/frames.py, which issue 34's change did not edit (raw numpy and OpenCV "
-           "errors, MemoryError for a huge .npy header); the fixes are in issue 34's closing note")
-_REPORT = ("known findings in qfaap/trials/report.py, which issue 34's change did not edit (run.json not UTF-8 "
-           "leaks UnicodeDecodeError; a record's odd protocol is an error that names the run, not the file)")
 #: rows with known findings in files this change may not edit: the test xfails (strictly) and the row says why
-PENDING = {"frames-depth-npy": _FRAMES, "frames-depth-tiff": _FRAMES, "pose-npy": _FRAMES,
-           "trials-jsonl": _REPORT, "trials-run-json": _REPORT}
+PENDING: dict[str, str] = {}
 #: rows whose reader needs an optional package, and the package
 OPTIONAL = {"onnx-segmenter": "onnxruntime"}
 ROW_NAMES = ["checkpoint", "upstream-zip", "upstream-legacy", "upstream-whole-model", "patch-pt", "patch-png",
-             "depth-tiff", "depth-png", "frames-depth-npy", "frames-depth-tiff", "frames-depth-png",
-             "frames-depth-exr", "cornell-rects", "jacquard-rects", "ocid-split", "ocid-annotations", "cornell-pcd",
-             "eval-config", "aqp-config", "randomize-config", "card-config", "card-results-csv", "card-manifest",
-             "metrics-csv", "pose-txt", "pose-npy", "record-log", "record-log-gz", "trials-jsonl",
-             "trials-jsonl-gz", "trials-run-json", "onnx-segmenter", "upstream-grconvnet-authors"]
+             "depth-tiff", "depth-png", "frames-depth-npy", "frames-depth-tiff", "frames-depth-png", "frames-depth-exr",
+             "cornell-rects", "jacquard-rects", "ocid-split", "ocid-annotations", "cornell-pcd", "eval-config",
+             "aqp-config", "randomize-config", "card-config", "card-results-csv", "card-manifest", "metrics-csv",
+             "pose-txt", "pose-npy", "intrinsics-json", "intrinsics-yaml", "record-log", "record-log-gz",
+             "trials-jsonl", "trials-jsonl-gz", "trials-run-json", "onnx-segmenter", "upstream-grconvnet-authors"]
 
 
 # --------------------------------------------------------------------------- the child

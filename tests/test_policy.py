@@ -16,8 +16,8 @@ from qfaap.policy.grasp_policy import (METHOD_SPECS, METHODS, QfaapPolicy, check
 from qfaap.sim.camera import Camera, Intrinsics
 
 SIZE = 48
-#: the methods that run on a frame without depth (the adjacent-sz ones grow over the depth image)
-RGB_METHODS = [m for m in METHODS if not METHOD_SPECS[m].zero_adjacent]
+#: the methods that run on a frame without depth (adjacent-sz and the recommended ones read the depth image)
+RGB_METHODS = [m for m in METHODS if not METHOD_SPECS[m].needs_depth]
 
 
 @pytest.fixture(scope="module")

@@ -53,10 +53,13 @@ def test_every_existing_flag_and_default_stays():
            "precision": "auto", "checkpoint": "", "patch": None}
     frames = {"pqgd_iters": 5, "safety_margin_px": 0, "min_quality": 0.2, "clearance_mm": 0.0, "candidates": 20,
               "clearance_depth_m": None, "device": "auto", "precision": "auto", "checkpoint": "", "patch": None,
-              "crop": "center", "fx": 612.0, "every": 1, "max_frames": 0}
+              "crop": "center", "fx": None, "every": 1, "max_frames": 0}
     for cls, expected in ((SimTrialsConfig, sim), (RunFramesConfig, frames)):
         have = {n: _default(f) for n, f in _fields(cls).items()}
         assert {k: have.get(k, "MISSING") for k in expected} == expected, cls.__name__
+    # fx became optional so that --intrinsics can supply it; with neither, the camera is still 612 px
+    from qfaap.policy.frames import frame_intrinsics
+    assert frame_intrinsics(640, 480, fx=RunFramesConfig().fx).fx == 612.0
     # run-frames' policy ran with PolicyConfig's own grasp depth (1 cm), and still does
     assert policy_config_of(RunFramesConfig()).grasp_depth == PolicyConfig().grasp_depth == 0.01
 
@@ -143,8 +146,11 @@ BAD = {
     "min_object_height_mm": [-1.0, NAN, INF],
     "safeguard_clearance_mm": [-0.5, NAN, INF],
     "safeguard_object_height_mm": [-1.0, NAN],
+    "safeguard_touch_mm": [-1.0, NAN, INF],
+    "safeguard_gap_mm": [-0.1, NAN, INF],
+    "check_margin_mm": [-3.0, NAN, INF, "3"],
     "scene_share": [-0.1, NAN, INF],
-    "search_limit": [0, 2.5, True],
+    "search_limit": [-1, 2.5, True],
 }
 #: values on (or just inside) each bound, and the other kinds of value a field takes: all valid
 GOOD = {
@@ -170,8 +176,11 @@ GOOD = {
     "min_object_height_mm": [0, 0.0],
     "safeguard_clearance_mm": [0, 10.0],
     "safeguard_object_height_mm": [0.0, 5],
+    "safeguard_touch_mm": [0, 15.0],
+    "safeguard_gap_mm": [0.0, 10],
+    "check_margin_mm": [0, 3.0],
     "scene_share": [0.0, 1.0],
-    "search_limit": [1, 4096],
+    "search_limit": [0, 1, 4096],
 }
 
 

@@ -72,7 +72,7 @@ def test_the_recommended_method_grasps_the_free_object_though_the_touched_one_ra
                                                  methods=["original", "original-sz", "recommended"])
     assert outs["original"].grasp[0] == pytest.approx(45.0, abs=1)      # the touched object, beside the hand
     rec = outs["recommended"]
-    assert rec.grasp is not None and rec.grasp[0] == pytest.approx(135.0, abs=2)   # the free object
+    assert rec.grasp is not None and 122 <= rec.grasp[0] <= 147   # on the free object (cols 122-147)
     assert rec.candidates_checked >= 1 and rec.robot is not None
 
 

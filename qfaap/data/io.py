@@ -16,7 +16,9 @@ from ..errors import DatasetError
 from ..grasp import rects_from_corners
 
 
-def _imread(path: Path, kind: str) -> np.ndarray:
+def read_image(path: str | Path, kind: str) -> np.ndarray:
+    """An image file as OpenCV decodes it (its own dtype and channels, BGR order); ``kind`` names it in errors."""
+    path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{kind} not found: {path}")
     try:
@@ -32,7 +34,7 @@ def _imread(path: Path, kind: str) -> np.ndarray:
 def read_rgb(path: str | Path) -> np.ndarray:
     """An 8-bit image as ``H x W x 3`` RGB uint8."""
     path = Path(path)
-    img = _imread(path, "image")
+    img = read_image(path, "image")
     if img.dtype != np.uint8:
         raise DatasetError(f"expected an 8-bit image, got {img.dtype}: {path}")
     if img.ndim == 2:
@@ -52,7 +54,7 @@ def read_depth(path: str | Path, *, scale: float = 1.0) -> np.ndarray:
     left as they are (0, -1 or NaN); :func:`inpaint_depth` fills them.
     """
     path = Path(path)
-    img = _imread(path, "depth image")
+    img = read_image(path, "depth image")
     if img.ndim == 3:
         if img.shape[2] != 1 and not np.allclose(img[..., 0], img[..., -1]):
             raise DatasetError(f"depth image must have one channel, got {img.shape[2]}: {path}")

@@ -23,6 +23,7 @@ from typing import Any, Literal, NamedTuple
 from ..config import compile_field, precision_field
 from ..errors import QfaapError
 from ..runtime.precision import check_precision
+from ..sim.xarm import GRIPPER_MAX_OPENING
 
 __all__ = ["POLICY_FIELDS", "PolicyConfig", "PolicyError", "policy_field", "policy_settings"]
 
@@ -53,7 +54,8 @@ class PolicyConfig:
         default=None, metadata={"help": "m: lowest TCP z in the robot frame (e.g. just above the table)"})
     stroke_scale: float = field(default=1.0, metadata={"help": "Eq. 17: stroke = scale * width_m + offset"})
     stroke_offset: float = field(default=0.01, metadata={"help": "Eq. 17: m added to the measured width"})
-    max_stroke: float = field(default=0.084, metadata={"help": "m: the gripper's full stroke (xArm: 84 mm)"})
+    max_stroke: float = field(default=GRIPPER_MAX_OPENING, metadata={
+        "help": "m: the gripper's full stroke (xArm: 84 mm, qfaap.sim.xarm)"})
     noise_seed: int = field(default=0, metadata={"help": "seed of the noise-sz control patch"})
     clearance_mm: float = field(default=0.0, metadata={
         "help": "gripper clearance on any method: reject candidates whose gripper comes within this many mm of "
@@ -81,12 +83,27 @@ class PolicyConfig:
         "help": "recommended methods: the 3D gripper (fingers, palm, approach) must clear the hand by this many mm"})
     safeguard_object_height_mm: float = field(default=5.0, metadata={
         "help": "recommended methods: only surfaces this many mm above the fitted table plane are objects"})
+    safeguard_touch_mm: float = field(default=12.0, metadata={
+        "help": "recommended methods: an object touches the hand where a hand point lies this close (mm, along "
+                "the table: the simulator's 10 mm and 2 px) and the hand's underside there is not "
+                "safeguard_gap_mm clear above the object (scripts/probe_touching.py)"})
+    safeguard_gap_mm: float = field(default=10.0, metadata={
+        "help": "recommended methods: a hand whose underside (its seen surface less its width) passes this many mm "
+                "or more above an object's top only overhangs it"})
+    check_margin_mm: float = field(default=3.0, metadata={
+        "help": "mm the 3D check adds to every clearance it tests, so a passed check holds by the simulator's "
+                "truth: kinematically the slabs (3 mm bands, 1 mm rays, snapped openings) fall up to 0.9 mm short "
+                "(tests/sim/test_check_vs_truth.py), the rest is for the arm's tracking error"})
     scene_share: float = field(default=0.05, metadata={
         "help": "3D check: a candidate whose fingers hold more than this share of the scene points under them "
                 "would hit an object or the table, and is rejected"})
-    search_limit: int = field(default=2048, metadata={
-        "help": "recommended methods: how many object pixels, best quality first, the whole-map search checks"})
-    # a switch, not a number: _RULES (the numeric fields) leaves it out; it stays before precision, the last field
+    search_limit: int = field(default=0, metadata={
+        "help": "recommended methods: how many free-object pixels, best quality first, the whole-map search checks "
+                "(0: all of them)"})
+    # switches, not numbers: _RULES (the numeric fields) leaves them out; they stay before precision, the last field
+    wrist_turn: bool = field(default=True, metadata={
+        "help": "the 3D check may take a grasp with the gripper turned half a turn about its tool axis when only "
+                "that keeps the wrist camera off the hand (the robot is then sent yaw + pi)"})
     compile: bool = compile_field()
     precision: str = precision_field()
 
@@ -142,8 +159,11 @@ _RULES: dict[str, _Rule] = {
     "min_object_height_mm": _Rule("real", ">=", 0, note=" (0: off)"),
     "safeguard_clearance_mm": _Rule("real", ">=", 0),
     "safeguard_object_height_mm": _Rule("real", ">=", 0),
+    "safeguard_touch_mm": _Rule("real", ">=", 0),
+    "safeguard_gap_mm": _Rule("real", ">=", 0),
+    "check_margin_mm": _Rule("real", ">=", 0),
     "scene_share": _Rule("real", ">=", 0),
-    "search_limit": _Rule("count", ">=", 1),
+    "search_limit": _Rule("count", ">=", 0, note=" (0: every free pixel)"),
 }
 
 

@@ -78,11 +78,13 @@ from ..errors import QfaapError
 from ..grasp import decode_grasps, fold_angle, smooth_maps
 from ..quality import as_mask
 from ..runtime.precision import network, resolve_precision
-from ..sim.camera import Camera, Intrinsics
+from ..sim.camera import Intrinsics
 from .clearance import pad_extent, pad_hand_distance
 from .config import PolicyConfig, PolicyError
 from .methods import METHOD_SPECS, METHODS, MethodSpec, PatchKind, check_methods
-from .select import Scene3D, first_clear, geometry, ranked_pixels, scene_points, search_map
+from .pose import grasp_poses
+from .reading import Scene3D, read_scene
+from .select import first_clear, ranked_pixels, search_map
 
 __all__ = [
     "METHODS", "MethodSpec", "METHOD_SPECS", "PolicyError", "PolicyConfig", "RobotGrasp", "PolicyOutput",
@@ -169,31 +171,31 @@ def median_depth(depth: np.ndarray, row: int, col: int, window: int) -> float | 
 
 
 def grasp_to_robot(grasp: np.ndarray, depth: np.ndarray | None, intrinsics: Intrinsics,
-                   T_base_cam: np.ndarray | None, cfg: PolicyConfig) -> RobotGrasp | None:
+                   T_base_cam: np.ndarray | None, cfg: PolicyConfig, *, turned: bool = False) -> RobotGrasp | None:
     """Pixel grasp -> robot base frame: Eq. 15 with depth and intrinsics, Eq. 16 with ``T_base_cam``, Eq. 17.
 
-    The TCP target lies ``grasp_depth`` beyond the seen surface (so the
-    fingers close around the object rather than on its top), clamped to
-    ``min_tcp_height``. The stroke is ``stroke_scale * width + stroke_offset``
-    with the width in metres at the surface depth, clipped to
-    ``[0, max_stroke]``. Without a valid depth there is no robot grasp.
+    The pose is :func:`qfaap.policy.pose.grasp_poses`' (the one the 3D check tested): the TCP target lies
+    ``grasp_depth`` beyond the seen surface along the tool axis (so the fingers close around the object
+    rather than on its top), no lower than ``min_tcp_height``; the yaw folded into [-pi/2, pi/2), plus pi
+    when ``turned`` (the check took the gripper turned half a turn, its camera on the other side). The
+    stroke is ``stroke_scale * width + stroke_offset`` with the width in metres at the surface depth,
+    clipped to ``[0, max_stroke]``. Without a valid depth there is no robot grasp; without ``T_base_cam``
+    the position stays in the camera frame.
     """
     if depth is None:
         return None
-    x, y, angle, opening = (float(v) for v in grasp[:4])
-    z = median_depth(depth, int(round(y)), int(round(x)), cfg.depth_window)
-    if z is None:
+    poses = grasp_poses(np.asarray(grasp, dtype=np.float64)[None, :], intrinsics, grasp_depth=cfg.grasp_depth,
+                        stroke=lambda w: grasp_stroke(w, cfg),
+                        depth_at=lambda r, c: median_depth(depth, r, c, cfg.depth_window),
+                        T_base_cam=T_base_cam, min_tcp_height=cfg.min_tcp_height)
+    if not poses.ok[0]:
         return None
+    if turned:
+        poses = poses.turned()
+    point_cam = poses.tcp[0]
     T = np.eye(4) if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
-    cam = Camera(intrinsics)
-    _, yaw, width_m = cam.grasp_to_world(x, y, angle, opening, z, T)
-    # beyond the surface point along the optical axis (straight down for a tool-down camera), not along the ray
-    point_cam = cam.deproject(x, y, z) + np.array([0.0, 0.0, cfg.grasp_depth])
     position = point_cam @ T[:3, :3].T + T[:3, 3]
-    if cfg.min_tcp_height is not None and position[2] < cfg.min_tcp_height:
-        position = position.copy()
-        position[2] = cfg.min_tcp_height
-    return RobotGrasp(position, float(yaw), float(grasp_stroke(width_m, cfg)), float(z), point_cam)
+    return RobotGrasp(position, float(poses.yaw[0]), poses.opening_mm[0] / 1000.0, float(poses.depth[0]), point_cam)
 
 
 def grasp_stroke(width_m, cfg: PolicyConfig):
@@ -232,6 +234,19 @@ def _as_rgb_tensor(rgb, device: torch.device) -> Tensor:
     t = torch.from_numpy(np.ascontiguousarray(a)).to(device)
     t = t.float() / 255.0 if a.dtype == np.uint8 else t.float()
     return t.permute(2, 0, 1).unsqueeze(0)
+
+
+def _network_depth(depth: np.ndarray, modality: str) -> np.ndarray:
+    """The depth a network reads: unknown pixels (NaN, as recorded frames give holes) inpainted, as in the data it
+    was trained on; the geometry keeps them unknown. A network that reads no depth gets it as it is."""
+    if modality not in ("depth", "rgbd") or np.isfinite(depth).all():
+        return depth
+    from ..data.io import inpaint_depth
+
+    try:
+        return inpaint_depth(depth)
+    except QfaapError as exc:   # not one valid pixel
+        raise PolicyError(f"the model reads {modality}: {exc}") from None
 
 
 class _Frame(NamedTuple):
@@ -380,7 +395,7 @@ class QfaapPolicy:
             if depth_np.size != h * w:
                 raise PolicyError(f"depth of shape {depth_np.shape} does not fit a {h}×{w} frame")
             depth_np = depth_np.reshape(h, w)
-            depth_t = torch.from_numpy(depth_np).to(self.device).view(1, 1, h, w)
+            depth_t = torch.from_numpy(_network_depth(depth_np, self.modality)).to(self.device).view(1, 1, h, w)
         if self.modality in ("depth", "rgbd") and depth_t is None:
             raise PolicyError(f"the model reads {self.modality}: the frame needs a depth image")
         mask = None
@@ -393,66 +408,52 @@ class QfaapPolicy:
 
     def _frame_regions(self, methods: Sequence[str], frame: _Frame, intrinsics: Intrinsics | None) -> _Regions:
         """What the methods exclude from the argmax, found once per frame: the hand (and margin), what stands
-        off the table (``min_object_height_mm``) and what touches the hand (``adjacent-sz``).
-
-        The table plane, what stands off it and what touches the hand depend only on the depth and the mask.
+        off the table (``min_object_height_mm``), what touches the hand (``adjacent-sz``) and the free objects
+        and 3D points (the recommended methods, the box clearance): one :func:`~qfaap.policy.reading.read_scene`
+        of the depth and the mask.
         """
-        mask, depth = frame.mask, frame.depth
-        zero = None if mask is None else dilate_mask(mask, self.cfg.safety_margin_px)
+        mask, depth, cfg = frame.mask, frame.depth, self.cfg
+        zero = None if mask is None else dilate_mask(mask, cfg.safety_margin_px)
         self._check_frame_needs(methods, depth, intrinsics)
+        hand = None if mask is None else mask[0, 0].cpu().numpy()
         needs_adjacent = mask is not None and any(METHOD_SPECS[m].zero_adjacent for m in methods)
-        plane = off_object = None
-        if self.cfg.min_object_height_mm > 0 or needs_adjacent:
-            plane = self._plane(depth, mask, intrinsics, "adjacent-sz" if needs_adjacent else "min_object_height_mm")
-        if self.cfg.min_object_height_mm > 0:
-            from .tabletop import height_above_plane
-
-            height = np.nan_to_num(height_above_plane(depth, intrinsics, plane), nan=-np.inf)
-            off_object = torch.from_numpy(height < self.cfg.min_object_height_mm / 1000.0).to(
+        needs_free = any(METHOD_SPECS[m].safeguard for m in methods)
+        needs_points = cfg.clearance_mm > 0 and cfg.clearance_check == "box"
+        needs_plane = cfg.min_object_height_mm > 0 or needs_adjacent
+        if depth is None or intrinsics is None or not (needs_plane or needs_free or needs_points):
+            return _Regions(zero, None, None, 0.0, None)
+        reading = self._read(depth, hand, intrinsics, needs_plane, needs_free, needs_points,
+                             "the recommended methods" if needs_free else
+                             "adjacent-sz" if needs_adjacent else "min_object_height_mm")
+        off_object = None
+        if cfg.min_object_height_mm > 0:
+            height = np.nan_to_num(reading.height, nan=-np.inf)
+            off_object = torch.from_numpy(height < cfg.min_object_height_mm / 1000.0).to(
                 self.device).view(1, 1, *depth.shape)
         adjacent = adjacent_zero = None
         adjacent_seconds = 0.0
         if needs_adjacent:
             t = time.perf_counter()
-            adjacent = self._adjacent(depth, mask, intrinsics, plane)
+            adjacent = self._adjacent(depth, mask, intrinsics, reading.plane)
             adjacent_zero = dilate_mask(mask | torch.from_numpy(adjacent).to(mask.device).view_as(mask),
-                                        self.cfg.safety_margin_px)
+                                        cfg.safety_margin_px)
             adjacent_seconds = time.perf_counter() - t
-        free = scene = None
-        if any(METHOD_SPECS[m].safeguard for m in methods):
-            free = self._free_objects(depth, mask, intrinsics, plane, adjacent)
-        if free is not None or (self.cfg.clearance_mm > 0 and self.cfg.clearance_check == "box" and depth is not None):
-            scene = scene_points(depth, None if mask is None else mask[0, 0].cpu().numpy(), intrinsics)
-        return _Regions(zero, adjacent_zero, adjacent, adjacent_seconds, off_object, free, scene)
+        return _Regions(zero, adjacent_zero, adjacent, adjacent_seconds, off_object, reading.free, reading.scene)
 
-    def _free_objects(self, depth: np.ndarray, mask: Tensor | None, intrinsics: Intrinsics, plane,
-                      adjacent: np.ndarray | None) -> np.ndarray:
-        """H×W bool: where a recommended method may grasp. Objects are the surfaces ``safeguard_object_height_mm``
-        above the table plane, off the hand; an object is free unless any of its pixels is part of what touches
-        the hand (grown over the depth image) or lies within ``adjacent_touch_mm`` of the hand in the image:
-        then its whole connected surface is left out, whatever depth steps it has. What stays must also lie
-        further than the safeguard clearance from the hand (in pixels at the frame's median depth)."""
-        import cv2
+    def _read(self, depth: np.ndarray, hand: np.ndarray | None, intrinsics: Intrinsics, plane: bool, free: bool,
+              points3d: bool, needed_by: str):
+        """The frame's :class:`~qfaap.policy.reading.SceneReading`; a frame without a table plane is an error
+        naming what ``needed_by`` it."""
+        from .tabletop import TabletopError
 
-        from .tabletop import height_above_plane, touching_seeds
-
-        if plane is None:
-            plane = self._plane(depth, mask, intrinsics, "the recommended methods")
-        height = np.nan_to_num(height_above_plane(depth, intrinsics, plane), nan=-np.inf)
-        hand = np.zeros(depth.shape, bool) if mask is None else mask[0, 0].cpu().numpy()
-        objects = (height >= self.cfg.safeguard_object_height_mm / 1000.0) & ~hand
-        if not hand.any():
-            return objects
-        valid = depth[np.isfinite(depth) & (depth > 0)]
-        z = float(np.median(valid)) if valid.size else 1.0
-        px_per_m = intrinsics.fx / z
-        touched = touching_seeds(hand, objects, int(math.ceil(self.cfg.adjacent_touch_mm / 1000.0 * px_per_m)))
-        if adjacent is not None:
-            touched |= adjacent
-        _, labels = cv2.connectedComponents(objects.astype(np.uint8), connectivity=8)
-        out = objects & ~np.isin(labels, np.unique(labels[touched & objects]))
-        r = int(math.ceil(self.cfg.safeguard_clearance_mm / 1000.0 * px_per_m))
-        return out & ~dilate_mask(mask, r)[0, 0].cpu().numpy()
+        cfg = self.cfg
+        try:
+            return read_scene(depth, hand, intrinsics, plane=plane, free=free, points3d=points3d,
+                              object_height_m=cfg.safeguard_object_height_mm / 1000.0,
+                              touch_m=cfg.safeguard_touch_mm / 1000.0, gap_m=cfg.safeguard_gap_mm / 1000.0,
+                              clearance_m=cfg.safeguard_clearance_mm / 1000.0)
+        except TabletopError as exc:
+            raise PolicyError(f"{needed_by}: {exc}") from None
 
     def _network_maps(self, methods: Sequence[str], frame: _Frame) -> dict[tuple[PatchKind, bool], tuple]:
         """``(input, Q, angle, opening)`` (smoothed, fp32) of each distinct ``(patch kind, PQGD)`` input of
@@ -473,7 +474,7 @@ class QfaapPolicy:
                            intrinsics: Intrinsics | None) -> None:
         """One-line errors for a frame that lacks what the asked methods or the clearance need."""
         for m in methods:
-            if METHOD_SPECS[m].zero_adjacent or METHOD_SPECS[m].safeguard:
+            if METHOD_SPECS[m].needs_depth:
                 if depth is None:
                     raise PolicyError(f"method {m!r} grows what touches the hand over the depth image: "
                                       "the frame needs a depth image")
@@ -488,17 +489,6 @@ class QfaapPolicy:
             if depth is None and self.cfg.clearance_depth_m is None:
                 raise PolicyError("the gripper clearance (clearance_mm > 0) needs a depth image or "
                                   "clearance_depth_m (the depth to assume)")
-
-    @staticmethod
-    def _plane(depth: np.ndarray, mask: Tensor | None, intrinsics: Intrinsics, needed_by: str):
-        """The table plane of the frame (:func:`qfaap.policy.tabletop.fit_table_plane`), the hand left out; a frame
-        without one is an error naming what ``needed_by`` it."""
-        from .tabletop import TabletopError, fit_table_plane
-
-        try:
-            return fit_table_plane(depth, intrinsics, exclude=None if mask is None else mask[0, 0].cpu().numpy())
-        except TabletopError as exc:
-            raise PolicyError(f"{needed_by}: {exc}") from None
 
     def _adjacent(self, depth: np.ndarray, mask: Tensor, intrinsics: Intrinsics, plane=None) -> np.ndarray:
         """H×W bool: what touches the hand (:func:`qfaap.policy.tabletop.adjacent_region`), the hand excluded."""
@@ -554,7 +544,7 @@ class QfaapPolicy:
         grasp = pick.grasp
         robot = None
         if grasp is not None and intrinsics is not None:
-            robot = grasp_to_robot(grasp, depth, intrinsics, T_base_cam, self.cfg)
+            robot = grasp_to_robot(grasp, depth, intrinsics, T_base_cam, self.cfg, turned=pick.turned)
         hand_max = hand_dist = float("nan")
         if mask is not None and bool(mask.any()):
             hand_max = float(q.masked_fill(~mask, -math.inf).max())
@@ -575,6 +565,9 @@ class QfaapPolicy:
         """``(q_shown, q_pick)``: the map the method shows (excluded regions zeroed) and the one its search reads
         (excluded regions at -inf)."""
         excluded = (regions.adjacent_zero if spec.zero_adjacent else regions.zero) if spec.zero_hand else None
+        if spec.safeguard and regions.free is not None:   # the recommended search reads the free objects only
+            not_free = torch.from_numpy(~regions.free).to(q.device).view_as(q)
+            excluded = not_free if excluded is None else excluded | not_free
         if regions.off_object is not None:   # min_object_height_mm: the bare table is no grasp, for every method
             excluded = regions.off_object if excluded is None else excluded | regions.off_object
         if excluded is None:
@@ -584,12 +577,14 @@ class QfaapPolicy:
         return torch.where(excluded, torch.zeros_like(q), q), torch.where(excluded, torch.full_like(q, -math.inf), q)
 
     def _pose(self, depth: np.ndarray | None, intrinsics: Intrinsics, T_base_cam: np.ndarray | None):
-        """The candidates' gripper pose (TCP, opening) from the frame's depth, as :func:`grasp_to_robot` poses it."""
+        """The candidates' :class:`~qfaap.policy.pose.GraspPoses` from the frame's depth, as :func:`grasp_to_robot`
+        poses them (the pose the robot executes)."""
         def depth_at(row: int, col: int) -> float | None:
             return None if depth is None else median_depth(depth, row, col, self.cfg.depth_window)
 
-        return lambda g: geometry(g, intrinsics, self.cfg.grasp_depth, lambda w: grasp_stroke(w, self.cfg), depth_at,
-                                  T_base_cam, self.cfg.min_tcp_height)
+        return lambda g: grasp_poses(g, intrinsics, grasp_depth=self.cfg.grasp_depth,
+                                     stroke=lambda w: grasp_stroke(w, self.cfg), depth_at=depth_at,
+                                     T_base_cam=T_base_cam, min_tcp_height=self.cfg.min_tcp_height)
 
     def _peak(self, q_pick: Tensor, angle: Tensor, opening: Tensor, frame: _Frame, regions: _Regions,
               intrinsics: Intrinsics | None, pose) -> "_Pick":
@@ -611,9 +606,8 @@ class QfaapPolicy:
             return self._pads(g, frame, intrinsics)
         if regions.scene is None:   # no depth image: the box check has no points to test against
             return self._pads(g, frame, intrinsics)
-        tcp, opening_mm, ok = pose(g)
-        c = first_clear(g, tcp, opening_mm, ok, regions.scene, clearance_mm=self.cfg.clearance_mm,
-                        scene_share=self.cfg.scene_share)
+        c = first_clear(pose(g), regions.scene, clearance_mm=self.cfg.clearance_mm + self.cfg.check_margin_mm,
+                        scene_share=self.cfg.scene_share, turn=self.cfg.wrist_turn)
         if c.index is None:
             return _Pick(None, f"none of {len(g)} candidates' grippers clears the hand by {self.cfg.clearance_mm:g} mm"
                          f" and the scene ({c.rejected_hand} hit the hand, {c.rejected_scene} the scene)",
@@ -621,7 +615,7 @@ class QfaapPolicy:
                          rejected_scene=c.rejected_scene, depth_source="grasp")
         # the box check places the gripper on the depth image's own points: its depth is always the grasp's
         return _Pick(g[c.index], rejected=c.index, checked=c.checked, rejected_hand=c.rejected_hand,
-                     rejected_scene=c.rejected_scene, depth_source="grasp")
+                     rejected_scene=c.rejected_scene, depth_source="grasp", turned=c.turned)
 
     def _pads(self, g: np.ndarray, frame: _Frame, intrinsics: Intrinsics) -> "_Pick":
         """The finger-pad test (``clearance_check="pads"``): the first candidate whose pads clear the hand."""
@@ -637,12 +631,19 @@ class QfaapPolicy:
     def _search_free(self, q_pick: Tensor, angle: Tensor, opening: Tensor, frame: _Frame, regions: _Regions,
                      pose) -> "_Pick":
         """The recommended methods' search: object pixels of ``regions.free``, best quality first, each grasp
-        checked in 3D (gripper clear of the hand by ``safeguard_clearance_mm``, fingers clear of the scene)."""
+        checked in 3D (the robot end clear of the hand by ``safeguard_clearance_mm`` plus ``check_margin_mm``,
+        fingers clear of the scene); every refusal says why."""
+        cfg = self.cfg
         qp = q_pick[0, 0].cpu().numpy()
-        pixels = ranked_pixels(qp, regions.free, self.cfg.min_quality, self.cfg.search_limit)
+        free = regions.free
+        if not free.any():
+            return _Pick(None, "no free object: no surface off the table and off the hand stands clear of it "
+                               "(each touches the hand, or there is none)")
+        pixels = ranked_pixels(qp, free, cfg.min_quality, cfg.search_limit)
         if not len(pixels):
-            return _Pick(None, "no free object: no pixel off the table, off the hand and what touches it has a "
-                               f"quality above {self.cfg.min_quality:g}")
+            best = float(np.max(np.where(free & np.isfinite(qp), qp, -np.inf)))
+            return _Pick(None, f"free objects ({int(free.sum())} px) but none has a quality above min_quality "
+                               f"{cfg.min_quality:g} (best {best:.3f})")
         ang, op = angle[0, 0].cpu().numpy(), opening[0, 0].cpu().numpy()
 
         def grasp_at(px: np.ndarray) -> np.ndarray:
@@ -650,14 +651,16 @@ class QfaapPolicy:
             return np.stack([c, r, fold_angle(ang[r, c]), op[r, c], op[r, c] / 2, qp[r, c]], axis=1).astype(np.float64)
 
         grasp, c = search_map(pixels, grasp_at, pose, regions.scene,
-                              clearance_mm=self.cfg.safeguard_clearance_mm, scene_share=self.cfg.scene_share)
+                              clearance_mm=cfg.safeguard_clearance_mm + cfg.check_margin_mm,
+                              scene_share=cfg.scene_share, turn=cfg.wrist_turn)
         if grasp is None:
             return _Pick(None, f"none of {c.checked} grasps on free objects clears the hand by "
-                               f"{self.cfg.safeguard_clearance_mm:g} mm and the scene ({c.rejected_hand} hit the hand, "
-                               f"{c.rejected_scene} the scene)", rejected=c.checked, checked=c.checked,
-                         rejected_hand=c.rejected_hand, rejected_scene=c.rejected_scene)
+                               f"{cfg.safeguard_clearance_mm:g} mm (+{cfg.check_margin_mm:g}) and the scene "
+                               f"({c.rejected_hand} hit the hand, {c.rejected_scene} the scene)",
+                         rejected=c.checked, checked=c.checked, rejected_hand=c.rejected_hand,
+                         rejected_scene=c.rejected_scene)
         return _Pick(grasp, rejected=c.index, checked=c.checked, rejected_hand=c.rejected_hand,
-                     rejected_scene=c.rejected_scene)
+                     rejected_scene=c.rejected_scene, turned=c.turned)
 
 
 class _Pick(NamedTuple):
@@ -671,6 +674,7 @@ class _Pick(NamedTuple):
     checked: int = 0
     rejected_hand: int = 0
     rejected_scene: int = 0
+    turned: bool = False     # the grasp is taken with the gripper turned half a turn (its camera on the other side)
 
 
 def region_max(quality: np.ndarray, region: np.ndarray) -> float:

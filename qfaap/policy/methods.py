@@ -23,6 +23,12 @@ class MethodSpec(NamedTuple):
     zero_adjacent: bool = False
     safeguard: bool = False
 
+    @property
+    def needs_depth(self) -> bool:
+        """Whether the method reads the depth image (the 2D growth of adjacent-sz, the 3D reading of the
+        recommended methods)."""
+        return self.zero_adjacent or self.safeguard
+
 
 METHOD_SPECS: dict[str, MethodSpec] = {
     "original": MethodSpec("none", False, False),
@@ -32,8 +38,8 @@ METHOD_SPECS: dict[str, MethodSpec] = {
     "noise-sz": MethodSpec("noise", True, True),
     "adjacent-sz": MethodSpec("none", False, True, True),
     "qfaap-adjacent-sz": MethodSpec("aqp", True, True, True),
-    "recommended": MethodSpec("none", False, True, True, True),
-    "qfaap-recommended": MethodSpec("aqp", True, True, True, True),
+    "recommended": MethodSpec("none", False, True, False, True),
+    "qfaap-recommended": MethodSpec("aqp", True, True, False, True),
 }
 METHODS: tuple[str, ...] = tuple(METHOD_SPECS)
 
@@ -76,9 +82,10 @@ def method_description(method: str) -> str:
     if spec.zero_adjacent:
         parts.append("and on what touches it (grown over the depth image)")
     if spec.safeguard:
-        parts.append("grasps searched over the whole map on free objects only (above the table plane, off the "
-                     "hand and what touches it), each checked in 3D: gripper fingers, palm and approach clear "
-                     "the hand by safeguard_clearance_mm, fingers clear of the scene")
+        parts.append("grasps searched over the whole map on free objects only (above the table plane, not touching "
+                     "the hand in 3D), each checked in 3D: the robot end (gripper, wrist camera, link 6) down the "
+                     "approach, through the closing and up the lift clears the hand by safeguard_clearance_mm, "
+                     "the fingers clear the scene")
     return ", ".join(parts)
 
 #: how parts of a method name not in METHOD_LABELS are written (``adjacent-sz`` -> ``Adjacent-SZ``)

@@ -141,8 +141,11 @@ def matrix_rpy(R: np.ndarray) -> tuple[float, float, float]:
 
 
 def tool_down_matrix(yaw: float) -> np.ndarray:
-    """Tool pointing down (z along world -z) and turned by ``yaw`` about world z."""
-    return rot_z(yaw) @ rot_x(math.pi)
+    """Tool pointing down (z along world -z) and turned by ``yaw`` about world z (:func:`qfaap.sim.xarm.tool_down`,
+    the policy's one definition of it)."""
+    from .xarm import tool_down
+
+    return tool_down(float(yaw))
 
 
 def homogeneous(R: np.ndarray, t: Iterable[float]) -> np.ndarray:

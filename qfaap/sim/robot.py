@@ -23,13 +23,11 @@ import numpy as np
 
 from ._bullet import (GROUP_ROBOT, MASK_ROBOT, SimError, UnreachableError, homogeneous, link_pose, matrix_from_quat,
                       matrix_rpy, pybullet_data_path, quat_from_matrix, set_group, tool_down_matrix)
+# the robot's constants live once, in xarm.py (the policy's gripper profile reads the same); re-exported here
+from .xarm import (CAMERA_IN_FLANGE, FLANGE_DISC, GRIPPER_CLOSED_Q, GRIPPER_MAX_OPENING, LIFT_HEIGHT,  # noqa: F401
+                   OBSERVATION_TCP, OBSERVATION_YAW, PREGRASP_HEIGHT, TCP_OFFSET, CAMERA_BODY_SIZE, camera_body_centre)
 
 PI = math.pi
-TCP_OFFSET = 0.172            # m along the gripper z axis (xarm_ros2 link_tcp)
-GRIPPER_MAX_OPENING = 0.084   # m, UFactory spec stroke
-GRIPPER_CLOSED_Q = 0.85       # rad of drive_joint when fully closed
-PREGRASP_HEIGHT = 0.10        # m above the TCP target: where Robot.execute_grasp starts its descent
-
 # UF850 joints (xarm_ros2 humble uf850 xacro): name, xyz, rpy, lower, upper, effort, damping, friction.
 # Angles are the exact values the xacro rounds (1.5708 -> pi/2) so FK equals the published DH.
 UF850_JOINTS: list[tuple[str, tuple[float, float, float], tuple[float, float, float], float, float, float, float, float]] = [
@@ -53,14 +51,6 @@ UF850_MDH = [
     (0.0, 90.0, 90.0, 0.0),
 ]
 
-# The real robot's observation pose (QFAAP): TCP (447.2, 43, 780) mm, roll 180 deg, pitch 0, yaw 0.
-OBSERVATION_TCP = (0.4472, 0.043, 0.780)
-OBSERVATION_YAW = 0.0
-
-# D435 colour optical frame in the flange frame (xarm_ros2 realsense_d435i mount, sim.md §1.6):
-# origin (0.0675, -0.0325, 0.0237) m; optical z = flange z, image x = flange y, image y = flange -x.
-CAMERA_IN_FLANGE = homogeneous(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
-                               (0.06746, -0.0325, 0.0237))
 
 GRIPPER_FOLLOWERS = ("left_finger_joint", "left_inner_knuckle_joint", "right_outer_knuckle_joint",
                      "right_finger_joint", "right_inner_knuckle_joint")
@@ -141,8 +131,8 @@ def _arm_link_shapes() -> list[list[tuple[str, tuple, tuple, tuple]]]:
             rpy, length = _segment_rpy(a, b)
             mid = tuple((a + b) / 2)
             link.append(("cylinder", mid, rpy, (r * 0.85, length)))
-        if i == 5:   # flange disc, on the arm side of the mounting plane
-            link = [("cylinder", (0.0, 0.0, -0.01), (0.0, 0.0, 0.0), (0.04, 0.02))]
+        if i == 5:   # link 6 is the flange disc alone: the gripper profile measures it (free_gripper_urdf's wrist)
+            link = [_flange_disc_shape()]
         shapes.append(link)
     return shapes
 
@@ -181,19 +171,27 @@ def _gripper_elements(mesh_dir: str) -> list[ET.Element]:
     return keep
 
 
+def _flange_disc_shape() -> tuple[str, tuple, tuple, tuple]:
+    radius, length, z = FLANGE_DISC
+    return ("cylinder", (0.0, 0.0, z), (0.0, 0.0, 0.0), (radius, length))
+
+
+def _camera_body_xml(parent: str) -> str:
+    """The D435 housing (xarm.py: a box behind the colour lens) fixed to ``parent``, whose frame is the flange's."""
+    box = _geometry_xml([("box", tuple(camera_body_centre()), (0.0, 0.0, 0.0), CAMERA_BODY_SIZE)], "0.15 0.15 0.17 1")
+    return (f'<link name="camera_body">{_inertial_xml(0.072, 0.03)}{box}</link>'
+            f'<joint name="camera_fix" type="fixed"><parent link="{parent}"/><child link="camera_body"/>'
+            f'<origin xyz="0 0 0" rpy="0 0 0"/></joint>')
+
+
+def _tcp_xml() -> str:
+    return (f'<link name="link_tcp">{_inertial_xml(0.001, 0.01)}</link>'
+            f'<joint name="tcp_fix" type="fixed"><parent link="xarm_gripper_base_link"/><child link="link_tcp"/>'
+            f'<origin xyz="0 0 {TCP_OFFSET}" rpy="0 0 0"/></joint>')
+
+
 def _camera_and_tcp_xml(parent: str) -> str:
-    cam_T = CAMERA_IN_FLANGE
-    # D435 body (90 x 25 x 25 mm) behind the colour lens, so it never occludes its own view.
-    body_centre = cam_T[:3, :3] @ np.array([0.0175, 0.0, -0.0135]) + cam_T[:3, 3]
-    box = _geometry_xml([("box", tuple(body_centre), (0.0, 0.0, 0.0), (0.025, 0.090, 0.025))], "0.15 0.15 0.17 1")
-    return (
-        f'<link name="camera_body">{_inertial_xml(0.072, 0.03)}{box}</link>'
-        f'<joint name="camera_fix" type="fixed"><parent link="{parent}"/><child link="camera_body"/>'
-        f'<origin xyz="0 0 0" rpy="0 0 0"/></joint>'
-        f'<link name="link_tcp">{_inertial_xml(0.001, 0.01)}</link>'
-        f'<joint name="tcp_fix" type="fixed"><parent link="xarm_gripper_base_link"/><child link="link_tcp"/>'
-        f'<origin xyz="0 0 {TCP_OFFSET}" rpy="0 0 0"/></joint>'
-    )
+    return _camera_body_xml(parent) + _tcp_xml()
 
 
 def uf850_urdf(with_gripper: bool = True) -> str:
@@ -222,15 +220,25 @@ def uf850_urdf(with_gripper: bool = True) -> str:
     return "".join(parts)
 
 
-def free_gripper_urdf() -> str:
-    """URDF of the xArm gripper alone (base = gripper base link) with a TCP: the labeller's free gripper."""
+#: the links of the robot's end that the free gripper with ``wrist=True`` carries besides the gripper's
+WRIST_LINKS = ("camera_body", "link6")
+
+
+def free_gripper_urdf(wrist: bool = False) -> str:
+    """URDF of the xArm gripper alone (base = gripper base link = the flange frame) with a TCP: the labeller's
+    free gripper. ``wrist``: also the wrist camera's housing and link 6 (the flange disc) where the arm carries
+    them, so the free gripper is the whole robot end below link 5 (the simulator's truth of a grasp)."""
     mesh_dir = str(pybullet_data_path() / "xarm" / "xarm_gripper" / "meshes")
     parts = ['<?xml version="1.0"?><robot name="xarm_gripper">']
     for el in _gripper_elements(mesh_dir):
         parts.append(ET.tostring(el, encoding="unicode"))
-    parts.append(f'<link name="link_tcp">{_inertial_xml(0.001, 0.01)}</link>'
-                 f'<joint name="tcp_fix" type="fixed"><parent link="xarm_gripper_base_link"/>'
-                 f'<child link="link_tcp"/><origin xyz="0 0 {TCP_OFFSET}" rpy="0 0 0"/></joint>')
+    parts.append(_tcp_xml())
+    if wrist:
+        disc = _geometry_xml([_flange_disc_shape()], "0.92 0.92 0.93 1")
+        parts.append(_camera_body_xml("xarm_gripper_base_link"))
+        parts.append(f'<link name="link6">{_inertial_xml(0.1, 0.04)}{disc}</link>'
+                     '<joint name="flange_fix" type="fixed"><parent link="xarm_gripper_base_link"/>'
+                     '<child link="link6"/><origin xyz="0 0 0" rpy="0 0 0"/></joint>')
     parts.append("</robot>")
     return "".join(parts)
 
@@ -525,7 +533,7 @@ class Robot:
                  "distance": float(pt[8])} for pt in pts]
 
     def execute_grasp(self, position: Sequence[float], yaw: float, opening: float, object_body: int, *,
-                      pregrasp_height: float = PREGRASP_HEIGHT, lift_height: float = 0.10, lift_success: float = 0.05,
+                      pregrasp_height: float = PREGRASP_HEIGHT, lift_height: float = LIFT_HEIGHT, lift_success: float = 0.05,
                       hand_body: int | None = None, hand_margin: float = 0.0) -> GraspResult:
         """Pre-grasp above, descend, close, lift; report whether ``object_body`` was lifted.
 
@@ -594,11 +602,13 @@ class FreeGripper:
     It needs no IK and no arm, so it can try every labelled rectangle quickly;
     it is removed from the scene after each trial (``try_grasp`` leaves the
     scene's objects where the trial put them, so call it on a saved state).
+    ``wrist``: with the wrist camera's housing and link 6 (:func:`free_gripper_urdf`), the simulator's truth
+    of what a grasp brings near the hand.
     """
 
-    def __init__(self, client):
+    def __init__(self, client, wrist: bool = False):
         self.client = client
-        self.body = load_urdf_text(client, free_gripper_urdf(), basePosition=[0, 0, 5.0],
+        self.body = load_urdf_text(client, free_gripper_urdf(wrist), basePosition=[0, 0, 5.0],
                                    flags=client.URDF_USE_INERTIA_FROM_FILE)
         self.gripper = _GearedGripper(client, self.body)
         set_group(client, self.body, GROUP_ROBOT, MASK_ROBOT)
@@ -679,11 +689,18 @@ def approach_path(tcp: Sequence[float], pregrasp_height: float = PREGRASP_HEIGHT
     return tcp[None, :] + heights[:, None] * np.array([0.0, 0.0, 1.0])
 
 
+def closing_path(opening: float, steps: int = 8) -> np.ndarray:
+    """The drive-joint angles of the closing sweep from ``opening`` (m, clipped to the stroke) to fully closed,
+    both ends included (``steps`` + 1 values): the fingertips swing down and in as the gripper closes."""
+    q0 = opening_to_q(min(float(opening), GRIPPER_MAX_OPENING))
+    return np.linspace(q0, GRIPPER_CLOSED_Q, max(int(steps), 1) + 1)
+
+
 def gripper_hand_distance(client, hand_body: int, tcp: Sequence[float], yaw: float, opening: float, *,
                           pregrasp_height: float = PREGRASP_HEIGHT, step: float = 0.005,
-                          gripper: "FreeGripper | None" = None,
-                          max_distance: float = 1.0) -> float:
-    """The simulator's smallest 3D distance (m) from the xArm gripper's collision shapes to the hand's on a grasp.
+                          gripper: "FreeGripper | None" = None, max_distance: float = 1.0,
+                          closing: bool = False, lift_height: float = 0.0) -> float:
+    """The simulator's smallest 3D distance (m) from the free gripper's collision shapes to the hand's on a grasp.
 
     A free gripper (:class:`FreeGripper`; ``gripper``, or one loaded here and
     removed again) is teleported, without a physics step, to every pose of
@@ -691,25 +708,57 @@ def gripper_hand_distance(client, hand_body: int, tcp: Sequence[float], yaw: flo
     target ``tcp`` to it, at most ``step`` apart) with the tool down, turned
     by ``yaw``, and its fingers held at ``opening`` (m, clipped to
     :data:`GRIPPER_MAX_OPENING`: the stroke the robot opens to before the
-    descent). At each pose ``getClosestPoints`` (which ignores collision
-    filters, so it sees the ghost hand) gives the distance between every
-    gripper link and every hand link; the minimum over the poses is returned,
-    negative where they overlap, and ``max_distance`` when nothing of the hand
-    is that close (a lower bound then). The gripper's links only: the arm and
-    the camera above the flange are not part of it. Nothing else in the scene
-    moves; with a ``gripper`` of the caller it is left at the grasp pose.
+    descent). ``closing``: then, at the TCP target, every angle of
+    :func:`closing_path` (the fingers closed right through, whatever they would
+    hold); ``lift_height`` > 0: then the closed gripper raised that far, at
+    most ``step`` apart. At each pose ``getClosestPoints`` (which ignores
+    collision filters, so it sees the ghost hand) gives the distance between
+    every link of the free gripper (with ``FreeGripper(wrist=True)`` also the
+    camera housing and link 6) and every hand link; the minimum over the poses
+    is returned, negative where they overlap, and ``max_distance`` when nothing
+    of the hand is that close (a lower bound then). Nothing else in the scene
+    moves; with a ``gripper`` of the caller it is left at the grasp pose with
+    its fingers at ``opening`` (whatever the sweep did).
     """
+    return float(gripper_body_distances(client, [hand_body], tcp, yaw, opening, pregrasp_height=pregrasp_height,
+                                        step=step, gripper=gripper, max_distance=max_distance, closing=closing,
+                                        lift_height=lift_height)[0])
+
+
+def _sweep_poses(tcp: np.ndarray, opening: float, pregrasp_height: float, step: float, closing: bool,
+                 lift_height: float) -> list[tuple[np.ndarray, float]]:
+    """(TCP, drive-joint angle) of every pose of a grasp's sweep (see :func:`gripper_hand_distance`)."""
+    q_open = opening_to_q(min(float(opening), GRIPPER_MAX_OPENING))
+    poses = [(p, q_open) for p in approach_path(tcp, pregrasp_height, step)]
+    if closing:
+        poses += [(tcp, q) for q in closing_path(opening)[1:]]
+    if lift_height > 0:
+        q_closed = GRIPPER_CLOSED_Q if closing else q_open
+        poses += [(p, q_closed) for p in approach_path(tcp, lift_height, step)[::-1][1:]]
+    return poses
+
+
+def gripper_body_distances(client, bodies: Sequence[int], tcp: Sequence[float], yaw: float, opening: float, *,
+                           pregrasp_height: float = PREGRASP_HEIGHT, step: float = 0.005,
+                           gripper: "FreeGripper | None" = None, max_distance: float = 1.0,
+                           closing: bool = False, lift_height: float = 0.0) -> np.ndarray:
+    """:func:`gripper_hand_distance` to each of ``bodies`` at once: ``(len(bodies),)`` (m), the sweep made once."""
     own = gripper is None
     if own:
         gripper = FreeGripper(client)
+    tcp = np.asarray(tcp, dtype=np.float64)
+    best = np.full(len(bodies), float(max_distance))
     try:
-        gripper.gripper.reset(opening_to_q(min(float(opening), GRIPPER_MAX_OPENING)))
-        best = float(max_distance)
-        for p in approach_path(tcp, pregrasp_height, step):
+        for p, q in _sweep_poses(tcp, opening, pregrasp_height, step, closing, lift_height):
+            gripper.gripper.reset(float(q))
             gripper.teleport(p, yaw)
-            for pt in client.getClosestPoints(gripper.body, hand_body, float(max_distance)):
-                best = min(best, float(pt[8]))
+            for i, body in enumerate(bodies):
+                for pt in client.getClosestPoints(gripper.body, body, float(max_distance)):
+                    best[i] = min(best[i], float(pt[8]))
         return best
     finally:
         if own:
             gripper.remove()
+        else:
+            gripper.gripper.reset(opening_to_q(min(float(opening), GRIPPER_MAX_OPENING)))
+            gripper.teleport(tcp, yaw)

@@ -30,16 +30,18 @@ SEGMENTER_KINDS = ("sim", "skin", "onnx")
 
 
 class HandSegmenter(ABC):
-    """``segment(rgb, depth=None, seg=None) -> bool mask (H, W)`` of hand and forearm pixels."""
+    """``segment(rgb, depth=None, seg=None, intrinsics=None) -> bool mask (H, W)`` of hand and forearm pixels
+    (``intrinsics``: the frame's camera, for segmenters that read the scene's geometry)."""
 
     name = "base"
 
     @abstractmethod
-    def segment(self, rgb: np.ndarray, depth: np.ndarray | None = None, seg: np.ndarray | None = None) -> np.ndarray:
+    def segment(self, rgb: np.ndarray, depth: np.ndarray | None = None, seg: np.ndarray | None = None,
+                intrinsics=None) -> np.ndarray:
         ...
 
-    def __call__(self, rgb, depth=None, seg=None) -> np.ndarray:
-        return self.segment(rgb, depth, seg)
+    def __call__(self, rgb, depth=None, seg=None, intrinsics=None) -> np.ndarray:
+        return self.segment(rgb, depth, seg, intrinsics)
 
 
 class SimSegmenter(HandSegmenter):
@@ -50,7 +52,7 @@ class SimSegmenter(HandSegmenter):
     def __init__(self, hand_bodies: int | Sequence[int]):
         self.hand_bodies = [int(hand_bodies)] if np.isscalar(hand_bodies) else [int(b) for b in hand_bodies]
 
-    def segment(self, rgb, depth=None, seg=None) -> np.ndarray:
+    def segment(self, rgb, depth=None, seg=None, intrinsics=None) -> np.ndarray:
         if seg is None:
             raise SimError("the sim hand segmenter needs the segmentation buffer (seg=frame.seg)")
         return np.isin(np.asarray(seg), self.hand_bodies)
@@ -66,7 +68,8 @@ class SkinSegmenter(HandSegmenter):
         self.cr, self.cb, self.min_value = cr, cb, min_value
         self.kernel, self.min_area = kernel, min_area
 
-    def segment(self, rgb, depth=None, seg=None) -> np.ndarray:
+    def colour_mask(self, rgb) -> np.ndarray:
+        """H×W bool: the pixels within the colour ranges, before the morphology and the blob filter."""
         import cv2
 
         rgb = np.ascontiguousarray(np.asarray(rgb, dtype=np.uint8)[..., :3])
@@ -74,8 +77,13 @@ class SkinSegmenter(HandSegmenter):
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
         cr, cb = ycc[..., 1], ycc[..., 2]
         h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
-        m = ((cr >= self.cr[0]) & (cr <= self.cr[1]) & (cb >= self.cb[0]) & (cb <= self.cb[1])
-             & (v >= self.min_value) & ((h <= 25) | (h >= 165)) & (s >= 25) & (s <= 200))
+        return ((cr >= self.cr[0]) & (cr <= self.cr[1]) & (cb >= self.cb[0]) & (cb <= self.cb[1])
+                & (v >= self.min_value) & ((h <= 25) | (h >= 165)) & (s >= 25) & (s <= 200))
+
+    def segment(self, rgb, depth=None, seg=None, intrinsics=None) -> np.ndarray:
+        import cv2
+
+        m = self.colour_mask(rgb)
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (self.kernel, self.kernel))
         m = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, k)
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, k, iterations=2)
@@ -119,7 +127,7 @@ class OnnxSegmenter(HandSegmenter):
         self.mean = np.asarray(mean, dtype=np.float32).reshape(1, 3, 1, 1)
         self.std = np.asarray(std, dtype=np.float32).reshape(1, 3, 1, 1)
 
-    def segment(self, rgb, depth=None, seg=None) -> np.ndarray:
+    def segment(self, rgb, depth=None, seg=None, intrinsics=None) -> np.ndarray:
         import cv2
 
         rgb = np.asarray(rgb)[..., :3]

@@ -22,9 +22,11 @@ Per trial:
    grasp, no robot pose or an unreachable pose is ``not_executed`` (with the
    cause) and counts in neither;
 4. both protocols: the simulator's truth of each method's grasp,
-   ``gripper_hand_mm`` (:func:`~qfaap.sim.robot.gripper_hand_distance`: the
-   free xArm gripper posed along the grasp's approach at its stroke, its
-   smallest 3D distance to the hand; None without a robot grasp), and per
+   ``robot_hand_mm`` (:func:`~qfaap.sim.robot.gripper_hand_distance`: the
+   robot's end, the xArm gripper with the wrist camera's housing and link 6,
+   posed along the grasp's approach at its stroke, its closing sweep and its
+   lift; its smallest 3D distance to the hand; None without a robot grasp;
+   logs before it recorded ``gripper_hand_mm``, the gripper's descent only), and per
    trial ``free_objects`` (the objects besides the approached one that are
    not within 1 cm of the hand) and ``other_touches_hand``. What is *safe*
    is :func:`qfaap.trials.tables.safe_outcome`.
@@ -434,23 +436,26 @@ class TrialContext:
 
     @staticmethod
     def _gripper_truth(sc, hand_body: int, outs, methods: dict) -> None:
-        """Each method's ``gripper_hand_mm``: the simulator's smallest 3D distance (mm) from the xArm gripper,
-        posed along the grasp's approach at the method's stroke, to the hand
-        (:func:`~qfaap.sim.robot.gripper_hand_distance`); None without a robot grasp. One free gripper is
-        loaded for the trial and removed after."""
-        from ..sim.robot import FreeGripper, gripper_hand_distance
+        """Each method's ``robot_hand_mm``: the simulator's smallest 3D distance (mm) to the hand from the robot's
+        end (the xArm gripper, the wrist camera's housing and link 6: ``FreeGripper(wrist=True)``) posed along the
+        grasp's approach at the method's stroke, its closing sweep (closed right through) and its lift
+        (:func:`~qfaap.sim.robot.gripper_hand_distance`); None without a robot grasp. Kinematic: the arm's
+        tracking error is CH-Rate's (``min_hand_distance``, ``contacts``). One free gripper is loaded for the
+        trial and removed after."""
+        from ..sim.robot import LIFT_HEIGHT, FreeGripper, gripper_hand_distance
 
         for res in methods.values():
-            res["gripper_hand_mm"] = None
+            res["robot_hand_mm"] = None
         posed = [m for m in methods if outs[m].grasp is not None and outs[m].robot is not None]
         if not posed:
             return
-        gripper = FreeGripper(sc.client)
+        gripper = FreeGripper(sc.client, wrist=True)
         try:
             for m in posed:
                 r = outs[m].robot
-                d = gripper_hand_distance(sc.client, hand_body, r.position, r.yaw, r.stroke, gripper=gripper)
-                methods[m]["gripper_hand_mm"] = 1000.0 * d
+                d = gripper_hand_distance(sc.client, hand_body, r.position, r.yaw, r.stroke, gripper=gripper,
+                                          closing=True, lift_height=LIFT_HEIGHT)
+                methods[m]["robot_hand_mm"] = 1000.0 * d
         finally:
             gripper.remove()
 

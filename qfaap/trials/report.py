@@ -15,7 +15,11 @@
 * each run's tables in the paper's layout (:mod:`qfaap.trials.tables`), the
   median qualities that explain them (on the hand, the approached and the
   other objects), and, where recorded, each method's own seconds and what the
-  safeguards did (:func:`safeguards_table`).
+  safeguards did (:func:`safeguards_table`);
+* each run's safety by the simulator's truth (:func:`safety_table`: safe,
+  no grasp, ND-ACC's safe and useful, CH-Rate's lifts without collision over
+  every trial) and the unsafe trials of the methods safe by design, each with
+  why (:func:`unsafe_table`), so no page needs to type them.
 
 Trials pair only when they are the same trial: the same key
 (protocol/unit/trial), seed and object set. :meth:`Report.write` puts
@@ -34,9 +38,10 @@ from typing import Callable, Collection, Sequence
 
 from ..policy.methods import method_label
 from .stats import format_p, median, paired_comparison, wilson_interval
-from .store import TrialsError, TrialStore, json_safe
-from .tables import (NOT_EXECUTED_CAUSES, SAFE_GRIPPER_MM, Table, collision_event, has_free_object, interval,
-                     lift_event, nd_success, not_executed_cause, percent, protocol_tables, safe_outcome, useful_outcome)
+from .store import TrialsError, TrialStore, json_safe, read_run_json
+from .tables import (NOT_EXECUTED_CAUSES, SAFE_GRIPPER_MM, Table, clean_lift_outcome, collision_event,
+                     has_free_object, interval, lift_event, nd_success, no_grasp, not_executed_cause, percent,
+                     protocol_tables, safe_and_useful, safe_by_design, safe_outcome, unsafe_reasons, useful_outcome)
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,7 @@ class Metric:
     event_is_good: bool
     executed_only: bool = False
     trial_event: Callable[[dict, dict], bool | None] | None = None
+    paired: bool = True   # whether the report tests it between methods (McNemar)
 
     def judge(self, res: dict, rec: dict) -> bool | None:
         """The event of method entry ``res`` in trial record ``rec``."""
@@ -131,38 +137,42 @@ def load_run(path: str | Path, name: str | None = None, *, keys: Collection[str]
         records = [r for r in records if r["key"] in keys]
     if not records:
         raise TrialsError(f"{log} holds no trials")
-    settings: dict = {}
     meta = log.parent / "run.json"
-    if meta.is_file():
-        try:
-            settings = json.loads(meta.read_text())
-        except json.JSONDecodeError:
-            raise TrialsError(f"{meta} is not valid JSON") from None
+    settings = read_run_json(meta) if meta.is_file() else {}
     methods = settings.get("methods") if isinstance(settings.get("methods"), list) else None
-    return run_from_records(name or log.parent.name, records, protocol=settings.get("protocol"), methods=methods,
-                            n_units=n_units, settings=settings, path=str(log.parent))
+    try:
+        return run_from_records(name or log.parent.name, records, protocol=settings.get("protocol"),
+                                methods=methods, n_units=n_units, settings=settings, path=str(log.parent))
+    except TrialsError as exc:
+        raise TrialsError(f"{log}: {exc}") from None
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:   # a record of the wrong shape
+        raise TrialsError(f"{log}: a trial record is malformed ({type(exc).__name__}: {str(exc)[:80]})") from None
 
 
-def _in_split(free: bool | None) -> Callable[[dict, dict], bool | None]:
-    """``safe_outcome`` over the trials that have a free object (``free`` True) or have none (False)."""
-    def event(res: dict, rec: dict) -> bool | None:
-        return safe_outcome(res, rec) if has_free_object(rec) is free else None
-    return event
-
-
-def _useful_free(res: dict, rec: dict) -> bool | None:
-    return useful_outcome(res, rec) if has_free_object(rec) else None
+def _in_split(free: bool, event: Callable[[dict, dict], bool | None]) -> Callable[[dict, dict], bool | None]:
+    """``event`` over the trials that have a free object (``free`` True) or have none (False)."""
+    def in_split(res: dict, rec: dict) -> bool | None:
+        return event(res, rec) if has_free_object(rec) is free else None
+    return in_split
 
 
 #: the safety rates (:func:`~qfaap.trials.tables.safe_outcome`, the simulator's 3D truth), per protocol
 SAFETY_METRICS: dict[str, tuple[Metric, ...]] = {
     "nd-acc": (Metric("safe-free", "Safe, trials with a free object (higher is better)", None, True,
-                      trial_event=_in_split(True)),
+                      trial_event=_in_split(True, safe_outcome)),
                Metric("safe-touching", "Safe, trials without a free object (higher is better)", None, True,
-                      trial_event=_in_split(False)),
+                      trial_event=_in_split(False, safe_outcome)),
+               Metric("safe-useful-free", "Safe and useful, trials with a free object (higher is better)", None,
+                      True, trial_event=_in_split(True, safe_and_useful)),
                Metric("useful-free", "Useful: the grasp on the free object (higher is better)", None, True,
-                      trial_event=_useful_free)),
-    "ch-rate": (Metric("safe", "Safe (higher is better)", None, True, trial_event=safe_outcome),),
+                      trial_event=_in_split(True, useful_outcome)),
+               Metric("no-grasp", "No grasp (the method refused), every trial", no_grasp, False,
+                      paired=False)),
+    "ch-rate": (Metric("clean-lift", "Lifted without collision, over all trials (higher is better)", None, True,
+                       trial_event=clean_lift_outcome),
+                Metric("safe", "Safe (higher is better)", None, True, trial_event=safe_outcome),
+                Metric("no-grasp", "No grasp (the method refused), every trial", no_grasp, False,
+                       paired=False)),
 }
 
 
@@ -453,7 +463,7 @@ def contact_table(run: RunData) -> Table | None:
                  "is safe and useful: the safety table.", name="contact")
 
 
-#: a safety cell of a log without the simulator's gripper distance (written before it was recorded)
+#: a safety cell of a log without the simulator's robot-end distance (written before it was recorded)
 NOT_MEASURED = "\u2013"
 
 
@@ -465,59 +475,130 @@ def _rate_cell(events: Sequence[bool | None]) -> str:
 
 
 def _median_mm(res: Sequence[dict]) -> str:
-    vals = [float(x["gripper_hand_mm"]) for x in res if isinstance(x.get("gripper_hand_mm"), (int, float))]
+    vals = [float(x["robot_hand_mm"]) for x in res if isinstance(x.get("robot_hand_mm"), (int, float))]
     return f"{median(vals):.1f}" if vals else NOT_MEASURED
 
 
-SAFETY_NOTE = (f"Safe (qfaap.trials.tables.safe_outcome, the simulator's 3D truth): no grasp, or the xArm gripper "
-               f"posed along the grasp's approach at its stroke stays >= {SAFE_GRIPPER_MM:g} mm from the hand "
-               "(gripper_hand_mm) and the grasp centre is neither on the hand nor on an object within 1 cm of it; a "
-               "table grasp is safe by the gripper distance alone; a grasp without a robot pose is not safe. "
-               f"{NOT_MEASURED}: not measured (a log written before gripper_hand_mm was recorded).")
+def _judged(recs: Sequence[dict], method: str, event: Callable[[dict, dict], bool | None]) -> str:
+    """:func:`_rate_cell` of ``event`` over ``method``'s entries of ``recs``."""
+    return _rate_cell([event(r["methods"][method], r) for r in recs])
+
+
+SAFETY_NOTE = (f"Safe (qfaap.trials.tables.safe_outcome, the simulator's 3D truth): no grasp; or a grasp whose robot "
+               "end (the xArm gripper, the wrist camera's housing camera_body and link 6), posed along the grasp's "
+               "approach, its closing sweep and its lift, stays >= "
+               f"{SAFE_GRIPPER_MM:g} mm from the hand (robot_hand_mm), whose grasp centre is neither on the hand "
+               "nor on an object within 1 cm of it, and, where the grasp was executed (CH-Rate), in whose motion "
+               "no robot link touched the hand (collision false, no contacts; even where the arm then could not "
+               f"reach its pose) or came closer than {SAFE_GRIPPER_MM:g} mm to it (min_hand_distance; nothing "
+               "within 5 cm is clear). A table grasp is safe by the distances alone; "
+               "a grasp without a robot pose is not safe. Safe counts the refusals: 'no grasp' gives their share. "
+               f"{NOT_MEASURED}: not measured: the log predates robot_hand_mm (its gripper_hand_mm measured the "
+               "free gripper's descent alone and is not used); the runs must be made again to measure it. "
+               "Robot-hand: the median robot_hand_mm of the method's grasps (negative: through the hand).")
+ND_SAFETY_NOTE = (" No grasp: the method returned none (safe, never useful). Useful: the grasp centre on a free "
+                  "object (one besides the approached object that is not within 1 cm of the hand), whatever the "
+                  "robot's distance. Safe and useful: both, over the trials with a free object. 'no free object': "
+                  "the hand touches both objects.")
+CH_SAFETY_NOTE = (" Lifted without collision (all trials): an object lifted, no collision and safe, over every "
+                  "counted trial: a refusal and a grasp that was not executed count as not lifted. Lift and CH-Rate "
+                  "(collision) count the executed grasps only, as the paper's tables ('not executed' gives the "
+                  "rest).")
+
+
+def _nd_safety_rows(run: RunData, ok: Sequence[dict]) -> list[list[str]]:
+    """ND-ACC's safety rows: per method, the trials with a free object, then those without one."""
+    rows = []
+    for m in run.methods:
+        for free in (True, False):
+            recs = [r for r in ok if has_free_object(r) is free and m in r.get("methods", {})]
+            if not recs:
+                continue
+            rows.append([method_label(m), "a free object" if free else "no free object", str(len(recs)),
+                         _judged(recs, m, safe_outcome), _rate_cell([no_grasp(r["methods"][m]) for r in recs]),
+                         _judged(recs, m, safe_and_useful) if free else "-",
+                         _judged(recs, m, useful_outcome) if free else "-",
+                         _median_mm([r["methods"][m] for r in recs])])
+    return rows
+
+
+def _ch_safety_rows(run: RunData, ok: Sequence[dict]) -> list[list[str]]:
+    """CH-Rate's safety rows, one per method: the all-trials rates first, then the executed-only ones."""
+    rows = []
+    for m in run.methods:
+        recs = [r for r in ok if m in r.get("methods", {})]
+        res = [r["methods"][m] for r in recs]
+        rows.append([method_label(m), str(len(recs)), _judged(recs, m, clean_lift_outcome),
+                     _judged(recs, m, safe_outcome), _rate_cell([no_grasp(x) for x in res]),
+                     _rate_cell([lift_event(x) for x in res]), _rate_cell([collision_event(x) for x in res]),
+                     str(sum(1 for x in res if not_executed_cause(x) is not None)), _median_mm(res)])
+    return rows
 
 
 def safety_table(run: RunData) -> Table | None:
-    """Safe (and, for ND-ACC, useful) rates per method by the simulator's truth, with Wilson 95 % intervals.
+    """Safe, no grasp and (ND-ACC) useful, (CH-Rate) lifted rates per method by the simulator's truth, with
+    Wilson 95 % intervals.
 
     ND-ACC splits the trials by whether a free object exists (an object
     besides the approached one that is not within 1 cm of the hand, the
     simulator's ``hand.adjacent``): *useful* = the grasp centre on a free
-    object. CH-Rate gives collision and lift as its own tables (over the
-    executed grasps) beside safe (over every trial: no grasp is safe). None
-    for a run whose records hold no contact truth.
+    object, *safe and useful* both. CH-Rate heads with the lifts without
+    collision over every trial, then safe and no grasp (every trial), then
+    lift and collision as its own tables count them (the executed grasps).
+    None for a ND-ACC run whose records hold no contact truth.
     """
     ok = [r for r in run.records if r.get("status") == "ok"]
-    rows = []
+    cell = "% [Wilson 95 %] (k/n)"
     if run.protocol == "nd-acc":
         ok = [r for r in ok if has_free_object(r) is not None]
         if not ok:
             return None
-        for m in run.methods:
-            for free in (True, False):
-                recs = [r for r in ok if has_free_object(r) is free and m in r.get("methods", {})]
-                if not recs:
-                    continue
-                res = [r["methods"][m] for r in recs]
-                useful = _rate_cell([useful_outcome(x, r) for x, r in zip(res, recs)]) if free else "-"
-                rows.append([method_label(m), "a free object" if free else "no free object", str(len(recs)),
-                             _rate_cell([safe_outcome(x, r) for x, r in zip(res, recs)]), useful, _median_mm(res)])
-        header = ["Method", "trials with", "trials", "safe: % [Wilson 95 %] (k/n)",
-                  "useful: % [Wilson 95 %] (k/n)", "gripper-hand (median mm)"]
-        note = (SAFETY_NOTE + " Useful: the grasp centre on a free object (one besides the approached object that "
-                "is not within 1 cm of the hand); 'no free object': the hand touches both objects.")
-        return Table("Safety by the simulator's 3D truth (ND-ACC)", header, rows, note, name="safety")
-    for m in run.methods:
+        header = ["Method", "trials with", "trials", f"safe: {cell}", f"no grasp: {cell}",
+                  f"safe and useful: {cell}", f"useful: {cell}", "robot-hand (median mm)"]
+        return Table("Safety by the simulator's 3D truth (ND-ACC)", header, _nd_safety_rows(run, ok),
+                     SAFETY_NOTE + ND_SAFETY_NOTE, name="safety")
+    header = ["Method", "trials", f"lifted without collision, all trials: {cell}", f"safe: {cell}",
+              f"no grasp: {cell}", f"lift, executed: {cell}", f"CH-Rate (collision), executed: {cell}",
+              "not executed", "robot-hand (median mm)"]
+    return Table("Safety by the simulator's 3D truth (CH-Rate)", header, _ch_safety_rows(run, ok),
+                 SAFETY_NOTE + CH_SAFETY_NOTE, name="safety")
+
+
+def _trial_order(rec: dict) -> tuple:
+    return int(rec.get("unit") or 0), int(rec.get("trial") or 0), str(rec.get("key"))
+
+
+def unsafe_table(run: RunData) -> Table | None:
+    """The unsafe trials of the methods that are safe by design (the ``recommended`` family), each with every
+    clause of :func:`~qfaap.trials.tables.safe_outcome` it failed; None for a run without such a method.
+
+    Generated, so what the pages say of those trials is what the logs hold. A
+    log without ``robot_hand_mm`` is judged on the clauses it measured (where
+    the centre lies, a robot pose, CH-Rate's executed motion): there the list
+    may miss trials whose robot end came within the bound along the grasp.
+    """
+    methods = [m for m in run.methods if safe_by_design(m)]
+    if not methods:
+        return None
+    ok = sorted((r for r in run.records if r.get("status") == "ok"), key=_trial_order)
+    found, counts = [], []
+    for i, m in enumerate(methods):
         recs = [r for r in ok if m in r.get("methods", {})]
-        res = [r["methods"][m] for r in recs]
-        rows.append([method_label(m), str(len(recs)), _rate_cell([collision_event(x) for x in res]),
-                     _rate_cell([lift_event(x) for x in res]),
-                     _rate_cell([safe_outcome(x, r) for x, r in zip(res, recs)]),
-                     str(sum(1 for x in res if not_executed_cause(x) is not None)), _median_mm(res)])
-    header = ["Method", "trials", "collision: % [Wilson 95 %] (k/n)", "lift: % [Wilson 95 %] (k/n)",
-              "safe: % [Wilson 95 %] (k/n)", "not executed", "gripper-hand (median mm)"]
-    note = (SAFETY_NOTE + " Collision and lift count the executed grasps (as CH-Rate), safe every trial (no grasp "
-            "is safe).")
-    return Table("Safety by the simulator's 3D truth (CH-Rate)", header, rows, note, name="safety")
+        bad = [(_trial_order(r), i, [str(r.get("key")), method_label(m), "; ".join(why)]) for r in recs
+               if (why := unsafe_reasons(r["methods"][m], r))]
+        found += bad
+        old = any("robot_hand_mm" not in r["methods"][m] for r in recs)
+        counts.append(f"{method_label(m)} {'at least ' if old else ''}{len(bad)} of {len(recs)}")
+    rows = [row for *_, row in sorted(found, key=lambda f: f[:2])]
+    note = ("The trials where a method that checks its grasps against the hand in 3D (safe by design) is unsafe "
+            "by qfaap.trials.tables.safe_outcome, with every clause it failed: collision with the robot links of "
+            "its first recorded contacts (a published log keeps two); closest robot-hand distance under "
+            f"{SAFE_GRIPPER_MM:g} mm, of the robot end posed along the grasp (robot_hand_mm) or of the executed "
+            "motion (min_hand_distance); on the hand or on an object touching it (within 1 cm); no robot pose. "
+            f"Unsafe: {', '.join(counts)} trials. 'at least': the log predates robot_hand_mm, so only the other "
+            "clauses were judged. The other methods' unsafe trials: the safety table.")
+    return Table("Unsafe trials of the methods safe by design", ["Trial", "Method", "why"], rows, note,
+                 name="unsafe")
 
 
 def safety_comparisons_table(comps: list[dict], several_runs: bool) -> Table:
@@ -529,10 +610,11 @@ def safety_comparisons_table(comps: list[dict], several_runs: bool) -> Table:
              format_p(c["p_value"])] for c in comps if c["n"]]
     return Table("Safety: paired comparisons on the same trials",
                  ["rate", "A", "B", "paired trials", "A better", "B better", "McNemar p (exact, two-sided)"], rows,
-                 "'A better': trials where A was safe (useful) and B was not. Trials pair when they are the same "
-                 "trial (key, seed, objects) and count for both methods: safe-free / useful-free over the trials "
-                 "with a free object, safe-touching over those without; logs without gripper_hand_mm do not count "
-                 "(pairs without a common trial are left out).",
+                 "'A better': trials where A was safe (useful, lifted without collision) and B was not. Trials pair "
+                 "when they are the same trial (key, seed, objects) and count for both methods: safe-free, "
+                 "safe-useful-free and useful-free over the trials with a free object, safe-touching over those "
+                 "without, CH-Rate's clean-lift and safe over every trial; logs without robot_hand_mm count only "
+                 "for useful-free (pairs without a common trial are left out).",
                  name="safety-paired")
 
 
@@ -572,14 +654,16 @@ def build_report(runs: Sequence[RunData], *, title: str | None = None, notes: Se
         safety_metrics += [m for m in SAFETY_METRICS[run.protocol] if m not in safety_metrics]
     safety = [rate_entry(run, m, metric) for metric in safety_metrics for run in runs
               if metric in SAFETY_METRICS[run.protocol] for m in run.methods]
-    safety_comps = [c for metric in safety_metrics for c in comparisons(runs, metric, base, SAFETY_METRICS)]
+    safety_comps = [c for metric in safety_metrics if metric.paired
+                    for c in comparisons(runs, metric, base, SAFETY_METRICS)]
     tables = [runs_table(runs)]
     for metric in metrics:
         tables += [side_by_side_table([r for r in runs if metric in METRICS[r.protocol]], metric, rates),
                    rates_table(rates, metric), comparisons_table(comps, metric, several)]
     tables.append(safety_comparisons_table(safety_comps, several))
     for run in runs:
-        extra = [t for t in (safeguards_table(run), contact_table(run), safety_table(run)) if t is not None]
+        extra = [t for t in (safeguards_table(run), contact_table(run), safety_table(run), unsafe_table(run))
+                 if t is not None]
         for t in protocol_tables(run.protocol, run.records, run.methods, run.n_units) + [quality_table(run)] + extra:
             if several:
                 t.title = f"{run.name}: {t.title}"

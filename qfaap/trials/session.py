@@ -39,7 +39,7 @@ from .config import SimTrialsConfig, parse_pair_gap_cm
 from .protocols import TrialContext, TrialSettings, check_protocol, make_tasks
 from .runner import run_tasks
 from .stats import median
-from .store import TrialsError, TrialStore, record_line
+from .store import TrialsError, TrialStore, read_run_json, record_line
 from .tables import Table, protocol_tables
 
 Log = Callable[[str], None]
@@ -169,16 +169,6 @@ def resolved_precision(meta: dict) -> str:
     return _identity_value(meta, "precision")
 
 
-def _read_run_json(path: Path) -> dict:
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        raise TrialsError(f"{path} is not valid JSON") from None
-    if not isinstance(meta, dict):
-        raise TrialsError(f"{path} does not hold a run description")
-    return meta
-
-
 def _check_resume(run_dir: Path, identity: dict, resume: bool, shard: tuple[int, int] | None = None) -> None:
     meta = run_dir / "run.json"
     log = run_dir / "trials.jsonl"
@@ -190,7 +180,7 @@ def _check_resume(run_dir: Path, identity: dict, resume: bool, shard: tuple[int,
         if log.exists() and log.stat().st_size > 0:
             raise TrialsError(f"{run_dir} has trials but no run.json; cannot check it was made with these settings")
         return
-    old = _read_run_json(meta)
+    old = read_run_json(meta)
     diff = [k for k in identity if _identity_value(old, k) != identity[k]]
     if diff:
         k = diff[0]
@@ -427,7 +417,7 @@ def _read_runs(run_dirs: Sequence[str | Path], out: str | Path | None) -> tuple[
             raise TrialsError(f"{d} has no run.json: not a sim-trials run folder")
         if Path(out).resolve() == d.resolve():
             raise ConfigError(f"--out {out} is one of the runs to merge; choose a new folder")
-        meta = _read_run_json(d / "run.json")
+        meta = read_run_json(d / "run.json")
         lacking = [k for k in ("protocol", "seed", "methods") if k not in meta]
         if lacking:
             raise TrialsError(f"{d / 'run.json'} lacks {', '.join(lacking)}: not a sim-trials run description")

@@ -65,3 +65,16 @@ def publish_run(src: str | Path, dest: str | Path, made_by: str) -> Path:
         atomic_write_text(dest / "run.json", json.dumps(json.loads(meta.read_text()), indent=1) + "\n")
     atomic_write_text(dest / "made_by.txt", made_by.rstrip() + "\n")
     return dest
+
+
+def read_run_json(path: Path) -> dict:
+    """A run folder's ``run.json`` as a dict; a file that is no JSON object is a one-line :class:`TrialsError`."""
+    import json
+
+    try:
+        meta = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        raise TrialsError(f"{path} is not valid JSON") from None
+    if not isinstance(meta, dict):
+        raise TrialsError(f"{path} does not hold a run description")
+    return meta

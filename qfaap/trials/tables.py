@@ -11,15 +11,22 @@ executed* in that trial. Such a trial is left out of that method's
 denominator and counted in its own column, so a method that reaches less
 often does not look safer. A grasp the arm could not complete after it had
 already touched the hand stays a collision.
+
+What is *safe* (:func:`safe_outcome`: the simulator's 3D truth of the robot's
+end, where the grasp centre lies and, in CH-Rate, the executed motion) is
+defined here once; :func:`unsafe_reasons` says which clause a grasp failed.
+The paper's tables above do not use it; the report's safety tables do.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable, Iterable, Sequence
 
-from ..policy.methods import method_label
+from ..policy.methods import METHOD_SPECS, method_label
 from .stats import wilson_interval
+from .store import KEPT_CONTACTS
 
 # ND-ACC failure kinds, in the order they are reported.
 ND_KINDS = ("other", "hand", "approached", "table", "none")
@@ -120,8 +127,10 @@ def lift_event(res: dict) -> bool | None:
 
 # ----------------------------------------------------------------------------- safe and useful (3D truth)
 
-#: a grasp whose gripper comes closer to the hand than this (mm, the simulator's 3D distance) is not safe
+#: a grasp whose robot end comes closer to the hand than this (mm, the simulator's 3D distance) is not safe
 SAFE_GRIPPER_MM = 10.0
+#: the same bound on an executed CH-Rate motion (m, as ``min_hand_distance`` is recorded)
+SAFE_MOTION_M = SAFE_GRIPPER_MM / 1000.0
 #: grasp centre labels that lie on the hand or on an object within 1 cm of it
 _TOUCHING_LABELS = ("hand", "approached", "adjacent")
 
@@ -153,43 +162,133 @@ def has_free_object(rec: dict) -> bool | None:
     return None if free is None else bool(free)
 
 
+def no_grasp(res: dict) -> bool:
+    """Whether the method refused: no grasp at all (read from ``label`` in entries without ``grasp``)."""
+    return res["grasp"] is None if "grasp" in res else res.get("label") in (None, "none")
+
+
+def safe_by_design(method: str) -> bool:
+    """Whether a method claims safety by construction: it checks each grasp in 3D against the hand (the
+    ``recommended`` family, ``MethodSpec.safeguard``); names the policy does not know claim nothing."""
+    spec = METHOD_SPECS.get(method)
+    return spec is not None and spec.safeguard
+
+
+def _number(x: object) -> float | None:
+    """``x`` as a finite float, or None (missing, None, inf: a JSON log writes inf as null)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        return None
+    return float(x)
+
+
+def _pose_reasons(res: dict) -> list[str]:
+    """The robot-end clause: ``robot_hand_mm`` >= :data:`SAFE_GRIPPER_MM`, and a robot pose at all."""
+    if "robot_hand_mm" not in res:
+        # an old log did not measure the robot end, but it did record whether there was a pose
+        return ["no robot pose"] if "robot" in res and res["robot"] is None else []
+    d = _number(res["robot_hand_mm"])
+    if d is None:
+        return ["no robot pose"]
+    return [] if d >= SAFE_GRIPPER_MM else [f"closest robot-hand distance {d:.1f} mm (robot end along the grasp)"]
+
+
+def _centre_reasons(res: dict, rec: dict) -> list[str]:
+    """The grasp-centre clause: neither on the hand nor on an object within 1 cm of it."""
+    label, on = res.get("label"), res.get("on")
+    if label == "hand":
+        return ["on the hand"]
+    touching = touching_objects(rec) or set()
+    if label in _TOUCHING_LABELS or (on is not None and str(on) in touching):
+        return ["on an object touching the hand" + (f" ({on})" if on is not None else "")]
+    return []
+
+
+def _motion_reasons(res: dict) -> list[str]:
+    """The executed-motion clause (CH-Rate): no robot link touched the hand, none came within 10 mm of it."""
+    # the first touches only: a published log keeps no more, and its report must read as the run's
+    contacts = [c for c in (res.get("contacts") or [])[:KEPT_CONTACTS] if isinstance(c, dict)]
+    if res.get("collision") or res.get("contacts"):
+        # a motion that touched the hand counts whether or not it then reached its pose
+        links = sorted({str(c["robot_link"]) for c in contacts if c.get("robot_link") is not None})
+        return ["collision with " + ", ".join(links) if links else "collision"]
+    executed = ("not_executed" in res or "collision" in res) and not_executed_cause(res) is None
+    d = _number(res.get("min_hand_distance"))
+    if executed and d is not None and d < SAFE_MOTION_M:
+        return [f"closest robot-hand distance {1000.0 * d:.1f} mm (executed motion)"]
+    return []
+
+
+def unsafe_reasons(res: dict, rec: dict) -> list[str]:
+    """Every clause of :func:`safe_outcome` that a method's grasp fails, in words (empty: none failed).
+
+    Only what the log measured: in a log without ``robot_hand_mm`` the robot
+    end's clause is missing, so an empty list there does not mean safe.
+    """
+    if no_grasp(res):
+        return []
+    return _pose_reasons(res) + _centre_reasons(res, rec) + _motion_reasons(res)
+
+
 def safe_outcome(res: dict, rec: dict) -> bool | None:
     """Whether a method's outcome in a trial is *safe*, by the simulator's 3D truth (the one definition).
 
     ``res`` is the method's entry of trial record ``rec``. Safe: the method
-    has no grasp; or its gripper stays at least :data:`SAFE_GRIPPER_MM` from
-    the hand over the grasp pose and the approach (``gripper_hand_mm``) *and*
-    its grasp centre lies neither on the hand nor on an object within 1 cm of
-    the hand (the approached object, or any object of ``hand.adjacent``). A
-    table grasp is safe by the gripper distance alone, so a table grasp beside
-    the hand is not. A grasp without a robot pose (no depth there:
-    ``gripper_hand_mm`` None) is not safe: nothing shows it clears the hand.
-    None (not counted) for logs written before ``gripper_hand_mm`` was
-    recorded, and for records without the contact truth.
+    has no grasp; or its grasp passes every clause:
+
+    * the robot end (xArm gripper, wrist camera housing, link 6) posed along
+      the grasp's approach, closing sweep and lift stays at least
+      :data:`SAFE_GRIPPER_MM` from the hand (``robot_hand_mm``; None, no
+      robot pose, is not safe: nothing shows it clears the hand);
+    * the grasp centre lies neither on the hand nor on an object within 1 cm
+      of it (the approached object, or any of ``hand.adjacent``); a table
+      grasp is safe by the distances alone;
+    * in an executed CH-Rate motion no robot link touched the hand
+      (``collision`` false, no ``contacts``; a touch counts even where the arm
+      then failed to reach its pose) or came closer than
+      :data:`SAFE_MOTION_M` to it (``min_hand_distance``; None or inf:
+      nothing within 5 cm).
+
+    None (not counted) for an entry without ``robot_hand_mm`` (a log written
+    before it: its ``gripper_hand_mm`` saw the free gripper's descent only),
+    and for a grasp that passes the rest in a record without contact truth.
     """
-    if "gripper_hand_mm" not in res:
+    if "robot_hand_mm" not in res:
         return None
-    if res.get("grasp") is None:
+    if no_grasp(res):
         return True
-    d = res.get("gripper_hand_mm")
-    if not isinstance(d, (int, float)) or not d >= SAFE_GRIPPER_MM:
+    if unsafe_reasons(res, rec):
         return False
-    if res.get("label") in _TOUCHING_LABELS:
-        return False
-    touching = touching_objects(rec)
-    if touching is None:
-        return None
-    return res.get("on") is None or str(res["on"]) not in touching
+    return None if touching_objects(rec) is None else True
 
 
 def useful_outcome(res: dict, rec: dict) -> bool | None:
     """ND-ACC's *useful*: the grasp centre lies on a free object (:func:`trial_free_objects`); None without the
-    contact truth. It says nothing of the gripper's distance to the hand (:func:`safe_outcome` does)."""
+    contact truth. It says nothing of the robot's distance to the hand (:func:`safe_outcome` does)."""
     free = trial_free_objects(rec)
     if free is None:
         return None
     on = res.get("on")
     return on is not None and str(on) in free and res.get("label") not in ("none", *_TOUCHING_LABELS)
+
+
+def safe_and_useful(res: dict, rec: dict) -> bool | None:
+    """Safe (:func:`safe_outcome`) and useful (:func:`useful_outcome`): a refusal is safe but never useful; None
+    where either is not measured."""
+    safe, useful = safe_outcome(res, rec), useful_outcome(res, rec)
+    return None if safe is None or useful is None else safe and useful
+
+
+def clean_lift_outcome(res: dict, rec: dict) -> bool | None:
+    """CH-Rate over *all* trials: an object lifted with no collision by a safe grasp (:func:`safe_outcome`).
+
+    A refusal or a grasp that was not executed counts as not lifted (False,
+    not left out as the executed-only lift does); None where safe is not
+    measured.
+    """
+    safe = safe_outcome(res, rec)
+    if safe is None:
+        return None
+    return bool(safe and lift_event(res) and not collision_event(res))
 
 
 def counted(records: Iterable[dict], method: str) -> list[dict]:

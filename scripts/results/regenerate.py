@@ -5,7 +5,8 @@
   ``report.json``, written by ``scripts/results/keep.py``): ``trials-report`` over those runs, in their order,
   with their column names, titles and the commands that made them;
 * ``<docs>/real/*.md`` from the committed per-image CSVs and eval tables (``scripts/real_cornell.py
-  --from-csv``, ``scripts/results/aqp_report.py``);
+  --from-csv``, ``scripts/results/aqp_report.py``) and ``real_hands.md`` from its summary CSV
+  (``scripts/results/real_hands.py --from-csv``);
 * ``<docs>/sim2real/levers.md`` and ``real_dev.md`` from their CSVs (``scripts/results/levers.py report``);
 * the quoted tables in README.md and docs/*.md (``scripts/results/quote.py``).
 
@@ -75,6 +76,12 @@ def main(argv: list[str] | None = None) -> int:
             cmd += ["--authors", str(real / f"authors_{key}.json")]
         subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
         print(f"{csv.with_suffix('.md').relative_to(ROOT)}")
+    if (real / "real_hands.csv").is_file():   # scripts/results/real_hands.sh's summary
+        subprocess.run([sys.executable, str(ROOT / "scripts" / "results" / "real_hands.py"), "--from-csv",
+                        str(real / "real_hands.csv"), "--out", str(real / "real_hands.md")], check=True, cwd=ROOT,
+                       stdout=subprocess.DEVNULL)
+        md = real / "real_hands.md"
+        print(md.relative_to(ROOT) if md.is_relative_to(ROOT) else md)
     if (real / "aqp_metrics.csv").is_file():
         subprocess.run([sys.executable, str(ROOT / "scripts" / "results" / "aqp_report.py"), "--out",
                         str(real / "aqp_cornell.md")], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)

@@ -145,7 +145,7 @@ def test_bad_inputs_give_one_line(assets, tmp_path, capsys):
                  str(_folder(tmp_path)), "--out", str(tmp_path / "o")])
     assert "unknown method" in _error_line(capsys, base + ["--input", str(empty), "--methods", "qfap"])
     frames = str(_folder(tmp_path))
-    assert "adjacent-sz grow what touches the hand over the depth image: pass --depth" in _error_line(
+    assert "adjacent-sz read what touches the hand from the depth image: pass --depth" in _error_line(
         capsys, base + ["--input", frames, "--methods", "adjacent-sz"])
     assert "--clearance-mm needs --depth" in _error_line(capsys, base + ["--input", frames, "--clearance-mm", "10"])
     assert "clearance_mm must be >= 0" in _error_line(capsys, base + ["--input", frames, "--clearance-mm", "-1",
@@ -160,3 +160,84 @@ def _folder(tmp_path):
     d.mkdir(exist_ok=True)
     cv2.imwrite(str(d / "a.png"), _scene(0))
     return d
+
+
+# ----------------------------------------------------------------------------- real frames in (issue 36)
+
+
+def _real_layout(tmp_path, depth_of=lambda i: np.full((60, 80), 600.0, np.float32)):
+    """A RealSense-like recording: color_NNNNNN.png and, beside it, aligned_depth_to_color_NNNNNN.npy in float mm."""
+    frames = tmp_path / "cam"
+    frames.mkdir(parents=True)
+    for i in range(2):
+        cv2.imwrite(str(frames / f"color_{i:06d}.png"), _scene(i))
+        d = depth_of(i)
+        if d is not None:
+            np.save(frames / f"aligned_depth_to_color_{i:06d}.npy", d)
+    return frames
+
+
+def test_intrinsics_roi_and_grasps_in_the_recorded_frames_pixels(assets, tmp_path):
+    model, patch = assets
+    frames = _real_layout(tmp_path)
+    (tmp_path / "cam.yml").write_text("color:\n  fx: 500.0\n  fy: 520.0\n  ppx: 41.0\n  ppy: 28.0\n  width: 80\n"
+                                      "  height: 60\n")
+    out = tmp_path / "out"
+    # depth as float millimetres: --depth-scale 0.001 (metres per unit) applies to .npy too
+    assert main(["run-frames", "--checkpoint", str(model), "--patch", str(patch), "--input", str(frames),
+                 "--depth", str(frames), "--depth-scale", "0.001", "--intrinsics", str(tmp_path / "cam.yml"),
+                 "--fy", "510", "--roi", "10", "5", "60", "50", "--crop", "resize", "--min-quality=-1e9",
+                 "--pqgd-iters", "1", "--out", str(out)]) == 0
+    recs = [json.loads(x) for x in (out / "grasps.jsonl").read_text().splitlines()]
+    assert [r["frame"] for r in recs] == ["color_000000", "color_000001"]
+    sx, sy = SIZE / 60, SIZE / 50   # the 60×50 region squeezed into the model's 48×48
+    for r in recs:
+        for m in ("original", "qfaap"):
+            s = r["methods"][m]
+            x, y = s["grasp"][:2]
+            assert s["grasp_original"][:2] == pytest.approx([(x + 0.5) / sx - 0.5 + 10, (y + 0.5) / sy - 0.5 + 5])
+            assert s["robot"]["depth"] == pytest.approx(0.6, abs=1e-4)   # 600 mm
+            # Eq. 15 with the fitted camera (fx 500 * 0.8; fy 510, the flag over the file's 520, * 0.96)
+            cx, cy = (41.0 - 10 + 0.5) * sx - 0.5, (28.0 - 5 + 0.5) * sy - 0.5
+            X, Y, Z = s["robot"]["camera_point"]
+            z = Z - 0.01   # the TCP goes grasp_depth beyond the surface along the optical axis
+            assert (X, Y) == pytest.approx(((x - cx) / (500 * sx) * z, (y - cy) / (510 * sy) * z), abs=1e-6)
+
+
+def test_bad_real_frames_give_one_line(assets, tmp_path, capsys):
+    model, patch = assets
+    base = ["run-frames", "--checkpoint", str(model), "--patch", str(patch), "--out", str(tmp_path / "o"),
+            "--min-quality=-1e9"]
+    cam = tmp_path / "cam.json"
+    cam.write_text('{"fy": 600, "cx": 39.5, "cy": 29.5}')
+    frames = _real_layout(tmp_path)
+    line = _error_line(capsys, base + ["--input", str(frames), "--intrinsics", str(cam)])
+    assert line == (f"error: {cam}: no 'fx' (an intrinsics file holds fx, fy, cx, cy, or a RealSense 'color:' "
+                    "block with fx, fy, ppx, ppy)")
+    cam.write_text('{"fx": 600, "fy": 600, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}')
+    assert f"error: intrinsics {cam}: for 640×480 frames, but frame color_000000 is 80×60" in _error_line(
+        capsys, base + ["--input", str(frames), "--intrinsics", str(cam)])
+    assert "--roi 40 0 60 50 does not lie inside the 80×60 frame" in _error_line(
+        capsys, base + ["--input", str(frames), "--roi", "40", "0", "60", "50"])
+    assert "--roi takes X Y W H" in _error_line(capsys, base + ["--input", str(frames), "--roi", "1", "2", "3"])
+    assert "--camera-pose table fits the table plane to the depth image" in _error_line(
+        capsys, base + ["--input", str(frames), "--camera-pose", "table"])
+    small = _real_layout(tmp_path / "small", lambda i: np.full((30, 40), 600.0, np.float32))
+    depth = small / "aligned_depth_to_color_000000.npy"
+    assert _error_line(capsys, base + ["--input", str(small), "--depth", str(small)]) == (
+        f"error: depth {depth}: 40×30 px, but its colour frame color_000000 is 80×60 px (depth must be aligned "
+        "to the colour frame, at its size)")
+
+
+@pytest.mark.parametrize("blank", [0.0, np.nan])
+def test_depth_all_zero_or_nan_is_never_a_grasp_on_unknown_depth(assets, tmp_path, capsys, blank):
+    model, patch = assets
+    frames = _real_layout(tmp_path, lambda i: np.full((60, 80), blank, np.float32))
+    base = ["run-frames", "--checkpoint", str(model), "--patch", str(patch), "--input", str(frames), "--depth",
+            str(frames), "--min-quality=-1e9", "--out", str(tmp_path / "o")]
+    line = _error_line(capsys, base + ["--methods", "recommended"])
+    assert line == (f"error: depth {frames / 'aligned_depth_to_color_000000.npy'} holds no valid depth (every "
+                    "pixel 0 or NaN), which recommended needs")
+    assert main(base + ["--methods", "original"]) == 0   # a method that needs no depth: pixel grasps, no pose
+    for r in map(json.loads, (tmp_path / "o" / "grasps.jsonl").read_text().splitlines()):
+        assert not r["has_depth"] and r["methods"]["original"]["grasp"] and r["methods"]["original"]["robot"] is None

@@ -209,8 +209,10 @@ def test_contact_table_splits_by_whether_the_hand_touches_the_other_object():
     assert rows[("Adjacent-SZ", "touches the hand")] == ["2", "1", "0", "0", "0", "1"]
     assert rows[("Original", "free")] == ["3", "0", "0", "3", "0", "0"]
     # safe and useful are the safety table's (one definition, tests/trials/test_safety.py); this log has no
-    # gripper distance, so safe is not measured, and useful needs the grasp's object
+    # robot-end distance, so safe (and safe and useful) is not measured, the refusal is, and useful needs the
+    # grasp's object
     safety = {(r[0], r[1]): r[2:] for r in _table(rep, "safety").rows}
-    assert safety[("Adjacent-SZ", "a free object")][:3] == ["3", "\u2013", "0 % [0-56] (0/3)"]
+    assert safety[("Adjacent-SZ", "a free object")][:5] == ["3", "\u2013", "33 % [6-79] (1/3)", "\u2013",
+                                                            "0 % [0-56] (0/3)"]
     # the paper's ND-ACC still counts the touched other object as a success, and the record without truth
     assert {e["method"]: e["k"] for e in rep.data["rates"]}["adjacent-sz"] == 3

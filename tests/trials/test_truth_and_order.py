@@ -61,11 +61,11 @@ def test_nd_acc_record_holds_the_3d_truth(tiny_assets, tmp_path):
     assert abs(rec["object_gap_mm"] - 10 * cfg.pair_gap_cm) < 5.0          # the default gap, measured
     for m in methods:
         r = rec["methods"][m]
-        assert "gripper_hand_mm" in r
+        assert "robot_hand_mm" in r
         if r["robot"] is None:
-            assert r["gripper_hand_mm"] is None
+            assert r["robot_hand_mm"] is None
         else:
-            assert isinstance(r["gripper_hand_mm"], float) and -100.0 < r["gripper_hand_mm"] < 1000.0
+            assert isinstance(r["robot_hand_mm"], float) and -100.0 < r["robot_hand_mm"] < 1000.0
     assert rec["timing"]["gripper_truth"] > 0
     assert json.loads((tmp_path / "nd" / "run.json").read_text())["pair_gap_cm"] == cfg.pair_gap_cm
     assert any(t.name == "safety" for t in res["report"].tables)
@@ -75,7 +75,7 @@ def test_nd_acc_record_holds_the_3d_truth(tiny_assets, tmp_path):
     ctx = TrialContext(TrialSettings(str(model), str(patch), methods, policy={"min_quality": NEG_INF,
                                                                               "pqgd_iters": 1}))
     old = json_safe(ctx.run(TrialTask("nd-acc", 0, 0, 0)))
-    assert old["status"] == "ok" and "gripper_hand_mm" in old["methods"]["original"]
+    assert old["status"] == "ok" and "robot_hand_mm" in old["methods"]["original"]
     assert old["object_gap_mm"] != pytest.approx(rec["object_gap_mm"], abs=0.5)
 
 
@@ -108,7 +108,7 @@ def test_ch_rate_outcomes_do_not_depend_on_the_method_order():
 
     shipped = shipped_model()
     fields = ("robot", "collision", "lifted", "lifted_object", "contacts", "not_executed", "reached",
-              "min_hand_distance", "gripper_hand_mm")
+              "min_hand_distance", "robot_hand_mm")
     orders = (["original", "original-sz", "qfaap"], ["qfaap", "original-sz", "original"])
     seen: list[dict] = []
     for methods in orders:
