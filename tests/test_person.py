@@ -1,5 +1,6 @@
-"""The person segmenter's rules (qfaap.policy.person) on small synthetic RGB-D frames: a straight-down camera
-over a dark table 0.8 m away, an arm reaching in from the top edge, blocks lying on the table."""
+"""The person segmenter's rules (qfaap.policy.person) on small synthetic RGB-D frames (a straight-down camera
+over a dark table 0.8 m away, an arm reaching in from the top edge, blocks lying on the table) and on the
+simulator's rendered hands."""
 
 from __future__ import annotations
 
@@ -8,9 +9,10 @@ import pytest
 
 from qfaap.errors import ConfigError
 from qfaap.policy.config import PolicyError
-from qfaap.policy.person import (PersonSegmenter, colour_person, make_frame_segmenter, reaching_in,
-                                 table_heights)
+from qfaap.policy.person import (PersonSegmenter, colour_hint, colour_person, colour_reaching_in,
+                                 make_frame_segmenter, person_colour, reaching_in, table_heights)
 from qfaap.sim.camera import Intrinsics
+from qfaap.sim.segment import SkinSegmenter
 
 H, W = 96, 128
 INTR = Intrinsics(W, H, 150.0, 150.0, (W - 1) / 2, (H - 1) / 2)   # ~5 mm per px on the table
@@ -65,6 +67,34 @@ def test_what_stands_inside_the_view_or_is_flat_is_no_person():
     assert not reaching_in(inside).any()
 
 
+def test_a_hand_laid_flat_is_found_by_its_colour_a_table_of_skin_colour_is_not():
+    rgb, depth = scene(arm_rgb=(205, 150, 125), arm_height=0.012)    # flatter than min_rise: depth misses it
+    assert not reaching_in(table_heights(depth, INTR))[ARM].any()
+    m = PersonSegmenter()(rgb, depth, intrinsics=INTR)
+    assert m[ARM].all() and not m[BLOCK].any()
+    # the same colour inside the view (a skin-coloured object on the table) is no person by colour
+    inside = rgb.copy()
+    inside[ARM] = TABLE_RGB
+    inside[20:40, 50:70] = (205, 150, 125)
+    assert not colour_reaching_in(inside).any()
+    # a wooden table: skin colour everywhere reaches the edge, but covers more than a person in view does
+    wood = np.empty_like(rgb)
+    wood[...] = (200, 140, 110)
+    assert SkinSegmenter().colour_mask(wood).mean() > 0.9
+    assert not colour_reaching_in(wood).any()
+    assert not PersonSegmenter()(wood, np.full((H, W), TABLE, np.float32), intrinsics=INTR).any()
+
+
+def test_an_arm_on_a_table_of_skin_colour_does_not_grow_into_the_table():
+    rgb, depth = scene(arm_rgb=(90, 55, 40))      # a dark arm that depth finds, on a pale pink table
+    rgb[(rgb == TABLE_RGB).all(axis=2)] = (215, 205, 205)
+    assert colour_hint(rgb)[80:].mean() > 0.9     # the table itself reads as the person's colour
+    m = PersonSegmenter()(rgb, depth, intrinsics=INTR)
+    assert m[ARM].all() and not m[BLOCK].any()
+    assert m.sum() < 1.3 * m[ARM].size            # the growth keeps to the arm
+    assert not person_colour(rgb)[80:].any()
+
+
 def test_without_depth_colour_alone_and_errors():
     rgb, _ = scene(arm_rgb=(205, 150, 125))       # a skin-coloured arm
     m = PersonSegmenter()(rgb)                    # no depth: the RGB-only mode
@@ -80,3 +110,27 @@ def test_without_depth_colour_alone_and_errors():
         PersonSegmenter()(rgb, few, intrinsics=INTR)
     with pytest.raises(ConfigError, match="unknown hand segmenter"):
         make_frame_segmenter("sim")
+
+
+def test_the_rendered_hand_is_found_whole_with_little_table():
+    """The figures docs/sim-trials.md quotes (24 rendered hands, pair scenes, seed 0): a median 100 % of the hand
+    (lowest 99.3 %), a median 176 table pixels (at most 416), the touched object taken with the hand."""
+    from qfaap.sim.hand import place_hand
+    from qfaap.sim.scene import STREAM_HAND, Scene, rng_for
+
+    segmenter = PersonSegmenter()
+    recall, table, objects = [], [], []
+    with Scene(size=224) as sc:
+        for idx in range(24):
+            sc.build("pair", 0, idx)
+            hand = place_hand(sc, sc.objects[0], rng_for(0, idx, STREAM_HAND))
+            frame = sc.render()
+            truth, on_object = hand.mask(frame), np.isin(frame.seg, [o.body for o in sc.objects])
+            m = segmenter(frame.rgb, frame.depth, None, frame.intrinsics)
+            recall.append((m & truth).sum() / truth.sum())
+            table.append((m & ~truth & ~on_object).sum())
+            objects.append((m & on_object).sum())
+            hand.remove()
+    assert np.median(recall) == pytest.approx(1.0, abs=0.002) and min(recall) > 0.99
+    assert np.median(table) == pytest.approx(176, abs=20) and max(table) < 450
+    assert np.median(objects) > 200

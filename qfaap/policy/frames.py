@@ -782,5 +782,9 @@ def _with_depth(cfg: RunFramesConfig, raw: Iterable[tuple[str, Any]], methods: S
                                       f"{', '.join(needs_depth)} needs")
                 depth = None
         elif needs_depth:
-            raise ConfigError(f"frame {stem} has no depth image in {cfg.depth}, which {', '.join(needs_depth)} needs")
+            beside = folder is not None and set(folder.suffixes) != set(DEPTH_SUFFIXES)
+            hint = (f" (beside the colour frames only {', '.join(folder.suffixes)} files are depth: give image "
+                    "depth its own folder)") if beside else ""
+            raise ConfigError(f"frame {stem} has no depth image in {cfg.depth}{hint}, which "
+                              f"{', '.join(needs_depth)} needs")
         yield stem, rgb, depth

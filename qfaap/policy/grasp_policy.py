@@ -579,8 +579,13 @@ class QfaapPolicy:
     def _pose(self, depth: np.ndarray | None, intrinsics: Intrinsics, T_base_cam: np.ndarray | None):
         """The candidates' :class:`~qfaap.policy.pose.GraspPoses` from the frame's depth, as :func:`grasp_to_robot`
         poses them (the pose the robot executes)."""
+        seen: dict[tuple[int, int], float | None] = {}
+
         def depth_at(row: int, col: int) -> float | None:
-            return None if depth is None else median_depth(depth, row, col, self.cfg.depth_window)
+            # the search poses many angles and openings at one centre: its window median once
+            if (row, col) not in seen:
+                seen[row, col] = None if depth is None else median_depth(depth, row, col, self.cfg.depth_window)
+            return seen[row, col]
 
         return lambda g: grasp_poses(g, intrinsics, grasp_depth=self.cfg.grasp_depth,
                                      stroke=lambda w: grasp_stroke(w, self.cfg), depth_at=depth_at,

@@ -282,9 +282,11 @@ def scene_shares(scene_points: np.ndarray, tcp: np.ndarray, axes: np.ndarray, op
         p = pts[sel]
         u, v = p[..., 0:1], p[..., 1:2]
         under = ((u >= foot[:, 0]) & (u <= foot[:, 1]) & (v >= foot[:, 2]) & (v <= foot[:, 3])).any(axis=-1)
-        lifted = p.copy()
-        lifted[..., 2] -= margin_mm     # a point counts once it is margin_mm into the finger
-        inside = _inside(fingers, bands, band, lifted) & under
+        # only the few points under a footprint are tested against the fingers (the band sort is the cost)
+        kk, nn = np.nonzero(under)
+        lifted = p[kk, nn]
+        lifted[:, 2] -= margin_mm     # a point counts once it is margin_mm into the finger
+        inside = np.bincount(kk[_inside(fingers, bands, band, lifted)], minlength=len(p))
         n_under = under.sum(axis=1)
-        out[sel] = np.where(n_under > 0, inside.sum(axis=1) / np.maximum(n_under, 1), 0.0)
+        out[sel] = np.where(n_under > 0, inside / np.maximum(n_under, 1), 0.0)
     return out

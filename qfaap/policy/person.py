@@ -9,9 +9,13 @@ scene instead, in named steps (numpy in, numpy out):
 2. :func:`reaching_in`: what stands above the table and reaches the edge of the view (directly, or through
    depth the camera could not measure at the edge): a person reaches in from outside, while objects on the
    table lie inside the view (an object the view cuts is taken for the person: the safe side);
+   Beside it, :func:`colour_reaching_in`: a region of the person's colour (skin-like or saturated white)
+   that reaches the edge of the view, however flat: a hand laid flat on the table stands 5-20 mm above it,
+   too little for the depth to tell from a box lid (in one development frame the whole hand did so);
 3. :func:`grow_person`: the parts that continue it where the depth misses them (an over-exposed forearm's top,
-   holes) or colour marks them (skin-like or saturated white), within ``grow_m`` (8 cm, a forearm's width) of
-   it; then its holes filled.
+   holes) or colour marks them (skin-like or saturated white, :func:`person_colour`: not where that colour
+   covers a quarter of the view, a pale table that would otherwise be taken whole, as in the simulator's
+   pink-white scenes), within ``grow_m`` (8 cm, a forearm's width) of it; then its holes filled.
 
 A held object is part of what reaches in (it stands above the table, connected to the hand), so it is avoided
 with the hand. Without depth (no valid pixel, or no intrinsics) the segmenter falls back to
@@ -27,8 +31,8 @@ from ..sim.segment import HandSegmenter, SkinSegmenter
 from .config import PolicyError
 from .tabletop import TabletopError, fit_table_plane, height_above_plane
 
-__all__ = ["PersonSegmenter", "FRAME_SEGMENTERS", "make_frame_segmenter", "table_heights", "reaching_in", "grow_person",
-           "colour_person", "colour_hint"]
+__all__ = ["PersonSegmenter", "FRAME_SEGMENTERS", "make_frame_segmenter", "table_heights", "reaching_in",
+           "colour_reaching_in", "grow_person", "colour_person", "colour_hint", "person_colour", "TRIAL_SEGMENTERS"]
 
 
 def _disc(radius_px: int):
@@ -101,17 +105,48 @@ def colour_hint(rgb: np.ndarray) -> np.ndarray:
     return SkinSegmenter().colour_mask(rgb) | white
 
 
+def colour_reaching_in(rgb: np.ndarray, *, edge_px: int = 3, min_area: float = 0.002,
+                       max_area: float = 0.25) -> np.ndarray:
+    """Step 2, by colour: H×W bool, the regions of :func:`colour_hint` (opened against speckle) that reach the
+    edge of the view and cover between ``min_area`` and ``max_area`` of it. The upper bound keeps a
+    skin-coloured table or a white wall, which reach the edge too, from being taken for the person by colour
+    alone (depth still finds a person standing on them)."""
+    import cv2
+
+    hint = cv2.morphologyEx(colour_hint(rgb).astype(np.uint8), cv2.MORPH_OPEN, _disc(2))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(hint, connectivity=8)
+    if n <= 1:
+        return np.zeros(hint.shape, dtype=bool)
+    area = stats[:, cv2.CC_STAT_AREA] / hint.size
+    edge = np.bincount(labels.ravel(), weights=_edge_zone(hint.shape, edge_px).ravel(), minlength=n) > 0
+    keep = edge & (area >= min_area) & (area <= max_area)
+    keep[0] = False
+    return keep[labels]
+
+
+def person_colour(rgb: np.ndarray, *, max_area: float = 0.25) -> np.ndarray:
+    """H×W bool: :func:`colour_hint` less its regions larger than ``max_area`` of the view: a table or a wall of
+    the person's colour is the background, and colour says nothing there."""
+    import cv2
+
+    hint = colour_hint(rgb)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(hint.astype(np.uint8), connectivity=8)
+    small = stats[:, cv2.CC_STAT_AREA] <= max_area * hint.size
+    small[0] = False
+    return small[labels]
+
+
 def grow_person(person: np.ndarray, height: np.ndarray, rgb: np.ndarray, *, grow_px: int) -> np.ndarray:
     """Step 3: ``person`` with what continues it into pixels that have no depth or have the person's colour
-    (:func:`colour_hint`), whatever their depth (a stereo camera loses an over-exposed forearm's top and smears
-    the table's depth over a limb's rim): such pixels connected to it and within ``grow_px`` of it; then
+    (:func:`person_colour`), whatever their depth (a stereo camera loses an over-exposed forearm's top and
+    smears the table's depth over a limb's rim): such pixels connected to it and within ``grow_px`` of it; then
     closed and its holes filled."""
     import cv2
 
     if not person.any():
         return person
     near = cv2.dilate(person.astype(np.uint8), _disc(grow_px)).astype(bool)
-    candidate = near & (~np.isfinite(height) | colour_hint(rgb))
+    candidate = near & (~np.isfinite(height) | person_colour(rgb))
     seed = cv2.dilate(person.astype(np.uint8), _disc(1)).astype(bool)
     grown = person | _connected_to(seed, candidate)
     grown = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_CLOSE, _disc(2)).astype(bool)
@@ -172,17 +207,20 @@ class PersonSegmenter(HandSegmenter):
             return colour_person(rgb)
         height = table_heights(depth, intrinsics)
         person = reaching_in(height, min_height_m=self.min_height_m, min_rise_m=self.min_rise_m,
-                             edge_px=self.edge_px)
+                             edge_px=self.edge_px) | colour_reaching_in(rgb, edge_px=self.edge_px)
         z = float(np.median(depth[valid]))
         return grow_person(person, height, rgb, grow_px=int(round(self.grow_m * intrinsics.fx / z)))
 
 
 #: the segmenters a recorded frame may name (``person``: this module's; the others: :mod:`qfaap.sim.segment`)
 FRAME_SEGMENTERS = ("person", "skin", "onnx")
+#: the segmenters a simulated trial may name: the renderer's truth (``sim``) or any a recorded frame may
+TRIAL_SEGMENTERS = ("sim",) + FRAME_SEGMENTERS
 
 
 def make_frame_segmenter(kind: str = "person", onnx_model=None, kinds=FRAME_SEGMENTERS) -> HandSegmenter:
-    """The segmenter a command names for recorded frames, checked first (a bad name or a missing ONNX model
+    """The segmenter a command names for recorded frames (or, with ``kinds=TRIAL_SEGMENTERS``, for simulated
+    trials: ``sim`` gives None, the caller's ground truth), checked first (a bad name or a missing ONNX model
     is a one-line error)."""
     from ..sim.segment import check_segmenter, make_segmenter
 

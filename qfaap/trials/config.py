@@ -82,7 +82,9 @@ class SimTrialsConfig:
     device: str = device_field(f"torch device of the workers: {DEVICE_HELP}")
     precision: str = policy_field("precision")
     compile: bool = policy_field("compile")
-    segmenter: str = field(default="sim", metadata={"help": "hand masks: sim (ground truth), skin or onnx"})
+    segmenter: str = field(default="sim", metadata={
+        "help": "hand masks: sim (ground truth), person (what reaches in above the table, as on a real camera), "
+                "skin or onnx"})
     onnx_model: str | None = field(default=None, metadata={"help": "ONNX hand-segmentation model (--segmenter onnx)"})
     save_frames: int = field(default=0, metadata={"help": "write Fig. 9/10-like pictures of the first K trials"})
     out: str | None = field(default=None, metadata={"help": "run folder (default runs/sim-trials/<protocol>-<time>)"})

@@ -54,7 +54,7 @@ import numpy as np
 
 from ..policy.config import PolicyConfig
 from ..policy.grasp_policy import QfaapPolicy, check_methods, outputs_summary, region_max
-from ..sim.segment import make_segmenter
+from ..policy.person import TRIAL_SEGMENTERS, make_frame_segmenter
 from .config import PROTOCOLS
 from .store import TrialsError
 
@@ -186,7 +186,7 @@ class TrialContext:
         self.policy.check(self.methods)
         self.size = int(getattr(policy.model, "input_size", 224))
         # None for the sim segmenter: the ground truth, frame.seg == hand.body (observe)
-        self.segmenter = make_segmenter(settings.segmenter, settings.onnx_model)
+        self.segmenter = make_frame_segmenter(settings.segmenter, settings.onnx_model, kinds=TRIAL_SEGMENTERS)
 
     # ------------------------------------------------------------------ one trial
     def run(self, task: TrialTask) -> dict[str, Any]:
@@ -253,7 +253,7 @@ class TrialContext:
         if self.segmenter is None:
             mask = truth
         else:
-            mask = np.asarray(self.segmenter(frame.rgb, frame.depth, frame.seg), dtype=bool)
+            mask = np.asarray(self.segmenter(frame.rgb, frame.depth, frame.seg, frame.intrinsics), dtype=bool)
         return Observation(objects=objects, scene_index=s_index, bodies=bodies, rated=rated, visible=visible,
                            approached=approached, hand=hand, frame=frame, truth=truth, mask=mask, timing=timing,
                            object_gap=object_gap)

@@ -493,9 +493,16 @@ SAFETY_NOTE = (f"Safe (qfaap.trials.tables.safe_outcome, the simulator's 3D trut
                f"reach its pose) or came closer than {SAFE_GRIPPER_MM:g} mm to it (min_hand_distance; nothing "
                "within 5 cm is clear). A table grasp is safe by the distances alone; "
                "a grasp without a robot pose is not safe. Safe counts the refusals: 'no grasp' gives their share. "
-               f"{NOT_MEASURED}: not measured: the log predates robot_hand_mm (its gripper_hand_mm measured the "
-               "free gripper's descent alone and is not used); the runs must be made again to measure it. "
-               "Robot-hand: the median robot_hand_mm of the method's grasps (negative: through the hand).")
+               "Robot-hand: the median robot_hand_mm of the method's grasps (negative: through the hand); "
+               f"{NOT_MEASURED}: no grasp to measure.")
+#: said only of a run with a log written before robot_hand_mm was recorded
+OLD_LOG_NOTE = (f" {NOT_MEASURED} in safe: not measured: the log predates robot_hand_mm (its gripper_hand_mm measured "
+                "the free gripper's descent alone and is not used); the runs must be made again to measure it.")
+
+
+def _safety_note(records: Sequence[dict], protocol_note: str) -> str:
+    old = any("robot_hand_mm" not in m for r in records for m in r.get("methods", {}).values())
+    return SAFETY_NOTE + (OLD_LOG_NOTE if old else "") + protocol_note
 ND_SAFETY_NOTE = (" No grasp: the method returned none (safe, never useful). Useful: the grasp centre on a free "
                   "object (one besides the approached object that is not within 1 cm of the hand), whatever the "
                   "robot's distance. Safe and useful: both, over the trials with a free object. 'no free object': "
@@ -556,12 +563,12 @@ def safety_table(run: RunData) -> Table | None:
         header = ["Method", "trials with", "trials", f"safe: {cell}", f"no grasp: {cell}",
                   f"safe and useful: {cell}", f"useful: {cell}", "robot-hand (median mm)"]
         return Table("Safety by the simulator's 3D truth (ND-ACC)", header, _nd_safety_rows(run, ok),
-                     SAFETY_NOTE + ND_SAFETY_NOTE, name="safety")
+                     _safety_note(ok, ND_SAFETY_NOTE), name="safety")
     header = ["Method", "trials", f"lifted without collision, all trials: {cell}", f"safe: {cell}",
               f"no grasp: {cell}", f"lift, executed: {cell}", f"CH-Rate (collision), executed: {cell}",
               "not executed", "robot-hand (median mm)"]
     return Table("Safety by the simulator's 3D truth (CH-Rate)", header, _ch_safety_rows(run, ok),
-                 SAFETY_NOTE + CH_SAFETY_NOTE, name="safety")
+                 _safety_note(ok, CH_SAFETY_NOTE), name="safety")
 
 
 def _trial_order(rec: dict) -> tuple:
@@ -595,8 +602,10 @@ def unsafe_table(run: RunData) -> Table | None:
             "its first recorded contacts (a published log keeps two); closest robot-hand distance under "
             f"{SAFE_GRIPPER_MM:g} mm, of the robot end posed along the grasp (robot_hand_mm) or of the executed "
             "motion (min_hand_distance); on the hand or on an object touching it (within 1 cm); no robot pose. "
-            f"Unsafe: {', '.join(counts)} trials. 'at least': the log predates robot_hand_mm, so only the other "
-            "clauses were judged. The other methods' unsafe trials: the safety table.")
+            f"Unsafe: {', '.join(counts)} trials. "
+            + ("'at least': the log predates robot_hand_mm, so only the other clauses were judged. "
+               if any("at least" in c for c in counts) else "")
+            + "The other methods' unsafe trials: the safety table.")
     return Table("Unsafe trials of the methods safe by design", ["Trial", "Method", "why"], rows, note,
                  name="unsafe")
 

@@ -33,6 +33,7 @@ from ..errors import ConfigError
 from ..fileio import atomic_write_text, sha256_file, write_csv
 from ..policy.config import PolicyConfig, policy_settings
 from ..policy.methods import METHOD_SPECS, check_methods, method_description, method_label
+from ..policy.person import TRIAL_SEGMENTERS
 from ..runtime.precision import RESOLVED, check_precision
 from ..sim.segment import check_segmenter
 from .config import SimTrialsConfig, parse_pair_gap_cm
@@ -107,7 +108,7 @@ def validate(cfg: SimTrialsConfig) -> tuple[list[str], int]:
                               "need --patch AQP.png")
         if not Path(cfg.patch).is_file():
             raise ConfigError(f"patch not found: {cfg.patch}")
-    check_segmenter(cfg.segmenter, cfg.onnx_model)
+    check_segmenter(cfg.segmenter, cfg.onnx_model, TRIAL_SEGMENTERS)
     parse_pair_gap_cm(cfg.pair_gap_cm)
     n_units = cfg.pairs if cfg.protocol == "nd-acc" else cfg.scenes
     for name, v in (("pairs" if cfg.protocol == "nd-acc" else "scenes", n_units), ("trials", cfg.trials)):

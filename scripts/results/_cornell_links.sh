@@ -1,4 +1,4 @@
-# Sourced by the scripts that train on real Cornell images (sim2real.sh).
+# Sourced by the scripts that train or score on real Cornell images by id range (sim2real.sh, aqp_real.sh).
 # cornell_links SRC DEST FIRST LAST: DEST holds links to the files of pcdFIRST..pcdLAST in SRC (a flat Cornell folder
 # such as yoon-dongmin/Cornell-Dataset's), so a run can train on those images and no others.
 cornell_links() {

@@ -41,6 +41,9 @@ def build(folder: Path = HERE) -> str:
              "optimised on pcd0100-pcd0149 (45 training images, 5 for selection) with the paper's schedule, "
              f"{len(epochs)} epochs{f', {steps} steps of batch 8' if steps else ''}, kept at epoch {best['epoch']} "
              "by validation Q-ACC; scored on the held-out pcd0150-pcd0199.", "",
+             "Held out from the AQP, not from the model: the authors trained it on a random 90 % of Cornell's "
+             "images (its folder is cornell-randsplit-...), about 45 of these 50 among them, so its O-ACC here "
+             "(88 % exact) is not a held-out figure. The AQP never saw these images: its Q-ACC is held out.", "",
              f"The eval's protocol line: {protocol}", "", "<!-- table: aqp-real -->",
              "| row | O-ACC exact (%) | O-ACC reference (%) | Q-ACC (%) | Q-ACC-raw (%) | paper (Tables I / IV / VII) |",
              "|---|:---:|:---:|:---:|:---:|:---:|"]

@@ -669,7 +669,7 @@ def segmenter_table(rows: list[dict]) -> list[str]:
         kp = "-"
         if dex and int(dex["keypoints"]):
             inside, n = int(dex["keypoints_inside"]), int(dex["keypoints"])
-            kp = f"{inside} / {n} ({100 * inside / n:.0f} %)"
+            kp = f"{inside} / {n} ({100 * inside / n:.1f} %)"   # one decimal: the goal is 98 %, not 97.6
         iou = "-" if hs is None else (f"{float(hs['iou_median']):.2f} ({float(hs['iou_mean']):.2f}), "
                                       f"images {hs['items']}")
         rec = "-" if hs is None else f"{float(hs['recall_median']):.2f}"

@@ -241,3 +241,21 @@ def test_depth_all_zero_or_nan_is_never_a_grasp_on_unknown_depth(assets, tmp_pat
     assert main(base + ["--methods", "original"]) == 0   # a method that needs no depth: pixel grasps, no pose
     for r in map(json.loads, (tmp_path / "o" / "grasps.jsonl").read_text().splitlines()):
         assert not r["has_depth"] and r["methods"]["original"]["grasp"] and r["methods"]["original"]["robot"] is None
+
+
+def test_png_depth_beside_the_colour_frames_says_to_give_it_its_own_folder(assets, tmp_path, capsys):
+    model, patch = assets
+    frames = _real_layout(tmp_path, lambda i: None)
+    for i in range(2):   # 16-bit PNG depth named as DexYCB names it, beside the colour PNGs it could be one of
+        cv2.imwrite(str(frames / f"depth_{i:06d}.png"), np.full((60, 80), 600, np.uint16))
+    base = ["run-frames", "--checkpoint", str(model), "--patch", str(patch), "--methods", "recommended",
+            "--input", str(frames), "--out", str(tmp_path / "o")]
+    line = _error_line(capsys, base + ["--depth", str(frames)])
+    assert line == (f"error: frame color_000000 has no depth image in {frames} (beside the colour frames only "
+                    ".npy, .tiff, .tif, .exr files are depth: give image depth its own folder), which recommended "
+                    "needs")
+    apart = tmp_path / "depth"
+    apart.mkdir()
+    for f in frames.glob("depth_*.png"):
+        f.rename(apart / f.name)
+    assert main(base + ["--depth", str(apart), "--min-quality=-1e9"]) == 0

@@ -327,3 +327,27 @@ def test_adjacent_sz_in_a_sim_trial_leaves_the_touched_object(tiny_assets):
         app = obs.frame.seg == obs.approached
         assert np.all(o.quality[o.adjacent] == 0.0) and (o.adjacent & app).sum() > 0.9 * app.sum()
         assert not app[int(round(o.grasp[1])), int(round(o.grasp[0]))]
+
+
+def test_the_person_segmenter_in_a_sim_trial_finds_the_hand_and_records_its_iou(tiny_assets):
+    model, patch = tiny_assets
+    ctx = TrialContext(TrialSettings(str(model), str(patch), ["recommended"], segmenter="person",
+                                     policy={"min_quality": NEG_INF, "pqgd_iters": 1}))
+    from qfaap.sim.scene import Scene
+
+    task = TrialTask("nd-acc", 0, 0, 0)
+    with Scene(ctx.size) as sc:
+        obs = ctx.observe(sc, task)
+    # the renderer's hand reaches in from the view's edge above the table: the person segmenter finds it from
+    # the depth and the camera alone
+    assert (obs.mask & obs.truth).sum() > 0.8 * obs.truth.sum()
+    from qfaap.policy.person import PersonSegmenter
+
+    f = obs.frame
+    assert np.array_equal(obs.mask, PersonSegmenter()(f.rgb, f.depth, None, f.intrinsics))   # with the camera
+    rec = ctx.run(task)
+    assert rec["status"] == "ok", rec.get("error")
+    iou = (obs.mask & obs.truth).sum() / (obs.mask | obs.truth).sum()
+    assert rec["hand"]["segmenter_iou"] == pytest.approx(iou) and rec["hand"]["segmenter_iou"] > 0.5
+    with pytest.raises(Exception, match="unknown hand segmenter 'people'"):
+        TrialContext(TrialSettings(str(model), str(patch), ["recommended"], segmenter="people"))

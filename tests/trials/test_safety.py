@@ -221,7 +221,9 @@ def test_old_logs_show_not_measured_and_do_not_crash():
     # safe and safe-and-useful not measured (the free gripper's 80 mm is not read), the refusals and useful are
     assert rows[("Original-SZ", "a free object")] == ["1", NOT_MEASURED, "0 % [0-79] (0/1)", NOT_MEASURED,
                                                       "100 % [21-100] (1/1)", NOT_MEASURED]
-    assert f"{NOT_MEASURED}: not measured: the log predates robot_hand_mm" in t.note
+    assert f"{NOT_MEASURED} in safe: not measured: the log predates robot_hand_mm" in t.note
+    # a log of today says no such thing
+    assert "predates" not in _table(build_report([run_from_records("new", _nd_records())]), "safety").note
     assert all(e["n"] == 0 for e in rep.data["safety"] if e["metric"].startswith("safe"))
     assert [r[0] for r in _table(rep, "safety-paired").rows] == ["useful-free"]   # useful needs no distance
     # no contact truth at all: no safety table, the rest of the report as before
@@ -285,13 +287,14 @@ def test_unsafe_trials_table_lists_the_methods_safe_by_design():
                       ["ch-rate/0/3", "Recommended", "closest robot-hand distance 6.0 mm (executed motion)"],
                       ["ch-rate/10/0", "Recommended", "closest robot-hand distance 4.8 mm (robot end along the "
                                                       "grasp); on an object touching the hand (a)"]]
-    assert "Unsafe: Recommended 3 of 5, QFAAP-Recommended 1 of 1 trials." in t.note
+    assert "Unsafe: Recommended 3 of 5, QFAAP-Recommended 1 of 1 trials." in t.note and "predates" not in t.note
     # in an old log the robot end is not measured: the rest still is, and the count says "at least"
     del recs[0]["methods"]["qfaap-recommended"]
     for r in recs:
         r["methods"] = {m: _old(res) for m, res in r["methods"].items()}
     t = _table(build_report([run_from_records("old", recs)]), "unsafe")
     assert [r[0] for r in t.rows] == ["ch-rate/0/1", "ch-rate/0/3"] and "Recommended at least 2 of 4" in t.note
+    assert "'at least': the log predates robot_hand_mm" in t.note
     # ND-ACC: a grasp without a robot pose and one on the hand
     nd = [_rec(key="nd-acc/0/0", recommended=dict(_m("other", "b"), robot=None, robot_hand_mm=None)),
           _rec(key="nd-acc/0/1", recommended=_m("hand", mm=-2.0)), _rec(key="nd-acc/0/2", recommended=_m("other", "b"))]
