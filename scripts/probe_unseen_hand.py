@@ -99,11 +99,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--objects-per-scene", type=int, default=10)
     ap.add_argument("--safety-margin-px", type=int, default=0)
+    ap.add_argument("--hand-beyond-view-mm", type=float, default=0.0,
+                    help="the policy's assumption of a hand that goes on past the view (0: off, the default)")
     args = ap.parse_args(argv)
     model = shipped_model()
     ctx = TrialContext(TrialSettings(str(model.checkpoint), str(model.patch), [args.method],
                                      objects_per_scene=args.objects_per_scene,
-                                     policy={"pqgd_iters": 5, "safety_margin_px": args.safety_margin_px}))
+                                     policy={"pqgd_iters": 5, "safety_margin_px": args.safety_margin_px,
+                                             "hand_beyond_view_mm": args.hand_beyond_view_mm}))
     for key in args.trials:
         print(probe(ctx, key, args.method, args.seed), flush=True)
     return 0

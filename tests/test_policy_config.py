@@ -149,6 +149,7 @@ BAD = {
     "safeguard_touch_mm": [-1.0, NAN, INF],
     "safeguard_gap_mm": [-0.1, NAN, INF],
     "check_margin_mm": [-3.0, NAN, INF, "3"],
+    "hand_beyond_view_mm": [-1.0, NAN, INF, "50"],
     "scene_share": [-0.1, NAN, INF],
     "search_limit": [-1, 2.5, True],
 }
@@ -179,6 +180,7 @@ GOOD = {
     "safeguard_touch_mm": [0, 15.0],
     "safeguard_gap_mm": [0.0, 10],
     "check_margin_mm": [0, 3.0],
+    "hand_beyond_view_mm": [0, 50.0],
     "scene_share": [0.0, 1.0],
     "search_limit": [0, 1, 4096],
 }

@@ -109,3 +109,27 @@ def test_local_width_is_the_widest_disc_covering_a_pixel():
     assert w[30, 25] == 40 and w[28, 65] == 6 and w[0, 0] == 0
     assert local_width_px(m, max_px=20)[30, 25] == 20
     assert HAND_THICKNESS_M[0] < HAND_THICKNESS_M[1]
+
+
+def test_a_hand_that_leaves_the_view_goes_on_past_its_edge_when_asked():
+    from qfaap.policy.reading import beyond_view_points
+
+    depth = put(frame(), slice(0, 30), slice(50, 60), 0.05)     # a forearm entering at the top edge, 0.55 m away
+    hand = mask(slice(0, 30), slice(50, 60))
+    plain = read_scene(depth, hand, INTR, points3d=True).scene.hand
+    assert len(plain) == hand.sum()
+    reading = read_scene(depth, hand, INTR, points3d=True, beyond_view_m=0.04)
+    beyond = reading.scene.hand[len(plain):]
+    assert len(reading.scene.hand) > len(plain)
+    # past the top edge (rows < 0 seen from the camera), at the forearm's depth, across its ten columns,
+    # reaching 40 mm out
+    v = beyond[:, 1] / beyond[:, 2] * INTR.fy + INTR.cy
+    u = beyond[:, 0] / beyond[:, 2] * INTR.fx + INTR.cx
+    assert (v < 0).all() and np.allclose(beyond[:, 2], TABLE - 0.05)
+    assert set(np.round(u).astype(int)) == set(range(50, 60))
+    px_m = (TABLE - 0.05) / INTR.fy                              # one pixel at the forearm's depth
+    assert 0.04 <= -v.min() * px_m + 1e-9 < 0.04 + 2 * px_m
+    # off by default, and nothing to continue where the hand keeps off the border
+    assert len(beyond_view_points(reading.points, hand, INTR, 0.0)) == 0
+    inside = mask(slice(20, 40), slice(50, 60))
+    assert len(beyond_view_points(reading.points, inside, INTR, 0.04)) == 0

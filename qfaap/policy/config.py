@@ -94,6 +94,10 @@ class PolicyConfig:
         "help": "mm the 3D check adds to every clearance it tests, so a passed check holds by the simulator's "
                 "truth: kinematically the slabs (3 mm bands, 1 mm rays, snapped openings) fall up to 0.9 mm short "
                 "(tests/sim/test_check_vs_truth.py), the rest is for the arm's tracking error"})
+    hand_beyond_view_mm: float = field(default=0.0, metadata={
+        "help": "3D check: where the hand mask meets the edge of the view, assume the hand goes on this many mm "
+                "past it, at the depth of its edge pixels (the closest hand point of a grasp that passed the "
+                "check can lie outside the camera's view: scripts/probe_unseen_hand.py); 0: off"})
     scene_share: float = field(default=0.05, metadata={
         "help": "3D check: a candidate whose fingers hold more than this share of the scene points under them "
                 "would hit an object or the table, and is rejected"})
@@ -162,6 +166,7 @@ _RULES: dict[str, _Rule] = {
     "safeguard_touch_mm": _Rule("real", ">=", 0),
     "safeguard_gap_mm": _Rule("real", ">=", 0),
     "check_margin_mm": _Rule("real", ">=", 0),
+    "hand_beyond_view_mm": _Rule("real", ">=", 0, note=" (0: off)"),
     "scene_share": _Rule("real", ">=", 0),
     "search_limit": _Rule("count", ">=", 0, note=" (0: every free pixel)"),
 }

@@ -87,6 +87,7 @@ class RunFramesConfig:
     safeguard_touch_mm: float = policy_field("safeguard_touch_mm")
     safeguard_gap_mm: float = policy_field("safeguard_gap_mm")
     check_margin_mm: float = policy_field("check_margin_mm")
+    hand_beyond_view_mm: float = policy_field("hand_beyond_view_mm")
     scene_share: float = policy_field("scene_share")
     search_limit: int = policy_field("search_limit")
     wrist_turn: bool = policy_field("wrist_turn")

@@ -451,7 +451,8 @@ class QfaapPolicy:
             return read_scene(depth, hand, intrinsics, plane=plane, free=free, points3d=points3d,
                               object_height_m=cfg.safeguard_object_height_mm / 1000.0,
                               touch_m=cfg.safeguard_touch_mm / 1000.0, gap_m=cfg.safeguard_gap_mm / 1000.0,
-                              clearance_m=cfg.safeguard_clearance_mm / 1000.0)
+                              clearance_m=cfg.safeguard_clearance_mm / 1000.0,
+                              beyond_view_m=cfg.hand_beyond_view_mm / 1000.0)
         except TabletopError as exc:
             raise PolicyError(f"{needed_by}: {exc}") from None
 

@@ -18,7 +18,9 @@ Steps (each a function, chained by :func:`read_scene`; numpy in, numpy out):
    object is left out, whatever depth steps it has.
 4. :func:`free_objects`: the object pixels that do not touch the hand and lie further than the clearance
    from every hand point (in 3D).
-5. :func:`scene_points`: the hand's points and the rest, for the 3D check (:mod:`qfaap.policy.gripper`).
+5. :func:`scene_points`: the hand's points and the rest, for the 3D check (:mod:`qfaap.policy.gripper`);
+   optionally (``hand_beyond_view_mm``) the hand's continuation past the edge of the view
+   (:func:`beyond_view_points`).
 
 The policy (:mod:`qfaap.policy.grasp_policy`) reads a frame through :func:`read_scene`; the same steps run
 on simulated and recorded frames.
@@ -35,7 +37,7 @@ from ..sim.camera import Intrinsics
 from .tabletop import Plane, deproject, fit_table_plane, height_above_plane
 
 __all__ = ["Scene3D", "SceneReading", "table_plane", "object_pixels", "touching_objects", "free_objects",
-           "scene_points", "read_scene", "hand_thickness", "local_width_px", "steep_hand"]
+           "scene_points", "beyond_view_points", "read_scene", "hand_thickness", "local_width_px", "steep_hand"]
 
 
 @dataclass(frozen=True)
@@ -245,18 +247,54 @@ def free_objects(reading: SceneReading, hand: np.ndarray, depth: np.ndarray, int
     return out
 
 
-def scene_points(points: np.ndarray, hand: np.ndarray | None, *, stride: int = 2) -> Scene3D:
-    """Step 5: the hand's points (every valid pixel of ``hand``) and every ``stride``-th other valid point."""
+def beyond_view_points(points: np.ndarray, hand: np.ndarray, intr: Intrinsics, beyond_m: float,
+                       step_px: int = 2) -> np.ndarray:
+    """``(N, 3)`` points of a hand that goes on past the edge of the view: from each hand pixel on the image's
+    border, every ``step_px`` pixels outward (off the image) for ``beyond_m`` metres, at that pixel's depth.
+    The camera cannot see what lies past its edge, so a grasp beside a hand that leaves the view is checked
+    against this continuation (empty when ``beyond_m`` is 0 or the hand keeps off the border)."""
+    if beyond_m <= 0:
+        return np.zeros((0, 3))
+    h, w = hand.shape
+    z = points[..., 2]
+    out = []
+    # (border pixels, outward step in (row, col)) for the top, bottom, left and right edges
+    for rows, cols, dr, dc in ((0, slice(None), -1, 0), (h - 1, slice(None), 1, 0),
+                               (slice(None), 0, 0, -1), (slice(None), w - 1, 0, 1)):
+        edge = np.zeros((h, w), dtype=bool)
+        edge[rows, cols] = True
+        r, c = np.nonzero(edge & hand & np.isfinite(z))
+        if not len(r):
+            continue
+        depth = z[r, c]
+        f = intr.fy if dr else intr.fx
+        reach = np.ceil(beyond_m * f / depth).astype(int)   # pixels that span beyond_m at each depth
+        for k in range(step_px, int(reach.max()) + 1, step_px):
+            keep = k <= reach
+            u, v = c[keep] + dc * k, r[keep] + dr * k
+            d = depth[keep]
+            out.append(np.stack([(u - intr.cx) / intr.fx * d, (v - intr.cy) / intr.fy * d, d], axis=1))
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def scene_points(points: np.ndarray, hand: np.ndarray | None, *, stride: int = 2, intr: Intrinsics | None = None,
+                 beyond_m: float = 0.0) -> Scene3D:
+    """Step 5: the hand's points (every valid pixel of ``hand``, with :func:`beyond_view_points` when
+    ``beyond_m`` > 0) and every ``stride``-th other valid point."""
     valid = np.isfinite(points).all(axis=-1)
     in_hand = np.zeros(points.shape[:2], dtype=bool) if hand is None else hand.astype(bool)
     sub = np.zeros(points.shape[:2], dtype=bool)
     sub[::stride, ::stride] = True
-    return Scene3D(points[valid & in_hand], points[valid & ~in_hand & sub], points)
+    hand_points = points[valid & in_hand]
+    if beyond_m > 0 and intr is not None and in_hand.any():
+        hand_points = np.concatenate([hand_points, beyond_view_points(points, in_hand, intr, beyond_m)])
+    return Scene3D(hand_points, points[valid & ~in_hand & sub], points)
 
 
 def read_scene(depth: np.ndarray, hand: np.ndarray | None, intr: Intrinsics, *, plane: bool = False,
                free: bool = False, points3d: bool = False, object_height_m: float = 0.005,
-               touch_m: float = 0.012, gap_m: float = 0.010, clearance_m: float = 0.010) -> SceneReading:
+               touch_m: float = 0.012, gap_m: float = 0.010, clearance_m: float = 0.010,
+               beyond_view_m: float = 0.0) -> SceneReading:
     """Steps 1-5 as far as asked: ``plane`` (1-2 need it), ``free`` (1-4: the recommended methods' free objects),
     ``points3d`` (5). Raises :class:`TabletopError` when a step needs a table plane the frame has none of."""
     depth = np.asarray(depth, dtype=np.float32)
@@ -273,5 +311,5 @@ def read_scene(depth: np.ndarray, hand: np.ndarray | None, intr: Intrinsics, *, 
         reading = replace(reading, touching=touching)
         reading = replace(reading, free=free_objects(reading, h, depth, intr, clearance_m=clearance_m))
     if points3d or free:
-        reading = replace(reading, scene=scene_points(reading.points, hand))
+        reading = replace(reading, scene=scene_points(reading.points, hand, intr=intr, beyond_m=beyond_view_m))
     return reading
