@@ -104,6 +104,21 @@ def read_csv(path: str | os.PathLike) -> list[dict[str, str]]:
         raise ConfigError(f"{path} is not a readable CSV table ({exc})") from None
 
 
+def read_json_object(path: str | os.PathLike, error: type[Exception] = ConfigError, hint: str = "") -> dict:
+    """A JSON file's top-level object (a mapping); a file that is not UTF-8 JSON, nests past Python's stack or holds no
+    object raises ``error`` in one line naming the file (``hint``: what the object should hold)."""
+    import json
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, RecursionError) as exc:
+        raise error(f"{path}: not a JSON file ({(str(exc).splitlines() or [''])[0][:100]})") from None
+    if not isinstance(data, dict):
+        raise error(f"{path}: must hold a mapping of keys to values{f' ({hint})' if hint else ''}")
+    return data
+
+
 def read_npy(path: str | os.PathLike, what: str, error: type[Exception] = ConfigError) -> np.ndarray:
     """A ``.npy`` array of numbers (integers or floats) read without pickles; anything else raises ``error``
     in one line naming ``what`` and the file.

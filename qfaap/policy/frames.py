@@ -191,8 +191,8 @@ class DepthFolder:
 
     def __init__(self, folder: str | os.PathLike, colour_folder: str | os.PathLike | None = None):
         self.folder = Path(folder)
-        beside = colour_folder is not None and self.folder.resolve() == Path(colour_folder).resolve()
-        self.suffixes = tuple(s for s in DEPTH_SUFFIXES if not (beside and s in IMAGE_SUFFIXES))
+        self.beside = colour_folder is not None and self.folder.resolve() == Path(colour_folder).resolve()
+        self.suffixes = tuple(s for s in DEPTH_SUFFIXES if not (self.beside and s in IMAGE_SUFFIXES))
         self._numbered: dict[int, list[Path]] | None = None
 
     def find(self, stem: str) -> Path | None:
@@ -345,17 +345,12 @@ def _as_number(value: Any) -> float | None:
 
 def _read_mapping(p: Path) -> dict:
     """A JSON (``.json``) or YAML file's top-level mapping; anything else is a ConfigError naming the file."""
-    import json
-
     from ..config import read_yaml
+    from ..fileio import read_json_object
 
-    if p.suffix.lower() != ".json":
-        data = read_yaml(p)   # yaml.safe_load; its errors name the file
-    else:
-        try:
-            data = json.loads(p.read_text(encoding="utf-8"))
-        except (ValueError, RecursionError) as exc:   # not UTF-8, not JSON, nested past Python's stack
-            raise ConfigError(f"{p}: not a JSON file ({(str(exc).splitlines() or [''])[0][:100]})") from None
+    if p.suffix.lower() == ".json":
+        return read_json_object(p, ConfigError, _INTRINSICS_FORMS)
+    data = read_yaml(p)   # yaml.safe_load; its errors name the file
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: must hold a mapping of keys to values ({_INTRINSICS_FORMS})")
     return data
@@ -783,9 +778,8 @@ def _with_depth(cfg: RunFramesConfig, raw: Iterable[tuple[str, Any]], methods: S
                                       f"{', '.join(needs_depth)} needs")
                 depth = None
         elif needs_depth:
-            beside = folder is not None and set(folder.suffixes) != set(DEPTH_SUFFIXES)
             hint = (f" (beside the colour frames only {', '.join(folder.suffixes)} files are depth: give image "
-                    "depth its own folder)") if beside else ""
+                    "depth its own folder)") if folder is not None and folder.beside else ""
             raise ConfigError(f"frame {stem} has no depth image in {cfg.depth}{hint}, which "
                               f"{', '.join(needs_depth)} needs")
         yield stem, rgb, depth

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
-import json
 import math
 import re
 import shlex
@@ -35,7 +34,7 @@ from typing import Any, Iterable, Sequence
 
 from ..config import read_yaml
 from ..errors import ConfigError
-from ..fileio import read_csv, sha256_file
+from ..fileio import read_csv, read_json_object, sha256_file
 
 CARD_FORMAT = "qfaap-model-card"
 CARD_VERSION = 2
@@ -105,13 +104,7 @@ def dataset_entry(root: Path) -> dict[str, Any]:
 
 def _json(path: Path) -> dict[str, Any]:
     """A JSON object file of a run or dataset folder; anything else is a :class:`CardError` naming it."""
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (ValueError, RecursionError) as exc:   # not UTF-8, not JSON, nested past Python's stack
-        raise CardError(f"{path} is not a JSON file qfaap wrote ({type(exc).__name__})") from None
-    if not isinstance(data, dict):
-        raise CardError(f"{path} does not hold a JSON object")
-    return data
+    return read_json_object(path, CardError, "a file qfaap wrote")
 
 
 def eval_o_acc(run_dir: Path) -> tuple[float, int]:

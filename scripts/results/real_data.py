@@ -2,7 +2,8 @@
 """The development data of the real-hands protocol, taken out of the datasets' git mirrors (nothing else read).
 
 Two datasets (``../shared/data/real-samples/SOURCES.md``, "Real hands"); neither has a licence file, so what
-this writes stays outside the repository (``/work/data/...``) and is never committed:
+this writes stays outside the repository and is never committed (``real_hands.sh`` reads it from ``../data/...``
+beside the checkout by default):
 
 * ``dexycb MIRROR OUT``: hankpan99/DexYCB-Reproduction, sequence ``20221001_171108``. For each development view
   (141722075121, 140122073562; the six others are a held-out test and are refused) and frame (default 0-72

@@ -54,7 +54,7 @@ Writes ``OUT/frames.csv`` (a row per frame and method), ``OUT/segmenter.csv`` (a
 outcomes differ most). ``--from-csv SUMMARY --out MD`` rebuilds the Markdown from a summary CSV (and the
 ``<stem>.made_by.txt`` beside it): ``scripts/results/regenerate.sh`` does that.
 
-    python scripts/results/real_hands.py --data /work/data/dexycb-dev-full --handseg /work/data/handseg-dev \\
+    python scripts/results/real_hands.py --data ../data/dexycb-dev-full --handseg ../data/handseg-dev \\
         --out runs/results/real_hands
 """
 

@@ -349,5 +349,7 @@ def test_the_person_segmenter_in_a_sim_trial_finds_the_hand_and_records_its_iou(
     assert rec["status"] == "ok", rec.get("error")
     iou = (obs.mask & obs.truth).sum() / (obs.mask | obs.truth).sum()
     assert rec["hand"]["segmenter_iou"] == pytest.approx(iou) and rec["hand"]["segmenter_iou"] > 0.5
-    with pytest.raises(Exception, match="unknown hand segmenter 'people'"):
+    from qfaap.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown hand segmenter 'people'"):
         TrialContext(TrialSettings(str(model), str(patch), ["recommended"], segmenter="people"))
