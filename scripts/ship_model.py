@@ -38,7 +38,7 @@ from qfaap.shipped.registry import (ASSETS, CARD_FILE, CHECKPOINT_FILE, PATCH_FI
                                     shipped_model)
 
 KEEP = ("format", "format_version", "model_name", "model_kwargs", "modality", "in_channels", "input_size",
-        "train_config", "metrics", "state_dict")
+        "depth_kind", "train_config", "metrics", "state_dict")
 #: the test set's make-dataset seed when a card has none (scene i of a seed is the same at any --n)
 DEFAULT_TEST_SEED = 1000
 
@@ -205,7 +205,7 @@ def ship(args) -> dict:
     card = {
         "format": CARD_FORMAT, "version": CARD_VERSION, "name": args.name,
         "model": {k: data[k] for k in ("model_name", "modality", "input_size", "model_kwargs")}
-                 | {"parameters": sum(p.numel() for p in model.parameters())},
+                 | {"depth_kind": model.depth_kind, "parameters": sum(p.numel() for p in model.parameters())},
         # what the runs measured (a training checkpoint), and how to tell the shipped files hold the same
         "files": {"measured_checkpoint_sha256": ckpt_sha, "weights_sha256": weights_sha256(data["state_dict"]),
                   "patch_sha256": patch_sha},

@@ -196,3 +196,43 @@ def test_lr_milestones_apply_per_epoch_and_on_resume(toy_root, tmp_path):
     assert main(args + ["--epochs", "2", "--out", str(tmp_path / "b")]) == 0
     assert main(args + ["--epochs", "3", "--lr-milestones", "2", "--resume", "--out", str(tmp_path / "b")]) == 0
     assert lrs(tmp_path / "b") == pytest.approx([1e-3, 1e-3, 1e-4])
+
+
+def test_an_rgb_checkpoint_starts_an_rgbd_height_model(toy_root, tmp_path, capsys):
+    """--init widens an rgb model to rgbd: the depth filters start at zero, so the first output is the rgb one."""
+    from qfaap.cli import main
+    from qfaap.models import create_model, load_checkpoint, save_checkpoint
+    from qfaap.training.loop import _widened_to_depth
+
+    torch.manual_seed(3)
+    rgb_model = create_model("grconvnet", input_size=48, channel_size=8).eval()
+    save_checkpoint(tmp_path / "rgb.pt", rgb_model)
+    args = ["train-model", "--dataset", "cornell", "--root", str(toy_root), "--model", "grconvnet",
+            "--channel-size", "8", "--input-size", "48", "--epochs", "1", "--batches-per-epoch", "1",
+            "--lr", "1e-12", "--no-augment", "--num-workers", "0", "--no-progress", "--max-eval-samples", "4",
+            "--modality", "rgbd", "--depth-kind", "height"]
+    assert main(args + ["--init", str(tmp_path / "rgb.pt"), "--out", str(tmp_path / "wide")]) == 0
+    wide, info = load_checkpoint(tmp_path / "wide" / "last.pt")
+    assert (wide.modality, wide.depth_kind, info["depth_kind"]) == ("rgbd", "height", "height")
+    widened = 0
+    for (name, w), v in zip(wide.state_dict().items(), rgb_model.state_dict().values()):
+        if "running" in name or "num_batches" in name:
+            continue    # the one training step moved the batch-norm statistics
+        if w.shape != v.shape:
+            widened += 1
+            assert torch.count_nonzero(w[:, 0].abs() > 1e-8) == 0, name   # depth (first) filters start at 0
+            w = w[:, 1:]
+        torch.testing.assert_close(w, v, atol=1e-8, rtol=0, msg=name)
+    assert widened == 1
+    # with the rgb model's statistics too, the widened model computes what the rgb model did, whatever the depth
+    fresh = create_model("grconvnet", modality="rgbd", input_size=48, channel_size=8, depth_kind="height").eval()
+    fresh.load_state_dict(_widened_to_depth(rgb_model.state_dict(), fresh.state_dict()))
+    rgb = torch.rand(2, 3, 48, 48)
+    depth = 0.7 + 0.05 * torch.rand(2, 1, 48, 48)
+    torch.testing.assert_close(fresh(rgb, depth).stack(), rgb_model(rgb).stack(), atol=1e-5, rtol=0)
+    # a depth model of another kind may not start it, and neither may the rgbd model read the stored depth
+    capsys.readouterr()
+    assert main(args[:-2] + ["--init", str(tmp_path / "wide" / "last.pt"), "--out", str(tmp_path / "x")]) == 2
+    assert "reads depth_kind 'height', but the config trains 'distance'" in capsys.readouterr().err
+    assert main(args[:-4] + ["--depth-kind", "height", "--out", str(tmp_path / "y")]) == 2
+    assert "needs a modality that reads depth" in capsys.readouterr().err

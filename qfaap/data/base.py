@@ -25,6 +25,8 @@ from . import splits
 from .io import inpaint_depth, read_depth
 
 MODALITIES = ("rgb", "depth", "rgbd")
+#: training rotations: multiples of 90 degrees (exact, no resampling) or any angle (resampled about the crop centre)
+ROTATIONS = ("quarter", "any")
 
 
 @dataclass
@@ -68,11 +70,13 @@ class GraspDataset(Dataset):
     def __init__(self, root: str | Path, *, split: str = "train", modality: str = "rgbd",
                  input_size: int = 224, augment: bool | None = None, split_mode: str = "image",
                  split_ratio: float = 0.9, seed: int = 123, crop_size: int | None = None,
-                 zoom_range: tuple[float, float] = (0.5, 1.0)):
+                 zoom_range: tuple[float, float] = (0.5, 1.0), rotation: str = "quarter"):
         if modality not in MODALITIES:
             raise ConfigError(f"unknown modality {modality!r}; use one of {', '.join(MODALITIES)}")
         if split_mode not in splits.SPLIT_MODES:
             raise ConfigError(f"unknown split mode {split_mode!r}; use one of {', '.join(splits.SPLIT_MODES)}")
+        if rotation not in ROTATIONS:
+            raise ConfigError(f"unknown rotation {rotation!r}; use one of {', '.join(ROTATIONS)}")
         if input_size < 8:
             raise ConfigError(f"input size must be at least 8 px, got {input_size}")
         if not 0 < zoom_range[0] <= zoom_range[1] <= 1:
@@ -82,6 +86,7 @@ class GraspDataset(Dataset):
         self.augment = (split == "train") if augment is None else bool(augment)
         self.crop_size = int(crop_size or input_size)
         self.zoom_range = zoom_range
+        self.rotation = rotation
         entries = self.find_entries(self.root)
         if not entries:
             raise DatasetError(f"no {self.name} samples found under {self.root}{self.layout_hint}")
@@ -147,8 +152,11 @@ class GraspDataset(Dataset):
             # torch's RNG: DataLoader seeds each worker from its generator, so runs reproduce and resume.
             zoom = float(torch.empty(()).uniform_(*self.zoom_range)) if self.zoom_range[0] < 1 else 1.0
             k = int(torch.randint(0, 4, ()))
+            angle = float(torch.empty(()).uniform_(0.0, 2 * math.pi)) if self.rotation == "any" else 0.0
         else:
-            zoom, k = 1.0, 0
+            zoom, k, angle = 1.0, 0, 0.0
+        if angle:
+            return self.prepare(raw, zoom=zoom, angle=angle)
         return self.prepare(raw, zoom=zoom, rotations=k)
 
     def crop_box(self, raw: RawSample) -> tuple[int, int, int]:
@@ -164,10 +172,17 @@ class GraspDataset(Dataset):
         top = int(np.clip(centre[1] - side // 2, 0, h - side))
         return left, top, side
 
-    def prepare(self, raw: RawSample, *, zoom: float = 1.0, rotations: int = 0) -> dict[str, Any]:
-        """Crop, zoom, resize and rotate one raw sample into network input and label maps."""
+    def prepare(self, raw: RawSample, *, zoom: float = 1.0, rotations: int = 0, angle: float = 0.0
+                ) -> dict[str, Any]:
+        """Crop, zoom, resize and rotate one raw sample into network input and label maps.
+
+        ``angle`` (radians, counter-clockwise on screen) turns the whole image about the crop's centre before
+        the crop, so the crop holds real pixels wherever the image reaches (edges are repeated beyond it).
+        """
         s = self.input_size
         left, top, side = self.crop_box(raw)
+        if angle:
+            raw = rotate_raw(raw, angle, (left + (side - 1) / 2, top + (side - 1) / 2))
         zside = max(int(round(side * zoom)), 1)
         left += (side - zside) // 2
         top += (side - zside) // 2
@@ -193,6 +208,18 @@ class GraspDataset(Dataset):
             "rects": torch.from_numpy(rects.astype(np.float32)),
             "id": raw.id,
         }
+
+
+def rotate_raw(raw: RawSample, angle: float, center: tuple[float, float]) -> RawSample:
+    """``raw`` turned by ``angle`` (radians, counter-clockwise on screen) about ``center`` (x, y), same size."""
+    h, w = raw.rgb.shape[:2]
+    turn = cv2.getRotationMatrix2D(center, math.degrees(angle), 1.0)
+
+    def warp(img: np.ndarray) -> np.ndarray:
+        return cv2.warpAffine(img, turn, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    depth = None if raw.depth is None else warp(raw.depth)
+    return RawSample(warp(raw.rgb), depth, rotate_rects(raw.rects, angle, center), raw.id)
 
 
 def _resize(img: np.ndarray, size: int) -> np.ndarray:

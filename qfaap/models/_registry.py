@@ -31,13 +31,15 @@ def is_model(name: str) -> bool:
 
 
 def create_model(name: str, in_channels: int | None = 3, *, modality: str | None = None,
-                 **kwargs: Any) -> GraspModel:
+                 depth_kind: str = "distance", **kwargs: Any) -> GraspModel:
     """Build a registered model.
 
     Args:
         name: one of :func:`list_models` (e.g. ``"grconvnet"``).
         in_channels: 3 (rgb), 1 (depth) or 4 (rgbd, depth first).
         modality: alternative to ``in_channels`` (``"rgb"``, ``"depth"``, ``"rgbd"``).
+        depth_kind: what the depth channel holds (:mod:`qfaap.models.depth`); only a depth or rgbd model
+            may have ``"height"``.
         **kwargs: model options (``channel_size``, ``dropout``, ``input_size`` …);
             those set to ``None`` are dropped, so optional CLI flags do not
             break models that lack them.
@@ -65,4 +67,10 @@ def create_model(name: str, in_channels: int | None = 3, *, modality: str | None
         raise ConfigError(f"model {name!r}: {exc}") from None
     model.model_name = name
     model.model_kwargs = {"in_channels": int(in_channels), **kwargs}
+    try:
+        model.depth_kind = depth_kind
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if depth_kind != "distance" and model.modality == "rgb":
+        raise ConfigError(f"depth_kind {depth_kind!r} needs a model that reads depth; {name} here reads rgb")
     return model

@@ -19,6 +19,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .depth import check_depth_kind, depth_input
+
 Modality = Literal["rgb", "depth", "rgbd"]
 
 #: input channels of each modality (rgbd stacks depth first, as the reference)
@@ -55,7 +57,7 @@ def normalise_rgb(rgb: Tensor) -> Tensor:
 
 def normalise_depth(depth: Tensor) -> Tensor:
     """The reference depth normalisation: ``clip(depth - per-image mean, -1, 1)`` (metres)."""
-    return (depth - depth.mean(dim=(1, 2, 3), keepdim=True)).clamp(-1.0, 1.0)
+    return depth_input(depth, "distance")
 
 
 def _recording_constructor(init: Callable[..., None]) -> Callable[..., None]:
@@ -89,6 +91,9 @@ class GraspModel(nn.Module):
         size_multiple: H and W must be a multiple of this.
         model_name / model_kwargs: the registry name and the constructor arguments, recorded however the
             model is built (``create_model`` or the class itself); a checkpoint rebuilds the model from them.
+        depth_kind: what the depth channel holds (:mod:`qfaap.models.depth`): ``"distance"`` (the stored
+            depth minus its mean, the reference's) or ``"height"`` (above the table fitted to the depth);
+            the checkpoint records it. Callers always pass depth in metres.
     """
 
     #: overridden by subclasses whose arithmetic needs it (GG-CNN: 12)
@@ -108,9 +113,18 @@ class GraspModel(nn.Module):
         self.input_size: int = int(input_size)
         self.model_name: str = type(self).registry_name or type(self).__name__.lower()
         self.model_kwargs: dict = {}
+        self._depth_kind = "distance"
         if self.input_size < 1 or self.input_size % self.size_multiple:
             raise ValueError(f"{type(self).__name__} needs an input size that is a multiple of "
                              f"{self.size_multiple}, got input_size={input_size}")
+
+    @property
+    def depth_kind(self) -> str:
+        return self._depth_kind
+
+    @depth_kind.setter
+    def depth_kind(self, kind: str) -> None:
+        self._depth_kind = check_depth_kind(kind)
 
     # -- preprocessing -----------------------------------------------------
     def preprocess(self, rgb: Tensor | None, depth: Tensor | None = None) -> Tensor:
@@ -121,7 +135,7 @@ class GraspModel(nn.Module):
                 raise ValueError(f"{self.model_name} ({self.modality}) needs a depth input (B×1×H×W, metres)")
             if depth.dim() != 4 or depth.shape[1] != 1:
                 raise ValueError(f"depth must be B×1×H×W, got {tuple(depth.shape)}")
-            parts.append(normalise_depth(depth))
+            parts.append(depth_input(depth, self.depth_kind))
         if self.modality in ("rgb", "rgbd"):
             if rgb is None:
                 raise ValueError(f"{self.model_name} ({self.modality}) needs an rgb input (B×3×H×W in [0, 1])")
@@ -165,7 +179,8 @@ class GraspModel(nn.Module):
             self.train(was_training)
 
     def extra_repr(self) -> str:
-        return f"modality={self.modality}, input_size={self.input_size}"
+        kind = f", depth_kind={self.depth_kind}" if self.modality != "rgb" else ""
+        return f"modality={self.modality}, input_size={self.input_size}{kind}"
 
 
 def _as_target_list(target: Tensor | Sequence[Tensor]) -> list[Tensor]:

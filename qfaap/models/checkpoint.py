@@ -1,7 +1,7 @@
 """Safe checkpoints (SPEC §9): one plain dict per file, read with ``weights_only=True``.
 
 A checkpoint holds the format tag and version, the model's registry name and
-constructor kwargs, its modality and input size, the training config, the
+constructor kwargs, its modality, input size and depth kind, the training config, the
 metrics and the ``state_dict``; any further entries (optimiser state, RNG
 state, step counters) ride along as plain data. Whole modules are never
 pickled, so loading never executes code from the file and a model is rebuilt
@@ -23,6 +23,7 @@ from ..errors import CheckpointError, ConfigError, short_repr
 from ..fileio import atomic_write_bytes
 from ._registry import create_model, is_model
 from .base import GraspModel
+from .depth import DEPTH_KINDS
 
 FORMAT = "qfaap-checkpoint"
 FORMAT_VERSION = 1
@@ -71,7 +72,7 @@ def checkpoint_dict(model: nn.Module, *, train_config: Mapping[str, Any] | None 
     """The plain dict :func:`save_checkpoint` writes (weights copied to CPU); refuses a model it could not rebuild."""
     m = unwrap_model(model)
     check_rebuildable(m)
-    reserved = set(REQUIRED_KEYS) | {"in_channels", "train_config", "metrics"}
+    reserved = set(REQUIRED_KEYS) | {"in_channels", "depth_kind", "train_config", "metrics"}
     clash = reserved & set(extra)
     if clash:
         raise ValueError(f"checkpoint extra keys clash with reserved ones: {', '.join(sorted(clash))}")
@@ -83,6 +84,7 @@ def checkpoint_dict(model: nn.Module, *, train_config: Mapping[str, Any] | None 
         "modality": m.modality,
         "in_channels": m.in_channels,
         "input_size": m.input_size,
+        "depth_kind": m.depth_kind,
         "train_config": dict(train_config or {}),
         "metrics": dict(metrics or {}),
         "state_dict": {k: v.detach().cpu() for k, v in m.state_dict().items()},
@@ -173,6 +175,12 @@ def model_from_checkpoint(data: Mapping[str, Any], source: str = "checkpoint") -
         model = create_model(name, **kwargs)
     except (ConfigError, ValueError, TypeError, RuntimeError) as exc:   # RuntimeError: torch out of memory
         raise CheckpointError(f"{source}: cannot rebuild {name!r} from {shown}: {_first_line(exc)}") from None
+    kind = data.get("depth_kind", "distance")   # written since issue 37; older files held distance
+    try:
+        model.depth_kind = kind
+    except ValueError:
+        raise CheckpointError(f"{source}: depth_kind {short_repr(kind)} is not one of {', '.join(DEPTH_KINDS)}"
+                              ) from None
     try:
         model.load_state_dict(data["state_dict"], strict=True)
     except (RuntimeError, TypeError, AttributeError) as exc:

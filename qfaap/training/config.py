@@ -28,8 +28,14 @@ class TrainConfig:
     mix: list[str] = setting([], "extra training sources, each DATASET:ROOT[:REPEAT]: the training split of each "
                                  "(same split settings) joins every pass REPEAT times (default 1); held-out scoring "
                                  "stays on --dataset (default: none)", metavar="SPEC")
+    mix_split: Literal["train", "all"] = _f("train", "which split of each mix source trains: its training split "
+                                            "(the same split settings as --dataset) or all of it, for a folder "
+                                            "that holds nothing else (a fold of development images)")
     model: str = _f("grconvnet", "network of the zoo (qfaap.models.list_models())")
     modality: Literal["rgb", "depth", "rgbd"] = _f("rgb", "network input")
+    depth_kind: Literal["distance", "height"] = _f("distance", "what the depth channel holds: the stored depth "
+                                                   "minus its mean (the reference's) or the height above the "
+                                                   "table fitted to each crop's depth (qfaap.models.depth)")
     input_size: int | None = _f(None, "crop side in pixels (default: 300 for ggcnn/ggcnn2, 224 otherwise)")
     channel_size: int | None = _f(None, "base width of the configurable CNNs (default 32)")
     dropout: float | None = _f(None, "per-head dropout probability (grconvnet, fcgnet, se_resunet)")
@@ -42,6 +48,8 @@ class TrainConfig:
     lr_gamma: float = _f(0.1, "lr decay factor at each of lr_milestones")
     weight_decay: float = _f(0.0, "Adam weight decay")
     augment: bool | None = _f(None, "random zoom and rotation (default: on, off for jacquard)")
+    rotation: Literal["quarter", "any"] = _f("quarter", "training rotations: multiples of 90 degrees, or any angle "
+                                             "about the crop centre")
     split_mode: SplitMode = _f(DEFAULT_SPLIT["split_mode"], "held-out split: image-wise, object-wise, official")
     split_ratio: float = _f(DEFAULT_SPLIT["split_ratio"], "training fraction of the split")
     split_seed: int = _f(DEFAULT_SPLIT["split_seed"], "seed of the split shuffle (123 as the reference)")
@@ -140,5 +148,8 @@ def validate_config(cfg: TrainConfig) -> None:
         raise ConfigError(f"lr_gamma must be in (0, 1], got {cfg.lr_gamma}")
     if any(m < 1 for m in cfg.lr_milestones) or list(cfg.lr_milestones) != sorted(set(cfg.lr_milestones)):
         raise ConfigError(f"lr_milestones must be increasing epoch numbers >= 1, got {list(cfg.lr_milestones)}")
+    if cfg.depth_kind != "distance" and cfg.modality == "rgb":
+        raise ConfigError(f"depth_kind {cfg.depth_kind!r} needs a modality that reads depth (depth or rgbd), "
+                          "not rgb")
     mix_sources(cfg)  # the spelling of each spec now; its root folder is checked when the data is built
     check_precision(cfg.precision)

@@ -218,7 +218,7 @@ def _build_data(cfg: TrainConfig, input_size: int, ctx: DistContext, device: tor
     from ..data import build_dataset, collate_grasp_batch
 
     common = dict(modality=cfg.modality, input_size=input_size, split_mode=cfg.split_mode,
-                  split_ratio=cfg.split_ratio, seed=cfg.split_seed)
+                  split_ratio=cfg.split_ratio, seed=cfg.split_seed, rotation=cfg.rotation)
     train_ds, parts = build_train_set(cfg, augment=resolved_augment(cfg), **common)
     # the held-out split of the main dataset alone: what O-ACC and best.pt are about
     val_ds = build_dataset(cfg.dataset, cfg.root, split="val", augment=False, **common)
@@ -246,19 +246,41 @@ def _checkpoint_extra(cfg: TrainConfig, state: TrainState, optimizer: torch.opti
 
 
 def _load_init(model, cfg: TrainConfig, input_size: int, device: torch.device) -> None:
-    """Copy the weights of ``cfg.init`` into ``model``; a checkpoint of another shape is a one-line error."""
+    """Copy the weights of ``cfg.init`` into ``model``; a checkpoint of another shape is a one-line error.
+
+    An rgb checkpoint may start an rgbd model: its RGB filters are copied and the new depth filters start at
+    zero, so the first step computes what the rgb model did and training decides what depth adds.
+    """
     from ..models.checkpoint import read_checkpoint
 
     data = read_checkpoint(cfg.init, map_location=device)
     have = (data.get("model_name"), data.get("modality"), data.get("input_size"))
-    if have != (cfg.model, cfg.modality, input_size):
+    widened = have == (cfg.model, "rgb", input_size) and cfg.modality == "rgbd"
+    if have != (cfg.model, cfg.modality, input_size) and not widened:
         raise ConfigError(f"--init {cfg.init} holds {have[0]} ({have[1]}, {have[2]} px), but the config trains "
                           f"{cfg.model} ({cfg.modality}, {input_size} px)")
+    kind = data.get("depth_kind", "distance")
+    if have[1] != "rgb" and kind != cfg.depth_kind:
+        raise ConfigError(f"--init {cfg.init} reads depth_kind {kind!r}, but the config trains {cfg.depth_kind!r}")
+    state = _widened_to_depth(data["state_dict"], model.state_dict()) if widened else data["state_dict"]
     try:
-        model.load_state_dict(data["state_dict"])
+        model.load_state_dict(state)
     except RuntimeError:
         raise ConfigError(f"--init {cfg.init}: its weights do not fit this {cfg.model} (another channel_size?)"
                           ) from None
+
+
+def _widened_to_depth(rgb_state: dict[str, torch.Tensor], target: dict[str, torch.Tensor]
+                      ) -> dict[str, torch.Tensor]:
+    """``rgb_state`` fitted to an rgbd model: a weight that reads 3 input channels where the model reads 4
+    gains a zero depth channel in front (rgbd stacks depth first)."""
+    out = dict(rgb_state)
+    for key, w in rgb_state.items():
+        want = target.get(key)
+        if (want is not None and w.dim() >= 2 and w.shape[1] == 3 and want.shape[1] == 4
+                and w.shape[0] == want.shape[0] and w.shape[2:] == want.shape[2:]):
+            out[key] = torch.cat([torch.zeros_like(w[:, :1]), w], dim=1)
+    return out
 
 
 @dataclass
@@ -319,7 +341,7 @@ def setup_training(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str
 
     seed_everything(cfg.seed)  # the same initial weights on every rank
     model = create_model(cfg.model, modality=cfg.modality, input_size=cfg.input_size,
-                         channel_size=cfg.channel_size, dropout=cfg.dropout)
+                         channel_size=cfg.channel_size, dropout=cfg.dropout, depth_kind=cfg.depth_kind)
     input_size = model.input_size  # the model refuses sizes its arithmetic cannot return
     train_ds, val_ds, sampler, train_loader, val_loader, parts = _build_data(cfg, input_size, ctx, device)
 
@@ -371,6 +393,9 @@ def _restore(run: TrainRun) -> None:
     if data["model_name"] != cfg.model or data["modality"] != cfg.modality:
         raise ConfigError(f"{last_path} trained {data['model_name']} ({data['modality']}), "
                           f"but the config asks for {cfg.model} ({cfg.modality})")
+    if data.get("depth_kind", "distance") != cfg.depth_kind:
+        raise ConfigError(f"{last_path} trained on depth_kind {data.get('depth_kind', 'distance')!r}, the config "
+                          f"asks for {cfg.depth_kind!r}")
     if data["input_size"] != run.model.input_size:
         raise ConfigError(f"{last_path} trained at {data['input_size']} px, the config asks for "
                           f"{run.model.input_size} px")

@@ -49,20 +49,21 @@ def build_train_set(cfg: TrainConfig, *, augment: bool, **common: Any) -> tuple[
         return main, parts
     pieces: list[Dataset] = [main]
     for source in mix_sources(cfg):
-        ds = _source_train_split(source, augment, common)
+        ds = _source_train_split(source, augment, common, split=cfg.mix_split)
         pieces += [ds] * source.repeat
         parts.append(SourcePart(source, len(ds)))
     return ConcatDataset(pieces), parts
 
 
-def _source_train_split(source: MixSource, augment: bool, common: dict[str, Any]) -> Dataset:
-    """The training split of one mix source; its errors name the spec they come from."""
+def _source_train_split(source: MixSource, augment: bool, common: dict[str, Any], *, split: str = "train"
+                        ) -> Dataset:
+    """The training split (or all, ``split="all"``) of one mix source; its errors name the spec they come from."""
     from ..data import build_dataset
 
     if not Path(source.root).expanduser().is_dir():
         raise ConfigError(f"mix spec {source.spec!r}: root folder not found: {source.root}")
     try:
-        return build_dataset(source.dataset, source.root, split="train", augment=augment, **common)
+        return build_dataset(source.dataset, source.root, split=split, augment=augment, **common)
     except QfaapError as exc:  # same class (DatasetError, ConfigError), with the spec in front
         raise type(exc)(f"mix spec {source.spec!r}: {exc}") from None
 

@@ -7,10 +7,12 @@ O-ACC side by side.
     python scripts/results/levers.py report --csv docs/results/sim2real/levers.csv --out docs/results/sim2real/levers.md
 
 ``collect`` reads each variant's folder (``what.txt``, ``train/config.yaml`` and ``metrics.csv``,
-``eval_sim/results.csv``, ``eval_val/results.csv``) and the per-image CSV of ``scripts/real_cornell.py``; a blend's
+``eval_sim/results.csv``, ``eval_val/results.csv``) and the per-image CSVs of ``scripts/real_cornell.py``; a blend's
 folder holds only ``train/last.pt`` (scripts/blend_weights.py), whose ``blend`` record names the fine-tuned run
-that gives its settings and cost. ``report`` needs only the CSV, so regenerate.sh can rebuild the table from what
-is committed.
+that gives its settings and cost. With ``--folds`` the folders ``NAME.fold-A``, ``NAME.fold-B`` ... of a
+cross-validated variant (scripts/results/sim2real_kfold.sh) become one row: each fold's model scored on the real
+images it did not train on, the counts and costs summed. ``report`` needs only the CSV, so regenerate.sh can
+rebuild the table from what is committed.
 """
 
 from __future__ import annotations
@@ -29,17 +31,21 @@ from qfaap.trials.stats import wilson_interval
 
 COLUMNS = ["variant", "what", "modality", "channels", "steps", "real_images", "real_exact", "real_reference", "sim_images",
            "sim_o_acc", "val_images", "val_o_acc", "train_minutes", "mix"]
+#: the cross-validated table's extra columns: the depth the variant read and its folds
+KFOLD_COLUMNS = COLUMNS + ["depth", "folds"]
+FOLD_MARK = ".fold-"
 
 
-def _real_counts(real_csv: Path) -> dict[str, tuple[int, int, int]]:
-    """``{checkpoint label: (images, exact hits, reference hits)}`` from real_cornell.py's CSV."""
+def _real_counts(real_csvs: list[Path]) -> dict[str, tuple[int, int, int]]:
+    """``{checkpoint label: (images, exact hits, reference hits)}`` from real_cornell.py's CSVs."""
     out: dict[str, list[int]] = {}
-    with open(real_csv, newline="") as fh:
-        for r in csv.DictReader(fh):
-            n = out.setdefault(r["checkpoint"], [0, 0, 0])
-            n[0] += 1
-            n[1] += r["exact"] == "True"
-            n[2] += r["reference"] == "True"
+    for real_csv in real_csvs:
+        with open(real_csv, newline="") as fh:
+            for r in csv.DictReader(fh):
+                n = out.setdefault(r["checkpoint"], [0, 0, 0])
+                n[0] += 1
+                n[1] += r["exact"] == "True"
+                n[2] += r["reference"] == "True"
     return {k: (v[0], v[1], v[2]) for k, v in out.items()}
 
 
@@ -63,14 +69,14 @@ def _training_folder(folder: Path) -> Path:
     return folder.parent / Path(blend["tuned"]).parent.parent.name / "train"
 
 
-def collect(runs: Path, real_csv: Path) -> list[dict]:
+def collect(runs: Path, real_csvs: list[Path]) -> list[dict]:
     """One row per variant folder under ``runs`` that has been scored on both sides."""
-    real = _real_counts(real_csv)
+    real = _real_counts(real_csvs)
     rows = []
     for folder in sorted(p for p in runs.iterdir() if (p / "what.txt").is_file()):
         label = next((k for k in real if Path(k).parent.parent.name == folder.name), None)
         if label is None:
-            raise SystemExit(f"error: {real_csv} has no images of {folder.name}'s checkpoint")
+            raise SystemExit(f"error: {', '.join(map(str, real_csvs))} has no images of {folder.name}'s checkpoint")
         train = _training_folder(folder)
         cfg = yaml.safe_load((train / "config.yaml").read_text())
         images, exact, reference = real[label]
@@ -82,8 +88,34 @@ def collect(runs: Path, real_csv: Path) -> list[dict]:
                      "real_images": images, "real_exact": exact, "real_reference": reference,
                      "sim_images": sim_images, "sim_o_acc": round(sim_o_acc, 4),
                      "val_images": val_images, "val_o_acc": round(val_o_acc, 4),
-                     "train_minutes": _train_minutes(train / "metrics.csv"), "mix": " ".join(cfg.get("mix") or [])})
+                     "train_minutes": _train_minutes(train / "metrics.csv"), "mix": " ".join(cfg.get("mix") or []),
+                     "depth": cfg.get("depth_kind", "distance") if cfg["modality"] != "rgb" else "-"})
     return rows
+
+
+def combine_folds(rows: list[dict]) -> list[dict]:
+    """One row per cross-validated variant: its folds' real, simulator and cost figures summed (the real images
+    of the folds are disjoint, so the sum is every development image once); a variant needs two folds or more,
+    unless it trained on no real image (its one fold ``all`` is scored on every development image)."""
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        name, mark, fold = r["variant"].partition(FOLD_MARK)
+        if not mark:
+            raise SystemExit(f"error: {r['variant']} is not a fold folder (NAME{FOLD_MARK}X)")
+        groups.setdefault(name, []).append({**r, "fold": fold})
+    out = []
+    for name, folds in groups.items():
+        if len(folds) < 2 and folds[0]["fold"] != "all":
+            raise SystemExit(f"error: {name} has only fold {folds[0]['fold']}; a cross-validated row needs them all")
+        row = {**folds[0], "variant": name, "folds": "+".join(f["fold"] for f in folds)}
+        for key in ("real_images", "real_exact", "real_reference", "sim_images", "val_images"):
+            row[key] = sum(int(f[key]) for f in folds)
+        for key, n in (("sim_o_acc", "sim_images"), ("val_o_acc", "val_images")):
+            row[key] = round(sum(float(f[key]) * int(f[n]) for f in folds) / row[n], 4)
+        row["train_minutes"] = round(sum(float(f["train_minutes"]) for f in folds), 1)
+        row["mix"] = " | ".join(f["mix"] for f in folds)
+        out.append(row)
+    return out
 
 
 def _rate(k: int, n: int) -> str:
@@ -97,8 +129,32 @@ def _share(o_acc: str, images: str) -> str:
     return _rate(round(float(o_acc) * n), n)
 
 
-def report(rows: list[dict]) -> str:
-    """The Markdown table of the variants."""
+KFOLD_INTRO = (
+    "Made by `bash scripts/results/sim2real_kfold.sh` (issue 37): every variant is trained twice, once on "
+    "pcd0100-pcd0124 and once on pcd0125-pcd0149 (each with the simulator's images), and each model is scored on "
+    "the 25 development images it did not train on, so real O-ACC counts every one of pcd0100-pcd0149 once "
+    "(a variant with no real image, folds \"all\", trains once and is scored on all 50). "
+    "depth: what the depth channel holds (height: above the table fitted to each crop, qfaap.models.depth). "
+    "Sim novel and sim val as in the table above, over both folds' models (2 x 40 and 2 x 160 judgements). "
+    "% [Wilson 95 %] (k/n). Cost: both folds' training, on 2 CPU cores (fp32). pcd0150-pcd0199 are not "
+    "scored here.")
+
+
+def report(rows: list[dict], *, kfold: bool = False) -> str:
+    """The Markdown table of the variants (``kfold``: the cross-validated table, with its depth column)."""
+    if kfold:
+        lines = ["# Sim-to-real levers with the shared depth, 2-fold over pcd0100-pcd0149", "", KFOLD_INTRO, "",
+                 "<!-- table: levers-kfold -->",
+                 "| variant | what | input | depth | channels | steps | real O-ACC exact | real O-ACC reference | "
+                 "sim novel O-ACC | sim val O-ACC | cost (min) |",
+                 "|---|---|:---:|:---:|:---:|:---:|:---:|:---:|:---:|:---:|:---:|"]
+        for r in rows:
+            lines.append(f"| {r['variant']} | {r['what']} | {r['modality']} | {r['depth']} | {r['channels']} | "
+                         f"{r['steps']} | {_rate(int(r['real_exact']), int(r['real_images']))} | "
+                         f"{_rate(int(r['real_reference']), int(r['real_images']))} | "
+                         f"{_share(r['sim_o_acc'], r['sim_images'])} | "
+                         f"{_share(r['val_o_acc'], r['val_images'])} | {r['train_minutes']} |")
+        return "\n".join(lines) + "\n"
     lines = ["# Sim-to-real levers, GR-ConvNet at 224 px", "",
              "Made by `bash scripts/results/sim2real.sh`; the variants trained from scratch share one budget "
              "(16 channels, 600 steps). Real: Cornell "
@@ -106,7 +162,9 @@ def report(rows: list[dict]) -> str:
              "protocols. Sim novel: the shipped card's 40 clutter scenes of novel objects; sim val: 160 clutter "
              "scenes of training objects (make-dataset seed 3000) that no variant trains on (both exact). "
              "% [Wilson 95 %] (k/n). Cost: the training run's wall time on 2 CPU cores (fp32), its "
-             "per-epoch scoring included (a blend: its fine-tuned run's; blending takes seconds).", "",
+             "per-epoch scoring included (a blend: its fine-tuned run's; blending takes seconds). The depth of "
+             "every RGB-D row here is the stored depth minus its mean (depth_kind distance); the levers with "
+             "the shared height depth, cross-validated over pcd0100-pcd0149, are in levers_kfold.md.", "",
              "<!-- table: levers -->",
              "| variant | what | input | channels | steps | real O-ACC exact | real O-ACC reference | sim novel O-ACC | "
              "sim val O-ACC | cost (min) |",
@@ -125,10 +183,12 @@ def main(argv: list[str] | None = None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("collect", help="the CSV from the variants' run folders")
     c.add_argument("--runs", type=Path, required=True)
-    c.add_argument("--real", type=Path, required=True, help="real_cornell.py's per-image CSV")
+    c.add_argument("--real", type=Path, nargs="+", required=True, help="real_cornell.py's per-image CSV(s)")
+    c.add_argument("--folds", action="store_true", help="the folders are folds (NAME.fold-X): one row per NAME")
     c.add_argument("--out", type=Path, required=True)
     r = sub.add_parser("report", help="the Markdown from the CSV")
     r.add_argument("--csv", type=Path, required=True)
+    r.add_argument("--kfold", action="store_true", help="the cross-validated table (a CSV of collect --folds)")
     r.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     if args.cmd == "collect":
@@ -137,10 +197,11 @@ def main(argv: list[str] | None = None) -> int:
         except QfaapError as exc:       # a variant folder without its eval run
             print(f"error: {exc}", file=sys.stderr)
             return 2
-        write_csv(args.out, [{k: row[k] for k in COLUMNS} for row in rows])
+        columns = KFOLD_COLUMNS if args.folds else COLUMNS
+        write_csv(args.out, [{k: row[k] for k in columns} for row in (combine_folds(rows) if args.folds else rows)])
     else:
         with open(args.csv, newline="") as fh:
-            atomic_write_text(args.out, report(list(csv.DictReader(fh))))
+            atomic_write_text(args.out, report(list(csv.DictReader(fh)), kfold=args.kfold))
     return 0
 
 

@@ -7,7 +7,8 @@
 * ``<docs>/real/*.md`` from the committed per-image CSVs and eval tables (``scripts/real_cornell.py
   --from-csv``, ``scripts/results/aqp_report.py``) and ``real_hands.md`` from its summary CSV
   (``scripts/results/real_hands.py --from-csv``);
-* ``<docs>/sim2real/levers.md`` and ``real_dev.md`` from their CSVs (``scripts/results/levers.py report``);
+* ``<docs>/sim2real/levers.md`` and ``real_dev.md``, ``levers_kfold.md`` and ``real_kfold_*.md`` from their CSVs
+  (``scripts/results/levers.py report``, ``scripts/real_cornell.py --from-csv``);
 * the quoted tables in README.md and docs/*.md (``scripts/results/quote.py``).
 
 ``bash scripts/results/regenerate.sh`` runs it; CI runs it and fails when a committed file changes.
@@ -86,15 +87,17 @@ def main(argv: list[str] | None = None) -> int:
         subprocess.run([sys.executable, str(ROOT / "scripts" / "results" / "aqp_report.py"), "--out",
                         str(real / "aqp_cornell.md")], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
         print(f"{(real / 'aqp_cornell.md').relative_to(ROOT)}")
-    levers = docs / "sim2real" / "levers.csv"
-    if levers.is_file():
+    for table, kfold in (("levers", False), ("levers_kfold", True)):
+        levers = docs / "sim2real" / f"{table}.csv"
+        if not levers.is_file():
+            continue
         subprocess.run([sys.executable, str(ROOT / "scripts" / "results" / "levers.py"), "report", "--csv",
-                        str(levers), "--out", str(levers.with_suffix(".md"))], check=True, cwd=ROOT)
+                        str(levers), "--out", str(levers.with_suffix(".md")), *(["--kfold"] if kfold else [])],
+                       check=True, cwd=ROOT)
         print(f"{levers.with_suffix('.md').relative_to(ROOT)}")
-        real_dev = levers.parent / "real_dev.csv"
-        if real_dev.is_file():
-            subprocess.run([sys.executable, str(ROOT / "scripts" / "real_cornell.py"), "--from-csv", str(real_dev),
-                            "--out", str(real_dev.with_suffix(".md"))], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+    for real_dev in sorted((docs / "sim2real").glob("real_*.csv")):
+        subprocess.run([sys.executable, str(ROOT / "scripts" / "real_cornell.py"), "--from-csv", str(real_dev),
+                        "--out", str(real_dev.with_suffix(".md"))], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
     if not args.no_quotes:
         pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
         subprocess.run([sys.executable, str(ROOT / "scripts" / "results" / "quote.py"), *map(str, pages)],

@@ -44,10 +44,13 @@ def test_augmentation_only_in_training(toy_cornell_root):
 def test_augmented_labels_follow_the_image(toy_cornell_root, zoom, k):
     ds = build_dataset("cornell", toy_cornell_root, split="all", input_size=64)
     raw = ds.raw(3)
-    item = ds.prepare(raw, zoom=zoom, rotations=k)
+    _assert_labels_on_the_object(ds.prepare(raw, zoom=zoom, rotations=k))
+
+
+def _assert_labels_on_the_object(item) -> None:
+    """The label maps are drawn from the transformed rectangles, which must still sit on the transformed
+    object: the image differs from the table colour under every quality pixel, and the maps decode to a hit."""
     t = item["target"]
-    # The label maps are drawn from the transformed rectangles, which must still sit on the
-    # transformed object: the image differs from the table colour under every quality pixel.
     table = torch.median(item["rgb"].reshape(3, -1), dim=1).values.view(3, 1, 1)
     on_object = (item["rgb"] - table).abs().amax(0) > 0.12
     q = t[0] > 0
@@ -70,3 +73,38 @@ def test_bad_options_are_clear(toy_cornell_root):
         build_dataset("cornel", toy_cornell_root)
     with pytest.raises(ConfigError, match="unknown split 'test'"):
         build_dataset("cornell", toy_cornell_root, split="test")
+
+
+@pytest.mark.parametrize("angle", [0.4, 1.3, 2.9, -2.2])
+def test_any_angle_labels_follow_the_image(toy_cornell_root, angle):
+    """A turn by any angle moves the rectangles with the pixels (the same check as the quarter turns)."""
+    ds = build_dataset("cornell", toy_cornell_root, split="all", input_size=64)
+    _assert_labels_on_the_object(ds.prepare(ds.raw(3), zoom=0.8, angle=angle))
+
+
+def test_a_quarter_turn_by_angle_matches_the_exact_one(toy_cornell_root):
+    ds = build_dataset("cornell", toy_cornell_root, split="all", input_size=64)
+    raw = ds.raw(2)
+    exact = ds.prepare(raw, rotations=1)
+    resampled = ds.prepare(raw, angle=np.pi / 2)
+    np.testing.assert_allclose(resampled["rects"].numpy(), exact["rects"].numpy(), atol=1e-3)
+    # the pixels agree but for the interpolation at the crop's edge, where the turned image reaches past
+    assert (resampled["rgb"] - exact["rgb"]).abs()[:, 2:-2, 2:-2].max() < 0.02
+
+
+def test_training_draws_any_angle_only_when_asked(toy_cornell_root):
+    quarter = build_dataset("cornell", toy_cornell_root, split="train", input_size=64, zoom_range=(1.0, 1.0))
+    anyway = build_dataset("cornell", toy_cornell_root, split="train", input_size=64, zoom_range=(1.0, 1.0),
+                           rotation="any")
+
+    def angles(ds):
+        torch.manual_seed(0)
+        return {round(float(ds[0]["rects"][0, 2]), 3) for _ in range(12)}
+
+    base = float(build_dataset("cornell", toy_cornell_root, split="train", input_size=64, augment=False)[0][
+        "rects"][0, 2])
+    # quarter turns leave a rectangle's angle at its own value modulo pi/2; any angle does not
+    assert all(abs(((a - base) / (np.pi / 2)) - round((a - base) / (np.pi / 2))) < 1e-2 for a in angles(quarter))
+    assert len(angles(anyway)) > 6
+    with pytest.raises(ConfigError, match="unknown rotation 'free'; use one of quarter, any"):
+        build_dataset("cornell", toy_cornell_root, rotation="free")

@@ -124,3 +124,43 @@ def test_a_variant_without_its_validation_eval_is_an_error_naming_the_file(tmp_p
     _real_csv(real, {f"{runs}/dr-rgb/train/last.pt": [(True, True)]})
     res = _levers("collect", "--runs", str(runs), "--real", str(real), "--out", str(tmp_path / "x.csv"))
     assert res.returncode == 2 and "eval_val" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_folds_become_one_row_that_counts_every_development_image_once(tmp_path):
+    runs = tmp_path / "runs"
+    _variant(runs, "wide.fold-A", "rgbd", [60.0, 60.0], 0.75)
+    _variant(runs, "wide.fold-B", "rgbd", [90.0, 30.0], 0.5)
+    for fold in ("A", "B"):
+        cfg = yaml.safe_load((runs / f"wide.fold-{fold}" / "train" / "config.yaml").read_text())
+        (runs / f"wide.fold-{fold}" / "train" / "config.yaml").write_text(
+            yaml.safe_dump({**cfg, "depth_kind": "height", "mix": [f"cornell:fold{fold}:24"]}))
+    real_a, real_b = tmp_path / "a.csv", tmp_path / "b.csv"
+    _real_csv(real_a, {f"{runs}/wide.fold-A/train/last.pt": [(True, True), (True, False), (False, False)]})
+    _real_csv(real_b, {f"{runs}/wide.fold-B/train/last.pt": [(True, False), (False, False)]})
+    out = tmp_path / "kfold.csv"
+    res = _levers("collect", "--folds", "--runs", str(runs), "--real", str(real_a), str(real_b), "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    (row,) = list(csv.DictReader(open(out, newline="")))
+    assert (row["variant"], row["folds"], row["depth"]) == ("wide", "A+B", "height")
+    assert (row["real_images"], row["real_exact"], row["real_reference"]) == ("5", "3", "1")
+    assert (row["sim_images"], row["sim_o_acc"], row["train_minutes"]) == ("80", "0.625", "4.0")
+    md = tmp_path / "kfold.md"
+    assert _levers("report", "--kfold", "--csv", str(out), "--out", str(md)).returncode == 0
+    assert "| wide | wide.fold-A described | rgbd | height | 16 | 100 | 60 % [23-88] (3/5) | 20 % [4-62] (1/5) | " \
+           "62 % [52-72] (50/80) | 62 % [57-68] (200/320) | 4.0 |" in md.read_text()
+
+    # one fold alone is not a cross-validated row
+    (runs / "wide.fold-B" / "what.txt").unlink()
+    res = _levers("collect", "--folds", "--runs", str(runs), "--real", str(real_a), "--out", str(out))
+    assert res.returncode != 0 and "wide has only fold A" in res.stderr
+
+
+def test_a_variant_without_real_images_is_one_fold_scored_on_all(tmp_path):
+    runs = tmp_path / "runs"
+    _variant(runs, "sim-only.fold-all", "rgbd", [60.0], 0.5)
+    real = tmp_path / "all.csv"
+    _real_csv(real, {f"{runs}/sim-only.fold-all/train/last.pt": [(False, False)] * 4 + [(True, True)]})
+    out = tmp_path / "kfold.csv"
+    assert _levers("collect", "--folds", "--runs", str(runs), "--real", str(real), "--out", str(out)).returncode == 0
+    (row,) = list(csv.DictReader(open(out, newline="")))
+    assert (row["variant"], row["folds"], row["real_images"], row["real_exact"]) == ("sim-only", "all", "5", "1")

@@ -199,3 +199,16 @@ def test_a_card_its_runs_or_commands_do_not_support_is_refused(shipped_world, ca
     # --update-check of a name that is not shipped lists the shipped ones
     assert ship.main(["--name", "nope", "--update-check"]) == 2
     assert "unknown shipped model 'nope'" in capsys.readouterr().err
+
+
+def test_shipping_keeps_every_key_a_model_checkpoint_describes_its_model_by():
+    """The shipped model.pt is the training checkpoint cut down to KEEP: a key left out (depth_kind once) would
+    ship a model that loads and reads its input otherwise than it was measured."""
+    from qfaap.models.checkpoint import checkpoint_dict
+
+    ship = load_script("ship_model")
+    model = create_model("ggcnn", modality="rgbd", depth_kind="height", input_size=48)
+    assert set(checkpoint_dict(model)) <= set(ship.KEEP)
+    card = {"name": "x", "model": {"model_name": "ggcnn", "modality": "rgbd", "input_size": 48, "parameters": 1,
+                                   "depth_kind": "height"}}
+    assert "(rgbd, height depth, 48 px)" in card_markdown(card).splitlines()[0]

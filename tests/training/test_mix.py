@@ -107,3 +107,14 @@ def test_scoring_uses_the_main_held_out_split_only(sim_root, real_root, tmp_path
     assert run.n_val == 4
     scored = [run.val_loader.dataset[i]["id"] for i in range(len(run.val_loader.dataset))]
     assert scored == _ids(build_dataset("ocid", sim_root, split="val", augment=False, **COMMON))
+
+
+def test_mix_split_all_trains_every_image_of_the_fold(sim_root, real_root):
+    cfg = TrainConfig(dataset="ocid", root=str(sim_root), mix=[f"cornell:{real_root}:2"])
+    _, parts = build_train_set(cfg, augment=False, **COMMON)
+    assert parts[1].images == 7
+    whole = TrainConfig(dataset="ocid", root=str(sim_root), mix=[f"cornell:{real_root}:2"], mix_split="all")
+    ds, parts = build_train_set(whole, augment=False, **COMMON)
+    assert parts[1].images == 10 and len(ds) == 12 + 2 * 10
+    counts = Counter(_ids(ds))
+    assert sum(n == 2 for i, n in counts.items() if i.startswith("pcd")) == 10

@@ -1,0 +1,99 @@
+#!/usr/bin/env bash
+# The sim-to-real levers again with the shared depth (issue 37), each measured by 2-fold cross-validation over every
+# development image: a variant trains once with pcd0100-pcd0124 and once with pcd0125-pcd0149 (fold A, fold B; each
+# beside its simulator images) and each model is scored on the 25 development images it did not train on, so the real
+# O-ACC counts all of pcd0100-pcd0149 once. A variant that trains on no real image (no REAL in its flags) trains once
+# (fold "all") and is scored on all 50. Each model is also scored on the simulator's 40 novel-object clutter scenes
+# (the shipped card's) and 160 validation scenes of training objects. Writes docs/results/sim2real/levers_kfold.{csv,md}
+# and the per-image outcomes real_kfold_{A,B,all}.{csv,md}.
+#   CORNELL [data/cornell]  pcd0100-pcd0149 of yoon-dongmin/Cornell-Dataset (pcd0150-pcd0199 are the held-out test:
+#                           never scored here)
+#   DATA [data/sim]  RUNS [runs/results/sim2real_kfold]  WORKERS [2]
+#   DEFAULT [the shipped GR-ConvNet]: the checkpoint the fine-tuning variants start from
+#   VARIANTS [all]: the names below to run, e.g. VARIANTS="default-rgbd-height"
+#   FOLDS [A B all]: the folds to train (a cross-validated variant's row needs A and B)
+# Measured on 2 CPU cores (fp32): a 32-channel fine-tune 6.7 s per step (300 steps, about 36 min per fold with its
+# scoring); a 16-channel run from scratch 1.5-2 s per step (600 steps, 16-20 min).
+set -euo pipefail
+CORNELL=${CORNELL:-data/cornell}
+DATA=${DATA:-data/sim}
+RUNS=${RUNS:-runs/results/sim2real_kfold}
+WORKERS=${WORKERS:-2}
+QFAAP=${QFAAP:-qfaap}
+PYTHON=${PYTHON:-python}
+OUT=docs/results/sim2real
+DEFAULT=${DEFAULT:-qfaap/shipped/assets/grconvnet/model.pt}
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
+
+# fold|the development images it trains on ("-": none)|the ones it is scored on
+FOLD_TABLE=("A|100 124|125 149" "B|125 149|100 124" "all|-|100 149")
+
+# name|training set (make-dataset flags after --out)|train-model flags (REAL: the fold's folder of real images)|what
+FINE_TUNE="--dataset ocid --channel-size 32 --init $DEFAULT --epochs 3 --batches-per-epoch 100 --lr 0.0003 --lr-milestones 2"
+SCRATCH="--dataset cornell --channel-size 16 --epochs 6 --batches-per-epoch 100 --lr-milestones 4"
+VARIANT_TABLE=(
+  "default-rgbd-height|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgbd --depth-kind height --rotation any --mix cornell:REAL:24 --mix-split all|the shipped default widened to RGB-D (its depth filters start at 0), fine-tuned on its clutter scenes plus the fold's 25 real images x 24, any-angle turns, 300 steps"
+  "dr-rgbd-height|--kind single --n 800 --seed 1 --randomize cornell|$SCRATCH --modality rgbd --depth-kind height|domain randomisation, RGB-D with the height depth, no real image: dr-rgbd of levers.md with the shared depth alone changed (trained once, scored on all 50)"
+  "default-rgb-any|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgb --rotation any --mix cornell:REAL:24 --mix-split all|default-rgbd-height without depth: the shipped default fine-tuned on its clutter scenes plus the fold's 25 real images x 24, any-angle turns, 300 steps"
+)
+
+source "$(dirname "$0")/_cornell_links.sh"
+$QFAAP make-dataset --kind clutter --n 40 --out "$DATA/test_novel_224" --seed 1000 --size 224 --objects novel \
+  --workers "$WORKERS" --no-progress
+$QFAAP make-dataset --kind clutter --n 160 --out "$DATA/val_train_objects_160" --seed 3000 --size 224 \
+  --objects train --workers "$WORKERS" --no-progress
+
+# train_fold NAME RENDER TRAIN WHAT FOLD REAL: one variant's model of one fold, then its simulator scores
+train_fold() {
+  local name=$1 render=$2 train=$3 what=$4 fold=$5 real=$6 set_name run resume set
+  set_name=$(echo "$render" | tr -d '-' | tr ' ' '_' | tr -s '_')
+  # shellcheck disable=SC2086 # the flag lists are word lists on purpose
+  $QFAAP make-dataset $render --size 224 --out "$DATA/train_$set_name" --workers "$WORKERS" --no-progress
+  run="$RUNS/$name.fold-$fold"
+  resume=$([ -f "$run/train/last.pt" ] && echo --resume || true)
+  # shellcheck disable=SC2086
+  $QFAAP train-model $resume --config configs/train/grconvnet_sim.yaml --root "$DATA/train_$set_name" \
+    --max-eval-samples 40 --no-progress ${train//REAL/$real} --out "$run/train"
+  printf '%s\n' "$what" > "$run/what.txt"
+  for set in eval_sim:test_novel_224 eval_val:val_train_objects_160; do
+    [[ -f "$run/${set%%:*}/results.csv" ]] || $QFAAP eval --checkpoint "$run/train/last.pt" --dataset ocid \
+      --root "$DATA/${set#*:}" --split all --split-mode image --pqgd-iters 0 --no-noise --overlays 0 \
+      --no-progress --out "$run/${set%%:*}"
+  done
+}
+
+for fold_row in "${FOLD_TABLE[@]}"; do
+  IFS='|' read -r fold train_ids _ <<< "$fold_row"
+  [[ " ${FOLDS:-A B all} " != *" $fold "* ]] && continue
+  real=-
+  if [[ "$train_ids" != "-" ]]; then
+    read -r first last <<< "$train_ids"
+    real="$DATA/cornell_$(printf '%04d' "$first")-$(printf '%04d' "$last")"
+    cornell_links "$CORNELL" "$real" "$first" "$last"
+  fi
+  for row in "${VARIANT_TABLE[@]}"; do
+    IFS='|' read -r name render train what <<< "$row"
+    [[ -n "${VARIANTS:-}" && " $VARIANTS " != *" $name "* ]] && continue
+    # a variant with real images trains in folds A and B, one without them in fold "all" alone
+    has_real=$([[ "$train" == *REAL* ]] && echo yes || echo no)
+    [[ "$has_real" == "$([[ "$real" != - ]] && echo yes || echo no)" ]] || continue
+    train_fold "$name" "$render" "$train" "$what" "$fold" "$real"
+  done
+done
+
+# each fold's models on the development images they did not train on (the shipped default beside them, for
+# comparison: levers.py skips it)
+mkdir -p "$OUT"
+shopt -s nullglob
+reals=()
+for fold_row in "${FOLD_TABLE[@]}"; do
+  IFS='|' read -r fold _ score_ids <<< "$fold_row"
+  read -r first last <<< "$score_ids"
+  models=("$RUNS"/*.fold-"$fold"/train/last.pt)
+  [[ ${#models[@]} -gt 0 ]] || continue
+  $PYTHON scripts/real_cornell.py --root "$CORNELL" --ids "pcd$(printf '%04d' "$first")" "pcd$(printf '%04d' "$last")" \
+    --checkpoint "$DEFAULT" "${models[@]}" --out "$OUT/real_kfold_$fold.md"
+  reals+=("$OUT/real_kfold_$fold.csv")
+done
+$PYTHON scripts/results/levers.py collect --folds --runs "$RUNS" --real "${reals[@]}" --out "$OUT/levers_kfold.csv"
+$PYTHON scripts/results/levers.py report --kfold --csv "$OUT/levers_kfold.csv" --out "$OUT/levers_kfold.md"
