@@ -34,6 +34,7 @@ SCRATCH="--dataset cornell --channel-size 16 --epochs 6 --batches-per-epoch 100 
 VARIANT_TABLE=(
   "default-rgbd-height|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgbd --depth-kind height --rotation any --mix cornell:REAL:24 --mix-split all|the shipped default widened to RGB-D (its depth filters start at 0), fine-tuned on its clutter scenes plus the fold's 25 real images x 24, any-angle turns, 300 steps"
   "dr-rgbd-height|--kind single --n 800 --seed 1 --randomize cornell|$SCRATCH --modality rgbd --depth-kind height|domain randomisation, RGB-D with the height depth, no real image: dr-rgbd of levers.md with the shared depth alone changed (trained once, scored on all 50)"
+  "dr-rgbd-height-real|--kind single --n 800 --seed 1 --randomize cornell|$SCRATCH --modality rgbd --depth-kind height --mix cornell:REAL:8 --mix-split all|domain randomisation, RGB-D with the height depth, plus the fold's 25 real images x 8: dr-rgbd-real of levers.md with the shared depth and the folds"
   "default-rgb-any|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgb --rotation any --mix cornell:REAL:24 --mix-split all|default-rgbd-height without depth: the shipped default fine-tuned on its clutter scenes plus the fold's 25 real images x 24, any-angle turns, 300 steps"
 )
 
