@@ -76,8 +76,7 @@ for fold_row in "${FOLD_TABLE[@]}"; do
     IFS='|' read -r name render train what <<< "$row"
     [[ -n "${VARIANTS:-}" && " $VARIANTS " != *" $name "* ]] && continue
     # a variant with real images trains in folds A and B, one without them in fold "all" alone
-    has_real=$([[ "$train" == *REAL* ]] && echo yes || echo no)
-    [[ "$has_real" == "$([[ "$real" != - ]] && echo yes || echo no)" ]] || continue
+    if [[ "$train" == *REAL* ]]; then [[ "$real" != - ]] || continue; else [[ "$real" == - ]] || continue; fi
     train_fold "$name" "$render" "$train" "$what" "$fold" "$real"
   done
 done
