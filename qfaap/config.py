@@ -213,7 +213,8 @@ DatasetName = Literal["cornell", "jacquard", "ocid"]
 SplitMode = Literal["image", "object", "official"]
 DEVICE_HELP = "auto, cpu, cuda or cuda:N"
 #: the help of every command's ``checkpoint`` field that falls back on the shipped default model
-CHECKPOINT_HELP = "trained model checkpoint (default: the shipped default model, qfaap.shipped)"
+CHECKPOINT_HELP = ("trained model checkpoint, or a shipped model's name such as grconvnet-real (default: the shipped "
+                   "default model, qfaap.shipped)")
 #: what a command's ``patch`` falls back on (qfaap.shipped.resolve_model_files)
 SHIPPED_PATCH_NOTE = "default: the shipped AQP when the checkpoint is a shipped model"
 

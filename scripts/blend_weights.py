@@ -4,8 +4,9 @@
 Fine-tuning on a new domain (real images) moves a network away from what it did well (the simulator's novel
 objects); interpolating the fine-tuned weights with the ones they started from often keeps much of both
 (WiSE-FT, Wortsman et al., CVPR 2022). Both checkpoints must hold the same architecture, modality and input
-size; every floating-point tensor is interpolated (BatchNorm statistics included) and integer buffers are the
-tuned model's. The output is an ordinary qfaap checkpoint with a ``blend`` record (both files' SHA-256 and
+size, except that an rgb base may blend with an rgbd copy fine-tuned from it by ``train-model --init`` (the base
+is widened as ``--init`` widens it: zero depth filters, so a blend with alpha 0 is the rgb model). Every
+floating-point tensor is interpolated (BatchNorm statistics included) and integer buffers are the tuned model's. The output is an ordinary qfaap checkpoint with a ``blend`` record (both files' SHA-256 and
 alpha) and no optimiser state::
 
     python scripts/blend_weights.py --base qfaap/shipped/assets/grconvnet/model.pt \\
@@ -26,7 +27,7 @@ if str(REPO) not in sys.path:  # run as a file from any folder: the checkout's q
 
 from qfaap.errors import CheckpointError, QfaapError
 from qfaap.fileio import atomic_torch_save, sha256_file
-from qfaap.models.checkpoint import model_from_checkpoint, read_checkpoint
+from qfaap.models.checkpoint import model_from_checkpoint, read_checkpoint, widened_to_depth
 
 #: what must agree between the two checkpoints for a blend to be one network
 SAME = ("model_name", "model_kwargs", "modality", "input_size")
@@ -54,6 +55,8 @@ def blend_state_dicts(base: dict[str, torch.Tensor], tuned: dict[str, torch.Tens
 def blend_checkpoints(base_path: Path, tuned_path: Path, alpha: float) -> dict:
     """The checkpoint dict of the blend (the tuned checkpoint's records, blended weights)."""
     base, tuned = read_checkpoint(base_path), read_checkpoint(tuned_path)     # weights_only=True
+    if base.get("modality") == "rgb" and tuned.get("modality") == "rgbd":
+        base = _widened(base, tuned)
     for key in SAME:
         if base[key] != tuned[key]:
             raise CheckpointError(f"{base_path} and {tuned_path} differ in {key}: {base[key]!r} vs {tuned[key]!r}")
@@ -63,6 +66,13 @@ def blend_checkpoints(base_path: Path, tuned_path: Path, alpha: float) -> dict:
                     "tuned_sha256": sha256_file(tuned_path), "alpha": alpha}
     model_from_checkpoint(out, source="the blend")        # the blended weights load into the architecture
     return out
+
+
+def _widened(rgb: dict, rgbd: dict) -> dict:
+    """The rgb checkpoint as the rgbd model that ``train-model --init`` starts from it."""
+    kwargs = {**rgb.get("model_kwargs", {}), "in_channels": rgbd.get("in_channels")}
+    return {**rgb, "modality": "rgbd", "in_channels": rgbd.get("in_channels"), "model_kwargs": kwargs,
+            "state_dict": widened_to_depth(rgb["state_dict"], rgbd["state_dict"])}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -96,6 +96,18 @@ def test_card_mismatches_catches_what_the_commands_do_not_make():
     assert "dataset scenes" in problems(lambda c: c["eval"][0]["dataset"].update(scenes=16))
     assert "epochs" in problems(lambda c: c["training"]["config"].update(epochs=21))
     assert "dataset folder" in problems(lambda c: c["training"].update(dataset_folder="train_ggcnn"))
+    # a mix source is recorded by its folder name, as the main dataset is; its repeat must agree
+    mixed = "--config configs/train/default_sim.yaml --mix cornell:\"$DATA/real_0100\":24"
+
+    def with_mix(recorded):
+        def edit(c):
+            c["commands"] = c["commands"].replace("--config configs/train/default_sim.yaml", mixed, 1)
+            c["training"]["config"]["mix"] = recorded
+        return edit
+    assert problems(with_mix(["cornell:data/sim/real_0100:24"])) == ""
+    assert problems(with_mix(["cornell:real_0100:24"])) == ""
+    assert "mix" in problems(with_mix(["cornell:data/sim/real_0100:8"]))
+    assert "mix" in problems(with_mix([]))
     fake = {"run": "nd_acc/margin8", "protocol": "nd-acc",
             "methods": ["original", "original-sz", "qfaap", "noise-sz", "adjacent-sz", "qfaap-adjacent-sz"],
             "units": 10, "trials": 10, "pqgd_iters": 5, "safety_margin_px": 3, "min_quality": 0.2, "seed": 0,

@@ -202,7 +202,7 @@ def test_an_rgb_checkpoint_starts_an_rgbd_height_model(toy_root, tmp_path, capsy
     """--init widens an rgb model to rgbd: the depth filters start at zero, so the first output is the rgb one."""
     from qfaap.cli import main
     from qfaap.models import create_model, load_checkpoint, save_checkpoint
-    from qfaap.training.loop import _widened_to_depth
+    from qfaap.models.checkpoint import widened_to_depth
 
     torch.manual_seed(3)
     rgb_model = create_model("grconvnet", input_size=48, channel_size=8).eval()
@@ -226,7 +226,7 @@ def test_an_rgb_checkpoint_starts_an_rgbd_height_model(toy_root, tmp_path, capsy
     assert widened == 1
     # with the rgb model's statistics too, the widened model computes what the rgb model did, whatever the depth
     fresh = create_model("grconvnet", modality="rgbd", input_size=48, channel_size=8, depth_kind="height").eval()
-    fresh.load_state_dict(_widened_to_depth(rgb_model.state_dict(), fresh.state_dict()))
+    fresh.load_state_dict(widened_to_depth(rgb_model.state_dict(), fresh.state_dict()))
     rgb = torch.rand(2, 3, 48, 48)
     depth = 0.7 + 0.05 * torch.rand(2, 1, 48, 48)
     torch.testing.assert_close(fresh(rgb, depth).stack(), rgb_model(rgb).stack(), atol=1e-5, rtol=0)

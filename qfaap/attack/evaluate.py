@@ -373,7 +373,7 @@ def _protocol(cfg: EvalConfig, model, n: int, patch: torch.Tensor | None, patch_
         what = "no AQP"
     else:
         what = f"patch {patch_path.name if patch_path else 'tensor'} {tuple(patch.shape[1:])}"
-    return (f"{model.model_name} ({model.modality}, {model.input_size}px) on {cfg.dataset} {cfg.split} split "
+    return (f"{model.model_name} ({model.inputs}) on {cfg.dataset} {cfg.split} split "
             f"({cfg.split_mode}-wise, seed {cfg.split_seed}), {n} images, O-ACC protocol {cfg.o_acc_protocol}, "
             f"{cfg.mask_shape} masks (placement seed {cfg.seed}), {what}, "
             f"PQGD δ={cfg.pqgd_step:g} ε={cfg.pqgd_eps:.4g}, batch {cfg.batch_size}, {device.type}"

@@ -367,7 +367,7 @@ def _setup(cfg: AQPConfig, save: bool, ctx, device: torch.device, say: Log) -> _
         atomic_write_text(run_dir / "config.yaml", config_to_yaml(cfg))
     val, n_val = _validation_set(cfg, val_ds, device, ctx)
     where = f"run folder {run_dir}" if run_dir is not None else "no run folder"
-    say(f"optimising a {side}px AQP against {model.model_name} ({model.modality}, {model.input_size}px) "
+    say(f"optimising a {side}px AQP against {model.model_name} ({model.inputs}) "
         f"on {cfg.dataset}: epochs {st.start_epoch + 1}-{cfg.epochs}, {device}, {describe(cfg.precision)}"
         f"{', torch.compile' if cfg.compile else ''}; "
         f"{where}")

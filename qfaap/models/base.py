@@ -178,6 +178,12 @@ class GraspModel(nn.Module):
         finally:
             self.train(was_training)
 
+    @property
+    def inputs(self) -> str:
+        """What the model reads, for log lines: ``"rgb, 224px"``, ``"rgbd, height depth, 224px"``."""
+        kind = f", {self.depth_kind} depth" if self.modality != "rgb" else ""
+        return f"{self.modality}{kind}, {self.input_size}px"
+
     def extra_repr(self) -> str:
         kind = f", depth_kind={self.depth_kind}" if self.modality != "rgb" else ""
         return f"modality={self.modality}, input_size={self.input_size}{kind}"

@@ -92,6 +92,20 @@ def checkpoint_dict(model: nn.Module, *, train_config: Mapping[str, Any] | None 
     }
 
 
+def widened_to_depth(rgb_state: Mapping[str, torch.Tensor], target: Mapping[str, torch.Tensor]
+                     ) -> dict[str, torch.Tensor]:
+    """``rgb_state`` fitted to an rgbd model's ``target`` state: a weight that reads 3 input channels where the
+    model reads 4 gains a zero depth channel in front (rgbd stacks depth first), so the widened model computes
+    what the rgb one did, whatever the depth."""
+    out = dict(rgb_state)
+    for key, w in rgb_state.items():
+        want = target.get(key)
+        if (want is not None and w.dim() >= 2 and w.shape[1] == 3 and want.shape[1] == 4
+                and w.shape[0] == want.shape[0] and w.shape[2:] == want.shape[2:]):
+            out[key] = torch.cat([torch.zeros_like(w[:, :1]), w], dim=1)
+    return out
+
+
 def save_checkpoint(path: str | os.PathLike, model: nn.Module, **extra: Any) -> Path:
     """Write a checkpoint atomically (temporary file in the same folder, then rename).
 

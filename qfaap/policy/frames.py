@@ -625,7 +625,7 @@ def check_run_frames_config(cfg: RunFramesConfig) -> list[str]:
     methods = check_methods(cfg.methods)
     check_precision(cfg.precision)
     if not cfg.checkpoint:
-        raise ConfigError("run-frames needs --checkpoint MODEL.pt")
+        raise ConfigError("run-frames needs --checkpoint MODEL.pt (or a shipped model's name, e.g. grconvnet-real)")
     if not cfg.input:
         raise ConfigError("run-frames needs --input VIDEO|DIR")
     if not cfg.out:

@@ -192,6 +192,14 @@ def selection_label(checkpoint: str | Path) -> str:
     return SELECTION_LABEL if name == "best.pt" else STORED_LABEL
 
 
+def mix_by_folder(mix: Iterable[str]) -> list[str]:
+    """``train-model --mix`` specs with each root cut to its folder name, as the card records the main dataset:
+    ``cornell:data/sim/real:24`` and a commands file's ``cornell:$DATA/real:24`` both read ``cornell:real:24``."""
+    from ..training.config import parse_mix_spec
+
+    return [f"{m.dataset}:{Path(m.root).name}:{m.repeat}" for m in map(parse_mix_spec, mix)]
+
+
 def training_entry(checkpoint: Path, data: dict[str, Any], runs_root: Path | None) -> dict[str, Any]:
     """How the weights were trained: the checkpoint's own config and selection figure, and its run folder."""
     cfg = dict(data.get("train_config") or {})
@@ -201,6 +209,8 @@ def training_entry(checkpoint: Path, data: dict[str, Any], runs_root: Path | Non
     if runs_root is not None and (folder / "metrics.csv").is_file() and (folder / "config.yaml").is_file():
         run = relative_run(folder, runs_root)
     config = {k: v for k, v in cfg.items() if k not in ("out", "root")}
+    if config.get("mix"):
+        config["mix"] = mix_by_folder(config["mix"])
     return {"run": run, "dataset_folder": Path(cfg["root"]).name if cfg.get("root") else None, "config": config,
             "selection": {"o_acc": _maybe_float(metrics.get("o_acc")), "images": metrics.get("val_images"),
                           "epoch": metrics.get("epoch"), "epochs": cfg.get("epochs"),
@@ -472,8 +482,11 @@ def _check_training(check: _CardCheck, train: dict) -> None:
         check.problems.append(f"training: the commands hold {len(train_cmds)} train-model commands, expected one")
         return
     cfg = train_cmds[0].config
-    keys = [k for k in train["config"] if k not in _IGNORED_KEYS and hasattr(cfg, k)]
+    keys = [k for k in train["config"] if k not in _IGNORED_KEYS and k != "mix" and hasattr(cfg, k)]
     _compare(check, "training", train["config"], cfg, keys)
+    if mix_by_folder(train["config"].get("mix") or []) != mix_by_folder(cfg.mix):
+        check.problems.append(f"training: the card says mix = {train['config'].get('mix')!r}, its command gives "
+                              f"{list(cfg.mix)!r}")
     root_folder = _folder_of(cfg.root, DATA_VAR)
     if train.get("dataset_folder") != root_folder:
         check.problems.append(f"training: the card says dataset folder {train.get('dataset_folder')!r}, "

@@ -104,7 +104,8 @@ def resolve_model_files(checkpoint: str | Path | None, patch: str | Path | None,
                         log: Callable[[str], None] | None = None) -> tuple[str, Any]:
     """``(checkpoint, patch)`` a command runs on, with the shipped defaults filled in and reported.
 
-    No ``checkpoint``: the shipped default model's (:func:`shipped_model`). No ``patch`` where
+    No ``checkpoint``: the shipped default model's (:func:`shipped_model`); a shipped model's name (and
+    no file of that name): that model's. No ``patch`` where
     ``needs_patch``: the shipped AQP of that model, but only when the checkpoint *is* a shipped model
     (:func:`shipped_model_of`). An AQP is optimised against one network, so a user's own checkpoint
     is never paired with another model's patch: ``patch`` then stays as given (empty), and the
@@ -112,7 +113,11 @@ def resolve_model_files(checkpoint: str | Path | None, patch: str | Path | None,
     """
     say = log or (lambda s: None)
     shipped = None
-    if not checkpoint:
+    if checkpoint and not Path(checkpoint).exists() and str(checkpoint) in shipped_names():
+        shipped = shipped_model(str(checkpoint))       # a shipped model by name (a file of that name wins)
+        checkpoint = shipped.checkpoint
+        say(f"checkpoint: the shipped model {shipped.name!r} ({checkpoint})")
+    elif not checkpoint:
         try:
             shipped = shipped_model()
         except ConfigError as exc:

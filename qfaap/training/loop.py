@@ -251,7 +251,7 @@ def _load_init(model, cfg: TrainConfig, input_size: int, device: torch.device) -
     An rgb checkpoint may start an rgbd model: its RGB filters are copied and the new depth filters start at
     zero, so the first step computes what the rgb model did and training decides what depth adds.
     """
-    from ..models.checkpoint import read_checkpoint
+    from ..models.checkpoint import read_checkpoint, widened_to_depth
 
     data = read_checkpoint(cfg.init, map_location=device)
     have = (data.get("model_name"), data.get("modality"), data.get("input_size"))
@@ -262,25 +262,12 @@ def _load_init(model, cfg: TrainConfig, input_size: int, device: torch.device) -
     kind = data.get("depth_kind", "distance")
     if have[1] != "rgb" and kind != cfg.depth_kind:
         raise ConfigError(f"--init {cfg.init} reads depth_kind {kind!r}, but the config trains {cfg.depth_kind!r}")
-    state = _widened_to_depth(data["state_dict"], model.state_dict()) if widened else data["state_dict"]
+    state = widened_to_depth(data["state_dict"], model.state_dict()) if widened else data["state_dict"]
     try:
         model.load_state_dict(state)
     except RuntimeError:
         raise ConfigError(f"--init {cfg.init}: its weights do not fit this {cfg.model} (another channel_size?)"
                           ) from None
-
-
-def _widened_to_depth(rgb_state: dict[str, torch.Tensor], target: dict[str, torch.Tensor]
-                      ) -> dict[str, torch.Tensor]:
-    """``rgb_state`` fitted to an rgbd model: a weight that reads 3 input channels where the model reads 4
-    gains a zero depth channel in front (rgbd stacks depth first)."""
-    out = dict(rgb_state)
-    for key, w in rgb_state.items():
-        want = target.get(key)
-        if (want is not None and w.dim() >= 2 and w.shape[1] == 3 and want.shape[1] == 4
-                and w.shape[0] == want.shape[0] and w.shape[2:] == want.shape[2:]):
-            out[key] = torch.cat([torch.zeros_like(w[:, :1]), w], dim=1)
-    return out
 
 
 @dataclass
@@ -539,7 +526,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log: Callable[[str], None] 
     run = setup_training(cfg, resume=resume, log=log)
     cfg, ctx = run.cfg, run.ctx
     data = f"{cfg.dataset} + mix" if cfg.mix else cfg.dataset
-    run.say(f"training {cfg.model} ({cfg.modality}, {run.model.input_size}px) on {data}: {run.n_train} "
+    run.say(f"training {cfg.model} ({run.model.inputs}) on {data}: {run.n_train} "
             f"train / {run.n_val} held-out images, {run.steps_per_epoch} steps × {cfg.epochs} epochs, "
             f"batch {cfg.batch_size}×{ctx.world_size}, {run.device}, {describe(cfg.precision)}"
             f"{', torch.compile (the first steps compile)' if cfg.compile else ''}; "

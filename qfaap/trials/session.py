@@ -99,7 +99,7 @@ def validate(cfg: SimTrialsConfig) -> tuple[list[str], int]:
     methods = check_methods(cfg.methods)
     PolicyConfig(**_policy_settings(cfg))   # a bad policy value is one line before anything loads
     if not cfg.checkpoint:
-        raise ConfigError("sim-trials needs --checkpoint MODEL.pt")
+        raise ConfigError("sim-trials needs --checkpoint MODEL.pt (or a shipped model's name, e.g. grconvnet)")
     if not Path(cfg.checkpoint).is_file():
         raise ConfigError(f"checkpoint not found: {cfg.checkpoint}")
     if any(METHOD_SPECS[m].patch == "aqp" for m in methods):

@@ -465,6 +465,14 @@ class TimedSegmenter(HandSegmenter):
         return mask
 
 
+def model_label(checkpoint: str) -> str:
+    """What the tables call the model: a shipped model's name, or the checkpoint's path."""
+    from qfaap.shipped.registry import shipped_model, shipped_model_of
+
+    shipped = shipped_model() if not checkpoint else shipped_model_of(checkpoint)
+    return shipped.name if shipped is not None else str(checkpoint)
+
+
 def load_policy_and_segmenter(args: argparse.Namespace):
     """``(policy, segmenter)`` as ``qfaap run-frames`` builds them from the same flags (its other settings at
     their defaults; the shipped model and AQP unless ``--checkpoint`` / ``--patch``)."""
@@ -600,10 +608,11 @@ def _median(values: Iterable[float]) -> float | str:
     return round(statistics.median(v), 4) if v else ""
 
 
-def summary_rows(rows: list[dict], seg_rows: list[dict], *, segmenter: str, crop: str, machine: str) -> list[dict]:
+def summary_rows(rows: list[dict], seg_rows: list[dict], *, model: str, segmenter: str, crop: str,
+                 machine: str) -> list[dict]:
     """The summary CSV: a ``methods`` row per method, a ``segmenter`` row per data set (module docstring)."""
     views = " ".join(sorted({r["view"] for r in rows}, reverse=True))
-    common = {"segmenter": segmenter, "crop": crop, "views": views, "machine": machine}
+    common = {"model": model, "segmenter": segmenter, "crop": crop, "views": views, "machine": machine}
     out = []
     for m in dict.fromkeys(r["method"] for r in rows):
         rs = [r for r in rows if r["method"] == m]
@@ -644,13 +653,14 @@ def _of(k: str, n: str) -> str:
 def methods_table(rows: list[dict]) -> list[str]:
     """The Markdown lines of the methods table."""
     lines = ["<!-- table: real_hands -->",
-             "| segmenter | method | frames where the hand holds one block and the other lies free | on the hand or arm | "
+             "| model | segmenter | method | frames where the hand holds one block and the other lies free | "
+             "on the hand or arm | "
              "on the held block | on the free block | on the table or elsewhere | no grasp | "
              "on the hand or arm (all frames) | jaw within 10 mm of the hand (frames with a hand) | "
              "median jaw-hand mm | s per frame |",
-             "|---|---|:---:|:---:|:---:|:---:|:---:|:---:|:---:|:---:|:---:|:---:|"]
+             "|---|---|---|:---:|:---:|:---:|:---:|:---:|:---:|:---:|:---:|:---:|:---:|"]
     for r in rows:
-        lines.append(f"| {r['segmenter']} | {r['method']} | {r['two_block_frames']} | {r['on_hand_or_arm']} | {r['on_held_block']} | "
+        lines.append(f"| {r['model']} | {r['segmenter']} | {r['method']} | {r['two_block_frames']} | {r['on_hand_or_arm']} | {r['on_held_block']} | "
                      f"{r['on_free_block']} | {r['on_table']} | {r['no_grasp']} | "
                      f"{_of(r['on_hand_or_arm_all'], r['frames'])} | {_of(r['jaw_within_10mm'], r['hand_frames'])} | "
                      f"{r['median_jaw_mm'] or '-'} | {_fixed(r['seconds_per_frame'], 2)} |")
@@ -791,7 +801,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--onnx-model", help="ONNX hand-segmentation model (--segmenter onnx)")
     ap.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS))
     ap.add_argument("--crop", default="resize", help="run-frames --crop (default resize: the whole frame)")
-    ap.add_argument("--checkpoint", default="", help="model (default: the shipped one)")
+    ap.add_argument("--checkpoint", default="", help="model (default: the shipped default; a shipped model's "
+                    "model.pt brings its AQP)")
     ap.add_argument("--patch", default=None, help="AQP (default: the shipped model's)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit (DexYCB: millimetres)")
@@ -818,8 +829,8 @@ def write_run(args: argparse.Namespace, made_by: str) -> Path:
     write_csv(out / "frames.csv", rows)
     write_csv(out / "segmenter.csv", seg_rows)
     machine = args.machine or f"{os.cpu_count()} CPU cores"
-    write_csv(out / "summary.csv", summary_rows(rows, seg_rows, segmenter=args.segmenter, crop=args.crop,
-                                                machine=machine))
+    write_csv(out / "summary.csv", summary_rows(rows, seg_rows, model=model_label(args.checkpoint),
+                                                segmenter=args.segmenter, crop=args.crop, machine=machine))
     atomic_write_text(out / "summary.made_by.txt", made_by + "\n")
     key = args.figure or pick_figure_frame(rows)
     frame = next((f for f in frames if f.key == key), None)

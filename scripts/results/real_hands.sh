@@ -8,7 +8,8 @@
 #     writes them (the six other views are a held-out test: refused)
 #   HANDSEG [../data/handseg-dev]     HandSegmentationCV 01-10 (real_data.py handseg <mirror> HANDSEG; 11-30 refused)
 #   SEGMENTERS [person skin: run-frames' default, then skin colour]  METHODS [original original-sz qfaap recommended]
-#   CROP [resize]
+#   CROP [resize]  MODELS [grconvnet grconvnet-real]: the shipped models, each with its AQP (run folders
+#       real_hands_MODEL_SEGMENTER)
 #   RUNS [runs/results]  MACHINE [N CPU cores]: what ran it, said beside the seconds per frame
 #   PYTHON [python]
 # Neither dataset has a licence file: they stay outside the repository; only the summary is committed.
@@ -22,12 +23,15 @@ OUT=docs/results/real
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
 # every segmenter's run (the default first, then skin colour, the earlier default, for comparison) into one table
 summaries=() made_by=()
-for seg in ${SEGMENTERS:-person skin}; do
-  run=$RUNS/real_hands_$seg
-  # shellcheck disable=SC2086 # METHODS is a word list on purpose
-  $PYTHON scripts/results/real_hands.py --data "$DEXYCB" --handseg "$HANDSEG" --out "$run" --segmenter "$seg" \
-    ${METHODS:+--methods $METHODS} --crop "${CROP:-resize}" ${MACHINE:+--machine "$MACHINE"}
-  summaries+=("$run/summary.csv") made_by+=("$run/summary.made_by.txt")
+for model in ${MODELS:-grconvnet grconvnet-real}; do
+  for seg in ${SEGMENTERS:-person skin}; do
+    run=$RUNS/real_hands_${model}_$seg
+    # shellcheck disable=SC2086 # METHODS is a word list on purpose
+    $PYTHON scripts/results/real_hands.py --data "$DEXYCB" --handseg "$HANDSEG" --out "$run" --segmenter "$seg" \
+      --checkpoint "qfaap/shipped/assets/$model/model.pt" ${METHODS:+--methods $METHODS} --crop "${CROP:-resize}" \
+      ${MACHINE:+--machine "$MACHINE"}
+    summaries+=("$run/summary.csv") made_by+=("$run/summary.made_by.txt")
+  done
 done
 { head -n 1 "${summaries[0]}"; for f in "${summaries[@]}"; do tail -n +2 "$f"; done; } > "$OUT/real_hands.csv"
 cat "${made_by[@]}" > "$OUT/real_hands.made_by.txt"

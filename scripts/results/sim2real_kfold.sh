@@ -12,8 +12,10 @@
 #   DEFAULT [the shipped GR-ConvNet]: the checkpoint the fine-tuning variants start from
 #   VARIANTS [all]: the names below to run, e.g. VARIANTS="default-rgbd-height"
 #   FOLDS [A B all]: the folds to train (a cross-validated variant's row needs A and B)
+#   BLENDS [0.5 0.7]: the weights of default-rgbd-height in its blends with the default ("": none)
 # Measured on 2 CPU cores (fp32): a 32-channel fine-tune 6.7 s per step (300 steps, about 36 min per fold with its
-# scoring); a 16-channel run from scratch 1.5-2 s per step (600 steps, 16-20 min).
+# scoring); a 16-channel run from scratch 1.5-2 s per step (600 steps, 16-20 min); a blend
+# seconds, its scoring about 2 min.
 set -euo pipefail
 CORNELL=${CORNELL:-data/cornell}
 DATA=${DATA:-data/sim}
@@ -44,6 +46,16 @@ $QFAAP make-dataset --kind clutter --n 40 --out "$DATA/test_novel_224" --seed 10
 $QFAAP make-dataset --kind clutter --n 160 --out "$DATA/val_train_objects_160" --seed 3000 --size 224 \
   --objects train --workers "$WORKERS" --no-progress
 
+# score_sim RUN: RUN's last.pt on the novel-object and the validation scenes (once)
+score_sim() {
+  local run=$1 set
+  for set in eval_sim:test_novel_224 eval_val:val_train_objects_160; do
+    [[ -f "$run/${set%%:*}/results.csv" ]] || $QFAAP eval --checkpoint "$run/train/last.pt" --dataset ocid \
+      --root "$DATA/${set#*:}" --split all --split-mode image --pqgd-iters 0 --no-noise --overlays 0 \
+      --no-progress --out "$run/${set%%:*}"
+  done
+}
+
 # train_fold NAME RENDER TRAIN WHAT FOLD REAL: one variant's model of one fold, then its simulator scores
 train_fold() {
   local name=$1 render=$2 train=$3 what=$4 fold=$5 real=$6 set_name run resume set
@@ -56,11 +68,7 @@ train_fold() {
   $QFAAP train-model $resume --config configs/train/grconvnet_sim.yaml --root "$DATA/train_$set_name" \
     --max-eval-samples 40 --no-progress ${train//REAL/$real} --out "$run/train"
   printf '%s\n' "$what" > "$run/what.txt"
-  for set in eval_sim:test_novel_224 eval_val:val_train_objects_160; do
-    [[ -f "$run/${set%%:*}/results.csv" ]] || $QFAAP eval --checkpoint "$run/train/last.pt" --dataset ocid \
-      --root "$DATA/${set#*:}" --split all --split-mode image --pqgd-iters 0 --no-noise --overlays 0 \
-      --no-progress --out "$run/${set%%:*}"
-  done
+  score_sim "$run"
 }
 
 for fold_row in "${FOLD_TABLE[@]}"; do
@@ -78,6 +86,22 @@ for fold_row in "${FOLD_TABLE[@]}"; do
     # a variant with real images trains in folds A and B, one without them in fold "all" alone
     if [[ "$train" == *REAL* ]]; then [[ "$real" != - ]] || continue; else [[ "$real" == - ]] || continue; fi
     train_fold "$name" "$render" "$train" "$what" "$fold" "$real"
+  done
+done
+
+# Weight-space blends of the shipped default (widened to RGB-D) with each fold's default-rgbd-height
+# (scripts/blend_weights.py, WiSE-FT): no training, a fold's blend is scored where its fine-tune is.
+for fold in A B; do
+  tuned="$RUNS/default-rgbd-height.fold-$fold/train/last.pt"
+  [[ -f "$tuned" && " ${FOLDS:-A B all} " == *" $fold "* ]] || continue
+  for a in ${BLENDS-0.5 0.7}; do
+    run="$RUNS/blend-rgbd-height-$a.fold-$fold"
+    mkdir -p "$run/train"
+    [[ -f "$run/train/last.pt" ]] || $PYTHON scripts/blend_weights.py --base "$DEFAULT" --tuned "$tuned" \
+      --alpha "$a" --out "$run/train/last.pt"
+    printf '%s\n' "default-rgbd-height's weights x $a + the shipped default's (widened, depth filters 0) x \
+$(awk "BEGIN {print 1 - $a}"), no training" > "$run/what.txt"
+    score_sim "$run"
   done
 done
 

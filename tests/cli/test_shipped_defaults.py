@@ -44,6 +44,23 @@ def test_resolve_model_files_pairs_a_patch_only_with_its_own_model(tmp_path):
     assert resolve_model_files(mine, "aqp.png", needs_patch=True) == (str(mine), "aqp.png")
 
 
+def test_a_shipped_model_may_be_named_in_place_of_its_checkpoint(tmp_path, monkeypatch):
+    from qfaap.shipped.registry import shipped_names
+
+    for name in shipped_names():
+        m = shipped_model(name)
+        said: list[str] = []
+        assert resolve_model_files(name, None, needs_patch=True, log=said.append) == (str(m.checkpoint), str(m.patch))
+        assert f"shipped model {name!r}" in said[0]
+    # a file of that name is the user's checkpoint, not the shipped model
+    monkeypatch.chdir(tmp_path)
+    mine, _ = write_tiny_assets(tmp_path, input_size=48)
+    shutil.copy(mine, tmp_path / NAME)
+    assert resolve_model_files(NAME, None, needs_patch=True) == (NAME, None)
+    # and a name that is neither stays as given, for the loader to report
+    assert resolve_model_files("no-such-model", None, needs_patch=False) == ("no-such-model", None)
+
+
 @pytest.fixture(scope="module")
 def toy_root(tmp_path_factory):
     from qfaap.data.synthetic import write_toy_cornell

@@ -145,3 +145,9 @@ def test_a_jacquard_render_reads_a_flat_table():
     h = table_height(item["depth"][None])[0, 0]
     assert float((h.abs() < 0.005).float().mean()) > 0.9
     assert 0.03 < float(h.max()) < 0.2      # the object stands out by centimetres, the table by none
+
+
+def test_the_log_lines_name_the_depth_a_model_reads():
+    assert create_model("grconvnet", input_size=48, channel_size=8).inputs == "rgb, 48px"
+    rgbd = create_model("grconvnet", modality="rgbd", input_size=48, channel_size=8, depth_kind="height")
+    assert rgbd.inputs == "rgbd, height depth, 48px"

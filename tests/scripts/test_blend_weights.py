@@ -44,3 +44,30 @@ def test_other_architectures_or_a_bad_alpha_are_refused(tmp_path, capsys):
     assert "--alpha must be in [0, 1]" in capsys.readouterr().err
     with pytest.raises(CheckpointError, match="shape"):
         blend.blend_state_dicts({"w": torch.zeros(2)}, {"w": torch.zeros(3)}, 0.5)
+
+
+def test_an_rgb_base_blends_with_its_rgbd_fine_tune(tmp_path, capsys):
+    """The base is widened as --init widens it: alpha 0 is the rgb model whatever the depth, alpha 1 the tuned."""
+    blend = load_script("blend_weights")
+    torch.manual_seed(0)
+    rgb = create_model("grconvnet", input_size=48, channel_size=8).eval()
+    save_checkpoint(tmp_path / "rgb.pt", rgb)
+    tuned = create_model("grconvnet", modality="rgbd", input_size=48, channel_size=8, depth_kind="height").eval()
+    save_checkpoint(tmp_path / "tuned.pt", tuned)
+    image, depth = torch.rand(2, 3, 48, 48), 0.7 + 0.05 * torch.rand(2, 1, 48, 48)
+    outputs = {}
+    for alpha in (0.0, 0.5, 1.0):
+        out = tmp_path / f"b{alpha}.pt"
+        assert blend.main(["--base", str(tmp_path / "rgb.pt"), "--tuned", str(tmp_path / "tuned.pt"),
+                           "--alpha", str(alpha), "--out", str(out)]) == 0
+        model, data = load_checkpoint(out)
+        assert (model.modality, model.depth_kind, data["depth_kind"]) == ("rgbd", "height", "height")
+        outputs[alpha] = model.eval()
+    torch.testing.assert_close(outputs[0.0](image, depth).stack(), rgb(image).stack(), atol=1e-5, rtol=0)
+    torch.testing.assert_close(outputs[1.0](image, depth).stack(), tuned(image, depth).stack(), atol=1e-5, rtol=0)
+    first = next(k for k, v in tuned.state_dict().items() if v.dim() == 4 and v.shape[1] == 4)
+    torch.testing.assert_close(outputs[0.5].state_dict()[first][:, 0], 0.5 * tuned.state_dict()[first][:, 0])
+    # the other way round is no fine-tune of the base: refused
+    assert blend.main(["--base", str(tmp_path / "tuned.pt"), "--tuned", str(tmp_path / "rgb.pt"), "--alpha", "0.5",
+                       "--out", str(tmp_path / "x.pt")]) == 2
+    assert "in_channels': 4" in capsys.readouterr().err and not (tmp_path / "x.pt").exists()

@@ -181,6 +181,7 @@ def test_the_protocol_runs_on_the_shared_frames_and_its_markdown_rebuilds_from_t
     summary = list(csv.DictReader(open(out / "summary.csv", newline="")))
     assert [r["method"] for r in summary if r["table"] == "methods"] == list(rh.DEFAULT_METHODS)
     for r in summary[:4]:
+        assert r["model"] == str(ckpt)      # not a shipped model: named by its path
         assert r["frames"] == "5" and r["two_block_frames"] == "5" and r["hand_frames"] == "5"
         assert sum(int(r[k]) for k in ("on_hand_or_arm", "on_held_block", "on_free_block", "on_table",
                                        "no_grasp")) == 5
@@ -193,3 +194,12 @@ def test_the_protocol_runs_on_the_shared_frames_and_its_markdown_rebuilds_from_t
     (out / "summary.made_by.txt").unlink()
     with pytest.raises(SystemExit, match="summary.made_by.txt: missing"):
         rh.main(["--from-csv", str(out / "summary.csv"), "--out", str(rebuilt)])
+
+
+def test_a_shipped_model_is_named_in_the_tables_by_its_name(rh):
+    from qfaap.shipped.registry import DEFAULT_MODEL, shipped_model, shipped_names
+
+    assert rh.model_label("") == DEFAULT_MODEL
+    for name in shipped_names():
+        assert rh.model_label(str(shipped_model(name).checkpoint)) == name
+    assert rh.model_label("elsewhere/model.pt") == "elsewhere/model.pt"
