@@ -197,7 +197,8 @@ def mix_by_folder(mix: Iterable[str]) -> list[str]:
     ``cornell:data/sim/real:24`` and a commands file's ``cornell:$DATA/real:24`` both read ``cornell:real:24``."""
     from ..training.config import parse_mix_spec
 
-    return [f"{m.dataset}:{Path(m.root).name}:{m.repeat}" for m in map(parse_mix_spec, mix)]
+    return [f"{m.dataset}:{Path(m.root).name}:{m.repeat}" + (f":{m.grid}x{m.grid}" if m.grid > 1 else "")
+            for m in map(parse_mix_spec, mix)]
 
 
 def training_entry(checkpoint: Path, data: dict[str, Any], runs_root: Path | None) -> dict[str, Any]:

@@ -25,9 +25,10 @@ class TrainConfig:
 
     dataset: DatasetName = _f("cornell", "dataset format")
     root: str | None = _f(None, "dataset root folder")
-    mix: list[str] = setting([], "extra training sources, each DATASET:ROOT[:REPEAT]: the training split of each "
-                                 "(same split settings) joins every pass REPEAT times (default 1); held-out scoring "
-                                 "stays on --dataset (default: none)", metavar="SPEC")
+    mix: list[str] = setting([], "extra training sources, each DATASET:ROOT[:REPEAT][:GxG]: the training split of "
+                                 "each (same split settings) joins every pass REPEAT times (default 1), with :GxG "
+                                 "(e.g. :3x3) as mosaics of G x G images shrunk G times; held-out scoring stays on "
+                                 "--dataset (default: none)", metavar="SPEC")
     mix_split: Literal["train", "all"] = _f("train", "which split of each mix source trains: its training split "
                                             "(the same split settings as --dataset) or all of it, for a folder "
                                             "that holds nothing else (a fold of development images)")
@@ -70,28 +71,33 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class MixSource:
-    """One ``mix`` entry: ``repeat`` copies of the training split of ``dataset`` at ``root`` join each pass."""
+    """One ``mix`` entry: ``repeat`` copies of the training split of ``dataset`` at ``root`` join each pass,
+    each item a ``grid`` x ``grid`` mosaic of its images when ``grid`` > 1 (:mod:`qfaap.training.mosaic`)."""
 
     spec: str
     dataset: str
     root: str
     repeat: int = 1
+    grid: int = 1
 
-    def key(self) -> tuple[str, str, int]:
+    def key(self) -> tuple[str, str, int, int]:
         """What a resume compares: ``cornell:data/c/`` and ``cornell:data/c:1`` are the same source."""
-        return self.dataset, PurePath(self.root).as_posix(), self.repeat
+        return self.dataset, PurePath(self.root).as_posix(), self.repeat, self.grid
 
 
 #: a last ':'-field that reads as a number was meant as REPEAT (so ``:1.5`` is an error, not part of the root)
 _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+#: a last ':'-field such as ``3x3`` is a mosaic grid
+_GRID = re.compile(r"(\d+)[xX](\d+)")
 
 
 def parse_mix_spec(spec: str) -> MixSource:
-    """``DATASET:ROOT`` or ``DATASET:ROOT:REPEAT`` -> :class:`MixSource`; a bad spec is a one-line ConfigError.
+    """``DATASET:ROOT[:REPEAT][:GxG]`` -> :class:`MixSource`; a bad spec is a one-line ConfigError.
 
-    DATASET is the text before the first ':' (no dataset name holds one); REPEAT
-    is the last ':'-field when it is a number, so a ROOT may hold ':' (write
-    ``:1`` after a ROOT that itself ends in ``:<number>``).
+    DATASET is the text before the first ':' (no dataset name holds one); a last
+    ':'-field ``GxG`` is the mosaic grid, then REPEAT is the last ':'-field when it
+    is a number, so a ROOT may hold ':' (write ``:1`` after a ROOT that itself
+    ends in ``:<number>``).
     """
     known = get_args(DatasetName)
     dataset, sep, rest = str(spec).partition(":")
@@ -99,6 +105,12 @@ def parse_mix_spec(spec: str) -> MixSource:
         raise ConfigError(f"mix spec {spec!r}: expected DATASET:ROOT or DATASET:ROOT:REPEAT")
     if dataset not in known:
         raise ConfigError(f"mix spec {spec!r}: unknown dataset {dataset!r}; known: {', '.join(known)}")
+    grid = 1
+    head, sep, tail = rest.rpartition(":")
+    if sep and (match := _GRID.fullmatch(tail)):
+        if match[1] != match[2] or int(match[1]) < 2:
+            raise ConfigError(f"mix spec {spec!r}: a mosaic grid is square and at least 2x2, got {tail!r}")
+        rest, grid = head, int(match[1])
     root, repeat = rest, 1
     head, sep, tail = rest.rpartition(":")
     if sep and _NUMBER.fullmatch(tail):
@@ -107,7 +119,7 @@ def parse_mix_spec(spec: str) -> MixSource:
         root, repeat = head, int(tail)
     if not root:
         raise ConfigError(f"mix spec {spec!r}: no ROOT folder")
-    return MixSource(str(spec), dataset, root, repeat)
+    return MixSource(str(spec), dataset, root, repeat, grid)
 
 
 def mix_sources(cfg: TrainConfig) -> list[MixSource]:

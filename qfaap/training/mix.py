@@ -5,6 +5,8 @@ augmentation) and is split with the run's split settings, so a source's
 held-out images never reach training. Only the main dataset's held-out split
 is scored (:func:`qfaap.training.loop.evaluate`, ``best.pt``), so a model
 selected on simulated scenes is not selected on the real images it trains on.
+A source with a mosaic grid (``:3x3``) yields as many items, each tiled from
+several of its images (:mod:`qfaap.training.mosaic`).
 A repeated source is the same dataset object several times in a
 ``ConcatDataset``: its index range recurs, and the sampler, which draws from
 ``range(len(train_set))``, needs nothing else.
@@ -20,6 +22,7 @@ from torch.utils.data import ConcatDataset, Dataset
 
 from ..errors import ConfigError, QfaapError
 from .config import MixSource, TrainConfig, mix_sources
+from .mosaic import MosaicTiles
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,8 @@ def build_train_set(cfg: TrainConfig, *, augment: bool, **common: Any) -> tuple[
     pieces: list[Dataset] = [main]
     for source in mix_sources(cfg):
         ds = _source_train_split(source, augment, common, split=cfg.mix_split)
+        if source.grid > 1:
+            ds = MosaicTiles(ds, source.grid)
         pieces += [ds] * source.repeat
         parts.append(SourcePart(source, len(ds)))
     return ConcatDataset(pieces), parts
@@ -73,7 +78,8 @@ def describe_parts(parts: list[SourcePart]) -> str:
     def one(p: SourcePart) -> str:
         s = p.source
         count = f"{p.images} × {s.repeat} = {p.per_pass}" if s.repeat > 1 else f"{p.images}"
-        return f"{s.dataset} {s.root}: {count}"
+        tiles = f" ({s.grid}x{s.grid} mosaics)" if s.grid > 1 else ""
+        return f"{s.dataset} {s.root}{tiles}: {count}"
 
     total = sum(p.per_pass for p in parts)
     main = parts[0].source

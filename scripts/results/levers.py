@@ -31,8 +31,9 @@ from qfaap.trials.stats import wilson_interval
 
 COLUMNS = ["variant", "what", "modality", "channels", "steps", "real_images", "real_exact", "real_reference", "sim_images",
            "sim_o_acc", "val_images", "val_o_acc", "train_minutes", "mix"]
-#: the cross-validated table's extra columns: the depth the variant read and its folds
-KFOLD_COLUMNS = COLUMNS + ["depth", "folds"]
+#: the cross-validated table's extra columns: the depth the variant read, its folds, and the precision its training
+#: ran in (empty in rows from before the column: fp32)
+KFOLD_COLUMNS = COLUMNS + ["depth", "folds", "precision"]
 FOLD_MARK = ".fold-"
 
 
@@ -89,8 +90,19 @@ def collect(runs: Path, real_csvs: list[Path]) -> list[dict]:
                      "sim_images": sim_images, "sim_o_acc": round(sim_o_acc, 4),
                      "val_images": val_images, "val_o_acc": round(val_o_acc, 4),
                      "train_minutes": _train_minutes(train / "metrics.csv"), "mix": " ".join(cfg.get("mix") or []),
-                     "depth": cfg.get("depth_kind", "distance") if cfg["modality"] != "rgb" else "-"})
+                     "depth": cfg.get("depth_kind", "distance") if cfg["modality"] != "rgb" else "-",
+                     "precision": cfg.get("precision", "fp32")})
     return rows
+
+
+def kept_rows(earlier_csv: Path, rows: list[dict]) -> list[dict]:
+    """``rows`` and the rows of ``earlier_csv`` whose variant ``rows`` lacks, in the run folders' order."""
+    if not earlier_csv.is_file():
+        raise SystemExit(f"error: --keep {earlier_csv}: no such file")
+    with open(earlier_csv, newline="") as fh:
+        earlier = list(csv.DictReader(fh))
+    fresh = {r["variant"] for r in rows}
+    return sorted(rows + [r for r in earlier if r["variant"] not in fresh], key=lambda r: r["variant"] + FOLD_MARK)
 
 
 def combine_folds(rows: list[dict]) -> list[dict]:
@@ -136,8 +148,8 @@ KFOLD_INTRO = (
     "(a variant with no real image, folds \"all\", trains once and is scored on all 50). "
     "depth: what the depth channel holds (height: above the table fitted to each crop, qfaap.models.depth). "
     "Sim novel and sim val as in the table above, over both folds' models (2 x 40 and 2 x 160 judgements). "
-    "% [Wilson 95 %] (k/n). Cost: both folds' training, on 2 CPU cores (fp32). pcd0150-pcd0199 are not "
-    "scored here.")
+    "% [Wilson 95 %] (k/n). Cost: both folds' training, on 2 CPU cores (fp32; \"bf16\": bf16 autocast on a CPU "
+    "with AVX-512-BF16, about 3 times faster). pcd0150-pcd0199 are not scored here.")
 
 
 def report(rows: list[dict], *, kfold: bool = False) -> str:
@@ -153,7 +165,8 @@ def report(rows: list[dict], *, kfold: bool = False) -> str:
                          f"{r['steps']} | {_rate(int(r['real_exact']), int(r['real_images']))} | "
                          f"{_rate(int(r['real_reference']), int(r['real_images']))} | "
                          f"{_share(r['sim_o_acc'], r['sim_images'])} | "
-                         f"{_share(r['val_o_acc'], r['val_images'])} | {r['train_minutes']} |")
+                         f"{_share(r['val_o_acc'], r['val_images'])} | {r['train_minutes']}"
+                         f"{' (bf16)' if r.get('precision') == 'bf16' else ''} |")
         return "\n".join(lines) + "\n"
     lines = ["# Sim-to-real levers, GR-ConvNet at 224 px", "",
              "Made by `bash scripts/results/sim2real.sh`; the variants trained from scratch share one budget "
@@ -185,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--runs", type=Path, required=True)
     c.add_argument("--real", type=Path, nargs="+", required=True, help="real_cornell.py's per-image CSV(s)")
     c.add_argument("--folds", action="store_true", help="the folders are folds (NAME.fold-X): one row per NAME")
+    c.add_argument("--keep", type=Path, help="an earlier CSV of this table: its rows of variants with no folder "
+                                             "under --runs stay (a run that trains one new variant)")
     c.add_argument("--out", type=Path, required=True)
     r = sub.add_parser("report", help="the Markdown from the CSV")
     r.add_argument("--csv", type=Path, required=True)
@@ -198,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         columns = KFOLD_COLUMNS if args.folds else COLUMNS
-        write_csv(args.out, [{k: row[k] for k in columns} for row in (combine_folds(rows) if args.folds else rows)])
+        rows = [{k: row[k] for k in columns} for row in (combine_folds(rows) if args.folds else rows)]
+        write_csv(args.out, kept_rows(args.keep, rows) if args.keep else rows)
     else:
         with open(args.csv, newline="") as fh:
             atomic_write_text(args.out, report(list(csv.DictReader(fh)), kfold=args.kfold))

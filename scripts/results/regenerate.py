@@ -6,7 +6,7 @@
   with their column names, titles and the commands that made them;
 * ``<docs>/real/*.md`` from the committed per-image CSVs and eval tables (``scripts/real_cornell.py
   --from-csv``, ``scripts/results/aqp_report.py``) and ``real_hands.md`` from its summary CSV
-  (``scripts/results/real_hands.py --from-csv``);
+  (``scripts/results/real_hands.py --from-csv``), as ``<docs>/sim2real/hands_kfold.md`` (the folds' models);
 * ``<docs>/sim2real/levers.md`` and ``real_dev.md``, ``levers_kfold.md`` and ``real_kfold_*.md`` from their CSVs
   (``scripts/results/levers.py report``, ``scripts/real_cornell.py --from-csv``);
 * the quoted tables in README.md and docs/*.md (``scripts/results/quote.py``).
@@ -77,11 +77,13 @@ def main(argv: list[str] | None = None) -> int:
             cmd += ["--authors", str(real / f"authors_{key}.json")]
         subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
         print(f"{csv.with_suffix('.md').relative_to(ROOT)}")
-    if (real / "real_hands.csv").is_file():   # scripts/results/real_hands.sh's summary
+    # scripts/results/real_hands.sh's summaries: the shipped models', and the cross-validation folds' models'
+    for hands in (real / "real_hands.csv", docs / "sim2real" / "hands_kfold.csv"):
+        if not hands.is_file():
+            continue
+        md = hands.with_suffix(".md")
         subprocess.run([sys.executable, str(ROOT / "scripts" / "results" / "real_hands.py"), "--from-csv",
-                        str(real / "real_hands.csv"), "--out", str(real / "real_hands.md")], check=True, cwd=ROOT,
-                       stdout=subprocess.DEVNULL)
-        md = real / "real_hands.md"
+                        str(hands), "--out", str(md)], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
         print(md.relative_to(ROOT) if md.is_relative_to(ROOT) else md)
     if (real / "aqp_metrics.csv").is_file():
         subprocess.run([sys.executable, str(ROOT / "scripts" / "results" / "aqp_report.py"), "--out",

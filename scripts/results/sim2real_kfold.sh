@@ -8,14 +8,17 @@
 # and the per-image outcomes real_kfold_{A,B,all}.{csv,md}.
 #   CORNELL [data/cornell]  pcd0100-pcd0149 of yoon-dongmin/Cornell-Dataset (pcd0150-pcd0199 are the held-out test:
 #                           never scored here)
-#   DATA [data/sim]  RUNS [runs/results/sim2real_kfold]  WORKERS [2]
+#   DATA [data/sim]  RUNS [runs/results/sim2real_kfold]  OUT [docs/results/sim2real]: the tables  WORKERS [2]
 #   DEFAULT [the shipped GR-ConvNet]: the checkpoint the fine-tuning variants start from
 #   VARIANTS [all]: the names below to run, e.g. VARIANTS="default-rgbd-height"
 #   FOLDS [A B all]: the folds to train (a cross-validated variant's row needs A and B)
 #   BLENDS [0.5 0.7]: the weights of default-rgbd-height in its blends with the default ("": none)
+#   REAL_TAG [""]: a suffix of the per-image files (real_kfold_A$REAL_TAG.md), so a run of one new variant leaves
+#                  the earlier ones as they are; the table keeps its rows of variants with no folder under RUNS
 # Measured on 2 CPU cores (fp32): a 32-channel fine-tune 6.7 s per step (300 steps, about 36 min per fold with its
 # scoring); a 16-channel run from scratch 1.5-2 s per step (600 steps, 16-20 min); a blend
-# seconds, its scoring about 2 min.
+# seconds, its scoring about 2 min. Under bf16 autocast on 2 cores with AVX-512-BF16 the fine-tune takes about 2 s per
+# step (10-11 min per fold with its scoring; a 3x3 mosaic source costs little more).
 set -euo pipefail
 CORNELL=${CORNELL:-data/cornell}
 DATA=${DATA:-data/sim}
@@ -23,7 +26,7 @@ RUNS=${RUNS:-runs/results/sim2real_kfold}
 WORKERS=${WORKERS:-2}
 QFAAP=${QFAAP:-qfaap}
 PYTHON=${PYTHON:-python}
-OUT=docs/results/sim2real
+OUT=${OUT:-docs/results/sim2real}
 DEFAULT=${DEFAULT:-qfaap/shipped/assets/grconvnet/model.pt}
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
 
@@ -37,6 +40,7 @@ VARIANT_TABLE=(
   "default-rgbd-height|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgbd --depth-kind height --rotation any --mix cornell:REAL:24 --mix-split all|the shipped default widened to RGB-D (its depth filters start at 0), fine-tuned on its clutter scenes plus the fold's 25 real images x 24, any-angle turns, 300 steps"
   "dr-rgbd-height|--kind single --n 800 --seed 1 --randomize cornell|$SCRATCH --modality rgbd --depth-kind height|domain randomisation, RGB-D with the height depth, no real image: dr-rgbd of levers.md with the shared depth alone changed (trained once, scored on all 50)"
   "dr-rgbd-height-real|--kind single --n 800 --seed 1 --randomize cornell|$SCRATCH --modality rgbd --depth-kind height --mix cornell:REAL:8 --mix-split all|domain randomisation, RGB-D with the height depth, plus the fold's 25 real images x 8: dr-rgbd-real of levers.md with the shared depth and the folds"
+  "default-rgbd-height-mosaic|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgbd --depth-kind height --rotation any --mix cornell:REAL:24 cornell:REAL:8:3x3 --mix-split all|default-rgbd-height plus the fold's real images x 8 as 3x3 mosaics (qfaap.training.mosaic: each object shrunk 3 times, to the wide real-hand view's block size), 300 steps"
   "default-rgb-any|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgb --rotation any --mix cornell:REAL:24 --mix-split all|default-rgbd-height without depth: the shipped default fine-tuned on its clutter scenes plus the fold's 25 real images x 24, any-angle turns, 300 steps"
 )
 
@@ -116,8 +120,11 @@ for fold_row in "${FOLD_TABLE[@]}"; do
   models=("$RUNS"/*.fold-"$fold"/train/last.pt)
   [[ ${#models[@]} -gt 0 ]] || continue
   $PYTHON scripts/real_cornell.py --root "$CORNELL" --ids "pcd$(printf '%04d' "$first")" "pcd$(printf '%04d' "$last")" \
-    --checkpoint "$DEFAULT" "${models[@]}" --out "$OUT/real_kfold_$fold.md"
-  reals+=("$OUT/real_kfold_$fold.csv")
+    --checkpoint "$DEFAULT" "${models[@]}" --out "$OUT/real_kfold_$fold${REAL_TAG:-}.md"
+  reals+=("$OUT/real_kfold_$fold${REAL_TAG:-}.csv")
 done
-$PYTHON scripts/results/levers.py collect --folds --runs "$RUNS" --real "${reals[@]}" --out "$OUT/levers_kfold.csv"
+keep=()
+[[ -f "$OUT/levers_kfold.csv" ]] && keep=(--keep "$OUT/levers_kfold.csv")
+$PYTHON scripts/results/levers.py collect --folds --runs "$RUNS" --real "${reals[@]}" "${keep[@]}" \
+  --out "$OUT/levers_kfold.csv"
 $PYTHON scripts/results/levers.py report --kfold --csv "$OUT/levers_kfold.csv" --out "$OUT/levers_kfold.md"

@@ -148,6 +148,14 @@ def test_folds_become_one_row_that_counts_every_development_image_once(tmp_path)
     assert _levers("report", "--kfold", "--csv", str(out), "--out", str(md)).returncode == 0
     assert "| wide | wide.fold-A described | rgbd | height | 16 | 100 | 60 % [23-88] (3/5) | 20 % [4-62] (1/5) | " \
            "62 % [52-72] (50/80) | 62 % [57-68] (200/320) | 4.0 |" in md.read_text()
+    # a run trained under bf16 autocast says so beside its cost (a config without the key is fp32)
+    assert row["precision"] == "fp32"
+    with open(out, "w", newline="") as fh:
+        w = csv.DictWriter(fh, list(row))
+        w.writeheader()
+        w.writerow({**row, "precision": "bf16"})
+    assert _levers("report", "--kfold", "--csv", str(out), "--out", str(md)).returncode == 0
+    assert "| 62 % [57-68] (200/320) | 4.0 (bf16) |" in md.read_text()
 
     # one fold alone is not a cross-validated row
     (runs / "wide.fold-B" / "what.txt").unlink()
@@ -164,3 +172,28 @@ def test_a_variant_without_real_images_is_one_fold_scored_on_all(tmp_path):
     assert _levers("collect", "--folds", "--runs", str(runs), "--real", str(real), "--out", str(out)).returncode == 0
     (row,) = list(csv.DictReader(open(out, newline="")))
     assert (row["variant"], row["folds"], row["real_images"], row["real_exact"]) == ("sim-only", "all", "5", "1")
+
+
+def test_keep_carries_the_rows_of_variants_not_trained_this_time(tmp_path):
+    runs = tmp_path / "runs"
+    _variant(runs, "new-one", "rgbd", [60.0], 0.5)
+    real = tmp_path / "real.csv"
+    _real_csv(real, {f"{runs}/new-one/train/last.pt": [(True, True), (False, False)]})
+    earlier = tmp_path / "earlier.csv"
+    assert _levers("collect", "--runs", str(runs), "--real", str(real), "--out", str(earlier)).returncode == 0
+    with open(earlier, newline="") as fh:
+        old = list(csv.DictReader(fh))
+    old[0]["real_exact"] = "0"                        # a stale row of new-one: the fresh one must replace it
+    old.append({**old[0], "variant": "alpha", "real_exact": "7"})
+    with open(earlier, "w", newline="") as fh:
+        w = csv.DictWriter(fh, list(old[0]))
+        w.writeheader()
+        w.writerows(old)
+    out = tmp_path / "levers.csv"
+    assert _levers("collect", "--runs", str(runs), "--real", str(real), "--keep", str(earlier),
+                   "--out", str(out)).returncode == 0
+    rows = list(csv.DictReader(open(out, newline="")))
+    assert [(r["variant"], r["real_exact"]) for r in rows] == [("alpha", "7"), ("new-one", "1")]
+    missing = _levers("collect", "--runs", str(runs), "--real", str(real), "--keep", str(tmp_path / "nope.csv"),
+                      "--out", str(out))
+    assert missing.returncode != 0 and "nope.csv" in missing.stderr

@@ -118,3 +118,44 @@ def test_mix_split_all_trains_every_image_of_the_fold(sim_root, real_root):
     assert parts[1].images == 10 and len(ds) == 12 + 2 * 10
     counts = Counter(_ids(ds))
     assert sum(n == 2 for i, n in counts.items() if i.startswith("pcd")) == 10
+
+
+@pytest.mark.parametrize("spec, root, repeat, grid", [
+    ("cornell:data/c:12:3x3", "data/c", 12, 3),
+    ("cornell:data/c:2X2", "data/c", 1, 2),
+    ("cornell:data/c:4", "data/c", 4, 1),
+    ("cornell:data/3x3/c:2", "data/3x3/c", 2, 1),             # only a last field is a grid
+])
+def test_a_last_field_gxg_is_a_mosaic_grid(spec, root, repeat, grid):
+    s = parse_mix_spec(spec)
+    assert (s.root, s.repeat, s.grid) == (root, repeat, grid)
+
+
+@pytest.mark.parametrize("spec", ["cornell:data/c:2x3", "cornell:data/c:1x1", "cornell::3x3"])
+def test_a_bad_grid_is_refused(spec):
+    with pytest.raises(ConfigError, match="mix spec"):
+        parse_mix_spec(spec)
+
+
+def test_the_grid_is_part_of_the_source():
+    assert parse_mix_spec("cornell:data/c:2:3x3").key() != parse_mix_spec("cornell:data/c:2").key()
+    from qfaap.shipped.cards import mix_by_folder
+
+    assert mix_by_folder(["cornell:data/sim/real:24", "cornell:$DATA/real:12:3x3"]) == [
+        "cornell:real:24", "cornell:real:12:3x3"]
+
+
+def test_a_mosaic_source_tiles_its_own_training_images(sim_root, real_root):
+    from qfaap.data import build_dataset
+    from qfaap.training.mosaic import MosaicTiles
+
+    cfg = TrainConfig(dataset="ocid", root=str(sim_root), mix=[f"cornell:{real_root}:2:2x2"], split_ratio=RATIO)
+    train, parts = build_train_set(cfg, augment=False, **COMMON)
+    assert isinstance(train.datasets[1], MosaicTiles) and train.datasets[1] is train.datasets[2]
+    assert (parts[1].images, parts[1].per_pass, len(train)) == (7, 14, 12 + 14)
+    real_train = set(_ids(build_dataset("cornell", real_root, split="train", augment=False, **COMMON)))
+    torch.manual_seed(0)
+    item = train[12]
+    assert item["rgb"].shape == (3, 48, 48) and item["target"].shape == (4, 48, 48)
+    tiles = item["id"].removeprefix("mosaic(").removesuffix(")").split(",")
+    assert len(tiles) == 4 and set(tiles) <= real_train
