@@ -143,6 +143,14 @@ def rotate_rects(rects, angle: float, center: tuple[float, float]) -> np.ndarray
     return r
 
 
+def crop_resize_rects(rects, left: float, top: float, factor: float) -> np.ndarray:
+    """The rectangles after cropping the image at ``(left, top)`` and resizing the crop by ``factor``.
+
+    Pixel centres map as ``cv2.resize`` maps them: ``x' = (x - left + 0.5) * factor - 0.5``.
+    """
+    return offset_rects(scale_rects(offset_rects(rects, 0.5 - left, 0.5 - top), factor), -0.5, -0.5)
+
+
 def zoom_rects(rects, factor: float, center: tuple[float, float]) -> np.ndarray:
     """The rectangles after keeping the central ``factor`` of the image and resizing it back."""
     if not 0 < factor <= 1:

@@ -197,3 +197,17 @@ def test_reference_leaves_out_a_20_px_border_and_takes_a_local_maximum():
     assert (ref[0, 1], ref[0, 0]) == (40, 30)
     with pytest.raises(ValueError, match="unknown O-ACC protocol"):
         decode_grasps(q, cos, sin, width, width_scale=32.0, protocol="nearest")
+
+
+def test_crop_resize_rects_maps_pixel_centres_as_cv2_resize():
+    import cv2
+
+    from qfaap.grasp import crop_resize_rects
+
+    out = crop_resize_rects(np.array([[10.5, 7.5, 0.4, 8.0, 4.0]]), 2, 1, 0.5)
+    # (10.5 - 2 + 0.5) * 0.5 - 0.5 = 4.0, (7.5 - 1 + 0.5) * 0.5 - 0.5 = 3.0; sizes halve, the angle stays
+    np.testing.assert_allclose(out, [[4.0, 3.0, 0.4, 4.0, 2.0]])
+    img = np.zeros((16, 16), np.float32)
+    img[7, 10] = img[7, 11] = img[8, 10] = img[8, 11] = 1.0      # a 2 x 2 block centred on (10.5, 7.5)
+    small = cv2.resize(img[1:15, 2:16], (7, 7), interpolation=cv2.INTER_AREA)  # 14 px crop halved
+    assert np.unravel_index(small.argmax(), small.shape) == (3, 4)  # (row y, column x) of the mapped centre

@@ -20,7 +20,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ..errors import ConfigError, DatasetError
-from ..grasp import draw_label_maps, offset_rects, rects_to_corners, rotate_rects, scale_rects
+from ..grasp import crop_resize_rects, draw_label_maps, rects_to_corners, rotate_rects
 from . import splits
 from .io import inpaint_depth, read_depth
 
@@ -194,8 +194,7 @@ class GraspDataset(Dataset):
             if self.needs_depth:
                 raise DatasetError(f"sample {raw.id} has no depth but modality is {self.modality}")
             depth = np.zeros((s, s), np.float32)
-        # Crop, then resize: cv2.resize maps pixel centres as x' = (x + 0.5) * k - 0.5.
-        rects = offset_rects(scale_rects(offset_rects(raw.rects, 0.5 - left, 0.5 - top), k), -0.5, -0.5)
+        rects = crop_resize_rects(raw.rects, left, top, k)
         if rotations % 4:
             rgb = np.rot90(rgb, rotations)
             depth = np.rot90(depth, rotations)

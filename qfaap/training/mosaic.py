@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ..grasp import draw_label_maps, offset_rects, scale_rects
+from ..grasp import crop_resize_rects, draw_label_maps, offset_rects
 from ..models.depth import fit_table_surface
 
 
@@ -61,8 +61,7 @@ def tile_items(items: list[dict[str, Any]], grid: int) -> dict[str, Any]:
         y0, x0 = r * tile, c * tile
         rgb[y0:y0 + tile, x0:x0 + tile] = _shrink(item["rgb"].permute(1, 2, 0).numpy(), tile)
         depth[y0:y0 + tile, x0:x0 + tile] = d
-        # resize maps pixel centres as x' = (x + 0.5) * k - 0.5 (as the datasets' crop-and-resize)
-        local = offset_rects(scale_rects(offset_rects(item["rects"].numpy(), 0.5, 0.5), tile / size), -0.5, -0.5)
+        local = crop_resize_rects(item["rects"].numpy(), 0, 0, tile / size)
         local = local[(local[:, 0] >= -0.5) & (local[:, 0] < tile - 0.5)
                       & (local[:, 1] >= -0.5) & (local[:, 1] < tile - 0.5)]
         target[:, pad + y0:pad + y0 + tile, pad + x0:pad + x0 + tile] = draw_label_maps(

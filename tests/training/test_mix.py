@@ -153,9 +153,9 @@ def test_a_mosaic_source_tiles_its_own_training_images(sim_root, real_root):
     train, parts = build_train_set(cfg, augment=False, **COMMON)
     assert isinstance(train.datasets[1], MosaicTiles) and train.datasets[1] is train.datasets[2]
     assert (parts[1].images, parts[1].per_pass, len(train)) == (7, 14, 12 + 14)
-    real_train = set(_ids(build_dataset("cornell", real_root, split="train", augment=False, **COMMON)))
+    real_train = _ids(build_dataset("cornell", real_root, split="train", augment=False, **COMMON))
     torch.manual_seed(0)
-    item = train[12]
+    item = train[12]                                # the mosaic source's first item: its first image, top left
     assert item["rgb"].shape == (3, 48, 48) and item["target"].shape == (4, 48, 48)
     tiles = item["id"].removeprefix("mosaic(").removesuffix(")").split(",")
-    assert len(tiles) == 4 and set(tiles) <= real_train
+    assert len(tiles) == 4 and tiles[0] == real_train[0] and set(tiles) <= set(real_train)
