@@ -13,6 +13,7 @@
 #   VARIANTS [all]: the names below to run, e.g. VARIANTS="default-rgbd-height"
 #   FOLDS [A B all]: the folds to train (a cross-validated variant's row needs A and B)
 #   BLENDS [0.5 0.7]: the weights of default-rgbd-height in its blends with the default ("": none)
+#   REAL@K in a variant's flags: the fold's first K training images alone (the real-count curve's variants)
 #   REAL_TAG [""]: a suffix of the per-image files (real_kfold_A$REAL_TAG.md), so a run of one new variant leaves
 #                  the earlier ones as they are; the table keeps its rows of variants with no folder under RUNS
 # Measured on 2 CPU cores (fp32): a 32-channel fine-tune 6.7 s per step (300 steps, about 36 min per fold with its
@@ -41,6 +42,10 @@ VARIANT_TABLE=(
   "dr-rgbd-height|--kind single --n 800 --seed 1 --randomize cornell|$SCRATCH --modality rgbd --depth-kind height|domain randomisation, RGB-D with the height depth, no real image: dr-rgbd of levers.md with the shared depth alone changed (trained once, scored on all 50)"
   "dr-rgbd-height-real|--kind single --n 800 --seed 1 --randomize cornell|$SCRATCH --modality rgbd --depth-kind height --mix cornell:REAL:8 --mix-split all|domain randomisation, RGB-D with the height depth, plus the fold's 25 real images x 8: dr-rgbd-real of levers.md with the shared depth and the folds"
   "default-rgbd-height-mosaic|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgbd --depth-kind height --rotation any --mix cornell:REAL:24 cornell:REAL:8:3x3 --mix-split all|default-rgbd-height plus the fold's real images x 8 as 3x3 mosaics (qfaap.training.mosaic: each object shrunk 3 times, to the wide real-hand view's block size), 300 steps"
+  "default-rgbd-height-sim|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgbd --depth-kind height --rotation any|the real-count curve at 0: default-rgbd-height with no real image (its clutter scenes alone), 300 steps"
+  "default-rgbd-height-real6|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgbd --depth-kind height --rotation any --mix cornell:REAL@6:100 --mix-split all|the real-count curve at 6: default-rgbd-height with the fold's first 6 real images x 100 (600 real items a pass, as at 25 x 24), 300 steps"
+  "default-rgbd-height-real6-seed1|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgbd --depth-kind height --rotation any --mix cornell:REAL@6:100 --mix-split all --seed 1|default-rgbd-height-real6 again with --seed 1 (other initial draws of batches and augmentations), 300 steps"
+  "default-rgbd-height-real12|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgbd --depth-kind height --rotation any --mix cornell:REAL@12:50 --mix-split all|the real-count curve at 12: default-rgbd-height with the fold's first 12 real images x 50 (600 real items a pass, as at 25 x 24), 300 steps"
   "default-rgb-any|--kind clutter --n 800 --seed 1|$FINE_TUNE --modality rgb --rotation any --mix cornell:REAL:24 --mix-split all|default-rgbd-height without depth: the shipped default fine-tuned on its clutter scenes plus the fold's 25 real images x 24, any-angle turns, 300 steps"
 )
 
@@ -60,9 +65,16 @@ score_sim() {
   done
 }
 
-# train_fold NAME RENDER TRAIN WHAT FOLD REAL: one variant's model of one fold, then its simulator scores
+# train_fold NAME RENDER TRAIN WHAT FOLD REAL FIRST: one variant's model of one fold (FIRST: the id of its first
+# training image), then its simulator scores
 train_fold() {
-  local name=$1 render=$2 train=$3 what=$4 fold=$5 real=$6 set_name run resume set
+  local name=$1 render=$2 train=$3 what=$4 fold=$5 real=$6 first=$7 set_name run resume set k subset
+  while [[ "$train" =~ REAL@([0-9]+) ]]; do
+    k=${BASH_REMATCH[1]}
+    subset="$DATA/cornell_$(printf '%04d' "$first")-$(printf '%04d' $((first + k - 1)))"
+    cornell_links "$CORNELL" "$subset" "$first" $((first + k - 1))
+    train=${train//REAL@$k/$subset}
+  done
   set_name=$(echo "$render" | tr -d '-' | tr ' ' '_' | tr -s '_')
   # shellcheck disable=SC2086 # the flag lists are word lists on purpose
   $QFAAP make-dataset $render --size 224 --out "$DATA/train_$set_name" --workers "$WORKERS" --no-progress
@@ -78,7 +90,7 @@ train_fold() {
 for fold_row in "${FOLD_TABLE[@]}"; do
   IFS='|' read -r fold train_ids _ <<< "$fold_row"
   [[ " ${FOLDS:-A B all} " != *" $fold "* ]] && continue
-  real=-
+  real=- first=-
   if [[ "$train_ids" != "-" ]]; then
     read -r first last <<< "$train_ids"
     real="$DATA/cornell_$(printf '%04d' "$first")-$(printf '%04d' "$last")"
@@ -89,7 +101,7 @@ for fold_row in "${FOLD_TABLE[@]}"; do
     [[ -n "${VARIANTS:-}" && " $VARIANTS " != *" $name "* ]] && continue
     # a variant with real images trains in folds A and B, one without them in fold "all" alone
     if [[ "$train" == *REAL* ]]; then [[ "$real" != - ]] || continue; else [[ "$real" == - ]] || continue; fi
-    train_fold "$name" "$render" "$train" "$what" "$fold" "$real"
+    train_fold "$name" "$render" "$train" "$what" "$fold" "$real" "${first:--}"
   done
 done
 
