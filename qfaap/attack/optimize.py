@@ -439,7 +439,7 @@ def optimize_aqp(cfg: AQPConfig | None = None, *, save: bool = True, progress: L
     as it finishes. Without ``checkpoint`` the shipped default model is attacked. Under torchrun
     only rank 0 calls them and writes files; every rank returns the result. ``cfg`` is not modified.
     """
-    from ..runtime.distributed import cleanup_distributed, setup_distributed
+    from ..runtime.distributed import barrier, cleanup_distributed, setup_distributed
 
     cfg = _resolve(cfg, overrides)
     _check(cfg, save)
@@ -449,6 +449,8 @@ def optimize_aqp(cfg: AQPConfig | None = None, *, save: bool = True, progress: L
         run = _setup(cfg, save, ctx, device, say)
         rows = _epochs(cfg, run, device, ctx, say, on_epoch)
         say(_best_line(cfg, run))
+        # every rank reaches the teardown together: a gloo rank whose peer has already left can abort at exit
+        barrier(ctx)
     finally:
         cleanup_distributed()
     return _result(cfg, run, rows)
