@@ -102,7 +102,7 @@ def parse_mix_spec(spec: str) -> MixSource:
     known = get_args(DatasetName)
     dataset, sep, rest = str(spec).partition(":")
     if not sep:
-        raise ConfigError(f"mix spec {spec!r}: expected DATASET:ROOT or DATASET:ROOT:REPEAT")
+        raise ConfigError(f"mix spec {spec!r}: expected DATASET:ROOT[:REPEAT][:GxG]")
     if dataset not in known:
         raise ConfigError(f"mix spec {spec!r}: unknown dataset {dataset!r}; known: {', '.join(known)}")
     grid = 1

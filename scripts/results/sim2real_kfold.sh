@@ -101,7 +101,7 @@ for fold_row in "${FOLD_TABLE[@]}"; do
     [[ -n "${VARIANTS:-}" && " $VARIANTS " != *" $name "* ]] && continue
     # a variant with real images trains in folds A and B, one without them in fold "all" alone
     if [[ "$train" == *REAL* ]]; then [[ "$real" != - ]] || continue; else [[ "$real" == - ]] || continue; fi
-    train_fold "$name" "$render" "$train" "$what" "$fold" "$real" "${first:--}"
+    train_fold "$name" "$render" "$train" "$what" "$fold" "$real" "$first"
   done
 done
 
